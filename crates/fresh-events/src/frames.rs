@@ -1,0 +1,697 @@
+//! Event frames: one image per time window, windows on an external clock.
+//!
+//! Windows are never anchored to the first event of a stream. They come either from a
+//! regular clock, window `n` = `[t0_us + n·window_us, t0_us + (n+1)·window_us)`, or from
+//! a list of frame times τ_n (for example a FRESH `timestamps.txt` or the RGB camera's
+//! exposure times), window `n` = `[τ_n − window_us, τ_n)` as in the FRESH paper's
+//! W_n = [τ_n − Δτ, τ_n).
+//!
+//! Modes ([`FrameMode`]):
+//! - `Count`: events per pixel, both polarities together (u16 saturating, or u32);
+//! - `Fresh`: the 8-bit frames of the FRESH dataset: grey 127 background and, for a pixel
+//!   with `n_on` ON and `n_off` OFF events, `clamp(127 + contrast·(n_on − n_off), 0, 255)`;
+//! - `Folded`: the paper's IgnorePolarity, `clamp(127 + contrast·|n_on − n_off|, 127, 255)`,
+//!   which equals `|v − 127| + 127` of the `Fresh` value `v` wherever that is not clamped;
+//! - `Normalized`: counts as f32 in [0, 1], divided by the frame's maximum or clipped at a
+//!   percentile of the frame's non-zero counts;
+//! - `Polarity`: two u16 channels, OFF counts then ON counts.
+//!
+//! An optional [`Affine2`] warp (event → RGB alignment) moves each event before binning;
+//! events that land outside the frame are counted in [`Frames::dropped_outside`].
+//! Frames of different windows are independent and are built in parallel.
+
+use rayon::prelude::*;
+
+use crate::error::{EventError, Result};
+use crate::event::Event;
+
+/// Default window: one RGB frame period at 30 fps, in microseconds.
+pub const DEFAULT_WINDOW_US: i64 = 33_333;
+
+/// Default contrast step of the `Fresh` and `Folded` modes: one net event saturates.
+pub const DEFAULT_CONTRAST: u8 = 127;
+
+/// The grey level of a pixel without events in the 8-bit modes.
+pub const GREY: u8 = 127;
+
+/// How the frame clock is given.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Windows {
+    /// Window `n` = `[t0_us + n·window_us, t0_us + (n+1)·window_us)` for `n < count`.
+    /// `count = None` covers the stream up to its last event.
+    Regular {
+        /// Start of window 0 in microseconds.
+        t0_us: i64,
+        /// Window length in microseconds.
+        window_us: i64,
+        /// Number of windows, or `None` for as many as the events need.
+        count: Option<usize>,
+    },
+    /// Window `n` = `[ends_us[n] − window_us, ends_us[n])`: frame times of another camera.
+    EndTimes {
+        /// Frame times in microseconds (non-decreasing).
+        ends_us: Vec<i64>,
+        /// Window length in microseconds.
+        window_us: i64,
+    },
+}
+
+impl Windows {
+    /// The `(start, end)` microsecond bounds of every window, validated.
+    pub fn bounds(&self, events: &[Event]) -> Result<Vec<(i64, i64)>> {
+        match self {
+            Windows::Regular {
+                t0_us,
+                window_us,
+                count,
+            } => {
+                check_window(*window_us)?;
+                let n = match count {
+                    Some(n) => *n,
+                    None => match events.last() {
+                        Some(last) if last.t_us >= *t0_us => {
+                            let span = (last.t_us - t0_us) as u128 + 1;
+                            span.div_ceil(*window_us as u128) as usize
+                        }
+                        _ => 0,
+                    },
+                };
+                if n > 10_000_000 {
+                    return Err(EventError::invalid(
+                        "window_us",
+                        format!("{n} windows of {window_us} us would be needed; pass fewer windows or a longer window"),
+                    ));
+                }
+                Ok((0..n as i64)
+                    .map(|i| {
+                        let s = t0_us + i * window_us;
+                        (s, s + window_us)
+                    })
+                    .collect())
+            }
+            Windows::EndTimes { ends_us, window_us } => {
+                check_window(*window_us)?;
+                if let Some(i) = ends_us.windows(2).position(|w| w[1] < w[0]) {
+                    return Err(EventError::invalid(
+                        "timestamps",
+                        format!(
+                            "frame times must not decrease: entry {} is {} us after {} us",
+                            i + 1,
+                            ends_us[i + 1],
+                            ends_us[i]
+                        ),
+                    ));
+                }
+                Ok(ends_us.iter().map(|&e| (e - window_us, e)).collect())
+            }
+        }
+    }
+}
+
+fn check_window(window_us: i64) -> Result<()> {
+    if window_us <= 0 {
+        return Err(EventError::invalid(
+            "window_us",
+            format!("must be positive, got {window_us}"),
+        ));
+    }
+    Ok(())
+}
+
+/// How [`FrameMode::Normalized`] scales counts to [0, 1].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Normalization {
+    /// Divide by the frame's largest count.
+    Max,
+    /// Clip at this percentile (0 < p ≤ 100) of the frame's non-zero counts, then divide.
+    Percentile(f64),
+}
+
+/// What a frame's pixels hold.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FrameMode {
+    /// Event counts, u16 saturating (`wide = false`) or u32.
+    Count {
+        /// Use u32 counters.
+        wide: bool,
+    },
+    /// FRESH 8-bit frames: 127 background, ON brighter, OFF darker.
+    Fresh {
+        /// Grey-level step per net event.
+        contrast: u8,
+    },
+    /// IgnorePolarity 8-bit frames: both polarities brighter than 127.
+    Folded {
+        /// Grey-level step per net event.
+        contrast: u8,
+    },
+    /// f32 counts scaled to [0, 1].
+    Normalized(Normalization),
+    /// Two u16 channels: OFF counts, ON counts.
+    Polarity,
+}
+
+impl FrameMode {
+    /// Parses a mode name (`count`, `count32`, `fresh`, `folded`, `normalized`, `polarity`).
+    pub fn from_name(name: &str, contrast: u8, percentile: Option<f64>) -> Result<Self> {
+        Ok(match name {
+            "count" => FrameMode::Count { wide: false },
+            "count32" => FrameMode::Count { wide: true },
+            "fresh" => FrameMode::Fresh { contrast },
+            "folded" => FrameMode::Folded { contrast },
+            "normalized" => FrameMode::Normalized(match percentile {
+                Some(p) => Normalization::Percentile(p),
+                None => Normalization::Max,
+            }),
+            "polarity" => FrameMode::Polarity,
+            other => {
+                return Err(EventError::invalid(
+                    "mode",
+                    format!(
+                        "unknown frame mode {other:?}; expected count, count32, fresh, folded, normalized or polarity"
+                    ),
+                ));
+            }
+        })
+    }
+
+    /// Channels per frame.
+    pub const fn channels(self) -> usize {
+        match self {
+            FrameMode::Polarity => 2,
+            _ => 1,
+        }
+    }
+}
+
+/// A 2×3 affine map of event pixel coordinates: `x' = a·x + b·y + c`, `y' = d·x + e·y + f`.
+///
+/// It maps event-camera pixels to RGB-camera pixels (the paper's alignment warp, the
+/// matrix OpenCV's `warpAffine` takes). Event `(x, y)` is the pixel centre; the warped
+/// position is rounded to the nearest pixel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Affine2 {
+    /// Row-major `[a, b, c, d, e, f]`.
+    pub m: [f64; 6],
+}
+
+impl Affine2 {
+    /// The identity map.
+    pub const IDENTITY: Affine2 = Affine2 {
+        m: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+    };
+
+    /// Builds a warp, rejecting non-finite or singular matrices.
+    pub fn new(m: [f64; 6]) -> Result<Self> {
+        if m.iter().any(|v| !v.is_finite()) {
+            return Err(EventError::invalid("warp", format!("entries must be finite, got {m:?}")));
+        }
+        let det = m[0] * m[4] - m[1] * m[3];
+        if det.abs() < 1e-12 {
+            return Err(EventError::invalid(
+                "warp",
+                format!("the 2x2 part is singular (determinant {det:e})"),
+            ));
+        }
+        Ok(Self { m })
+    }
+
+    /// Applies the map to a point.
+    #[inline]
+    pub fn apply(&self, x: f64, y: f64) -> (f64, f64) {
+        let m = &self.m;
+        (m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5])
+    }
+}
+
+/// Everything [`build`] needs besides the events.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameSpec {
+    /// Frame width in pixels.
+    pub width: u16,
+    /// Frame height in pixels.
+    pub height: u16,
+    /// The windows.
+    pub windows: Windows,
+    /// The pixel mode.
+    pub mode: FrameMode,
+    /// Optional event → frame warp.
+    pub warp: Option<Affine2>,
+}
+
+/// Pixel storage of a frame stack, row-major `[frame][channel][row][column]`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FrameData {
+    /// 8-bit frames (`Fresh`, `Folded`).
+    U8(Vec<u8>),
+    /// 16-bit counts (`Count`, `Polarity`).
+    U16(Vec<u16>),
+    /// 32-bit counts (`Count { wide: true }`).
+    U32(Vec<u32>),
+    /// Normalised floats.
+    F32(Vec<f32>),
+}
+
+/// A stack of event frames.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frames {
+    /// Pixels.
+    pub data: FrameData,
+    /// Number of frames.
+    pub count: usize,
+    /// Channels per frame.
+    pub channels: usize,
+    /// Rows per frame.
+    pub height: usize,
+    /// Columns per frame.
+    pub width: usize,
+    /// Window bounds `(start_us, end_us)` of each frame.
+    pub windows_us: Vec<(i64, i64)>,
+    /// Events that fell in each window (before any warp dropped some).
+    pub events_per_frame: Vec<u64>,
+    /// Events moved outside the frame by the warp, summed over all frames.
+    pub dropped_outside: u64,
+}
+
+/// Checks that events are sorted by time and, without a warp, inside the frame.
+fn validate(events: &[Event], width: u16, height: u16, warp: bool) -> Result<()> {
+    let mut prev = i64::MIN;
+    for (i, e) in events.iter().enumerate() {
+        if e.t_us < prev {
+            return Err(EventError::Unsorted {
+                index: i as u64,
+                t_us: e.t_us,
+                previous_t_us: prev,
+                location: Some("sort the events by t before building frames".into()),
+            });
+        }
+        prev = e.t_us;
+        if !warp && (e.x >= width || e.y >= height) {
+            return Err(EventError::OutOfBounds {
+                index: i as u64,
+                x: e.x,
+                y: e.y,
+                width,
+                height,
+                location: None,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The events of each window, as index ranges into a sorted slice.
+fn window_ranges(events: &[Event], bounds: &[(i64, i64)]) -> Vec<(usize, usize)> {
+    bounds
+        .iter()
+        .map(|&(s, e)| {
+            let a = events.partition_point(|ev| ev.t_us < s);
+            let b = a + events[a..].partition_point(|ev| ev.t_us < e);
+            (a, b)
+        })
+        .collect()
+}
+
+/// Destination pixel index of every source pixel under a warp, `u32::MAX` if outside.
+struct WarpTable {
+    src_width: usize,
+    dest: Vec<u32>,
+}
+
+impl WarpTable {
+    fn new(warp: &Affine2, src_width: usize, src_height: usize, width: u16, height: u16) -> Self {
+        let mut dest = vec![u32::MAX; src_width * src_height];
+        for y in 0..src_height {
+            for x in 0..src_width {
+                let (u, v) = warp.apply(x as f64, y as f64);
+                let (u, v) = (u.round(), v.round());
+                if u >= 0.0 && v >= 0.0 && u < width as f64 && v < height as f64 {
+                    dest[y * src_width + x] = (v as u32) * width as u32 + u as u32;
+                }
+            }
+        }
+        Self { src_width, dest }
+    }
+
+    #[inline]
+    fn map(&self, e: &Event) -> u32 {
+        self.dest[e.y as usize * self.src_width + e.x as usize]
+    }
+}
+
+/// Builds one frame per window.
+pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
+    if spec.width == 0 || spec.height == 0 {
+        return Err(EventError::invalid(
+            "size",
+            format!("frame size must be positive, got {}x{}", spec.width, spec.height),
+        ));
+    }
+    if let FrameMode::Normalized(Normalization::Percentile(p)) = spec.mode
+        && !(p > 0.0 && p <= 100.0)
+    {
+        return Err(EventError::invalid(
+            "percentile",
+            format!("must be in (0, 100], got {p}"),
+        ));
+    }
+    validate(events, spec.width, spec.height, spec.warp.is_some())?;
+    let bounds = spec.windows.bounds(events)?;
+    let ranges = window_ranges(events, &bounds);
+    let (w, h) = (spec.width as usize, spec.height as usize);
+    let pixels = w * h;
+    let channels = spec.mode.channels();
+    let plane = pixels * channels;
+    let table = spec.warp.map(|warp| {
+        let sw = events.iter().map(|e| e.x as usize).max().unwrap_or(0) + 1;
+        let sh = events.iter().map(|e| e.y as usize).max().unwrap_or(0) + 1;
+        WarpTable::new(&warp, sw, sh, spec.width, spec.height)
+    });
+    let table = table.as_ref();
+    let n = bounds.len();
+    let events_per_frame: Vec<u64> = ranges.iter().map(|&(a, b)| (b - a) as u64).collect();
+
+    let dropped: u64;
+    let data = match spec.mode {
+        FrameMode::Count { wide: false } => {
+            let mut out = vec![0u16; n * plane];
+            dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
+                count_u16(&events[a..b], frame, w, table)
+            });
+            FrameData::U16(out)
+        }
+        FrameMode::Count { wide: true } => {
+            let mut out = vec![0u32; n * plane];
+            dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
+                count_u32(&events[a..b], frame, w, table)
+            });
+            FrameData::U32(out)
+        }
+        FrameMode::Polarity => {
+            let mut out = vec![0u16; n * plane];
+            dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
+                polarity_u16(&events[a..b], frame, w, pixels, table)
+            });
+            FrameData::U16(out)
+        }
+        FrameMode::Fresh { contrast } | FrameMode::Folded { contrast } => {
+            let folded = matches!(spec.mode, FrameMode::Folded { .. });
+            let mut out = vec![GREY; n * plane];
+            dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
+                let mut net = vec![0i32; pixels];
+                let d = net_counts(&events[a..b], &mut net, w, table);
+                let step = contrast as i32;
+                if folded {
+                    for (o, &v) in frame.iter_mut().zip(&net) {
+                        *o = (127 + step.saturating_mul(v.abs())).clamp(127, 255) as u8;
+                    }
+                } else {
+                    for (o, &v) in frame.iter_mut().zip(&net) {
+                        *o = (127 + step.saturating_mul(v)).clamp(0, 255) as u8;
+                    }
+                }
+                d
+            });
+            FrameData::U8(out)
+        }
+        FrameMode::Normalized(norm) => {
+            let mut out = vec![0f32; n * plane];
+            dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
+                let mut counts = vec![0u32; pixels];
+                let d = count_u32(&events[a..b], &mut counts, w, table);
+                normalize(&counts, frame, norm);
+                d
+            });
+            FrameData::F32(out)
+        }
+    };
+    Ok(Frames {
+        data,
+        count: n,
+        channels,
+        height: h,
+        width: w,
+        windows_us: bounds,
+        events_per_frame,
+        dropped_outside: dropped,
+    })
+}
+
+/// Runs `f` on each frame's pixel plane in parallel; sums the drop counts it returns.
+fn par_frames<T: Send>(
+    out: &mut [T],
+    plane: usize,
+    ranges: &[(usize, usize)],
+    f: impl Fn(&mut [T], (usize, usize)) -> u64 + Sync,
+) -> u64 {
+    if plane == 0 {
+        return 0;
+    }
+    out.par_chunks_mut(plane)
+        .zip(ranges.par_iter())
+        .map(|(frame, &r)| f(frame, r))
+        .sum()
+}
+
+#[inline]
+fn count_u16(events: &[Event], frame: &mut [u16], w: usize, table: Option<&WarpTable>) -> u64 {
+    match table {
+        None => {
+            for e in events {
+                let i = e.y as usize * w + e.x as usize;
+                if let Some(c) = frame.get_mut(i) {
+                    *c = c.saturating_add(1);
+                }
+            }
+            0
+        }
+        Some(t) => {
+            let mut dropped = 0;
+            for e in events {
+                match frame.get_mut(t.map(e) as usize) {
+                    Some(c) => *c = c.saturating_add(1),
+                    None => dropped += 1,
+                }
+            }
+            dropped
+        }
+    }
+}
+
+#[inline]
+fn count_u32(events: &[Event], frame: &mut [u32], w: usize, table: Option<&WarpTable>) -> u64 {
+    match table {
+        None => {
+            for e in events {
+                let i = e.y as usize * w + e.x as usize;
+                if let Some(c) = frame.get_mut(i) {
+                    *c = c.saturating_add(1);
+                }
+            }
+            0
+        }
+        Some(t) => {
+            let mut dropped = 0;
+            for e in events {
+                match frame.get_mut(t.map(e) as usize) {
+                    Some(c) => *c = c.saturating_add(1),
+                    None => dropped += 1,
+                }
+            }
+            dropped
+        }
+    }
+}
+
+#[inline]
+fn polarity_u16(
+    events: &[Event],
+    frame: &mut [u16],
+    w: usize,
+    pixels: usize,
+    table: Option<&WarpTable>,
+) -> u64 {
+    let mut dropped = 0;
+    for e in events {
+        let i = match table {
+            None => e.y as usize * w + e.x as usize,
+            Some(t) => t.map(e) as usize,
+        };
+        if i >= pixels {
+            dropped += 1;
+            continue;
+        }
+        let c = &mut frame[(e.p as usize) * pixels + i];
+        *c = c.saturating_add(1);
+    }
+    dropped
+}
+
+#[inline]
+fn net_counts(events: &[Event], net: &mut [i32], w: usize, table: Option<&WarpTable>) -> u64 {
+    let mut dropped = 0;
+    for e in events {
+        let i = match table {
+            None => e.y as usize * w + e.x as usize,
+            Some(t) => t.map(e) as usize,
+        };
+        match net.get_mut(i) {
+            Some(v) => *v += if e.p != 0 { 1 } else { -1 },
+            None => dropped += 1,
+        }
+    }
+    dropped
+}
+
+fn normalize(counts: &[u32], frame: &mut [f32], norm: Normalization) {
+    let scale = match norm {
+        Normalization::Max => counts.iter().copied().max().unwrap_or(0) as f64,
+        Normalization::Percentile(p) => {
+            let mut nz: Vec<u32> = counts.iter().copied().filter(|&c| c > 0).collect();
+            if nz.is_empty() {
+                0.0
+            } else {
+                // Nearest-rank percentile of the non-zero counts.
+                let rank = ((p / 100.0) * nz.len() as f64).ceil().max(1.0) as usize - 1;
+                let rank = rank.min(nz.len() - 1);
+                let (_, v, _) = nz.select_nth_unstable(rank);
+                *v as f64
+            }
+        }
+    };
+    if scale <= 0.0 {
+        return;
+    }
+    for (o, &c) in frame.iter_mut().zip(counts) {
+        *o = ((c as f64).min(scale) / scale) as f32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ev(t: i64, x: u16, y: u16, p: u8) -> Event {
+        Event::new(t, x, y, p)
+    }
+
+    fn spec(mode: FrameMode, windows: Windows) -> FrameSpec {
+        FrameSpec {
+            width: 4,
+            height: 3,
+            windows,
+            mode,
+            warp: None,
+        }
+    }
+
+    #[test]
+    fn regular_windows_are_anchored_to_t0_not_to_the_first_event() {
+        let events = [ev(150, 0, 0, 1), ev(250, 1, 0, 1), ev(260, 1, 0, 0)];
+        let f = build(
+            &events,
+            &spec(
+                FrameMode::Count { wide: false },
+                Windows::Regular {
+                    t0_us: 0,
+                    window_us: 100,
+                    count: None,
+                },
+            ),
+        )
+        .unwrap();
+        assert_eq!(f.count, 3);
+        assert_eq!(f.windows_us, vec![(0, 100), (100, 200), (200, 300)]);
+        assert_eq!(f.events_per_frame, vec![0, 1, 2]);
+        let FrameData::U16(d) = f.data else { panic!() };
+        assert_eq!(d[12], 1);
+        assert_eq!(d[24 + 1], 2);
+    }
+
+    #[test]
+    fn end_time_windows_exclude_their_end() {
+        let events = [ev(0, 0, 0, 1), ev(99, 0, 0, 1), ev(100, 0, 0, 1)];
+        let f = build(
+            &events,
+            &spec(
+                FrameMode::Count { wide: true },
+                Windows::EndTimes {
+                    ends_us: vec![100],
+                    window_us: 100,
+                },
+            ),
+        )
+        .unwrap();
+        assert_eq!(f.events_per_frame, vec![2]);
+    }
+
+    #[test]
+    fn fresh_and_folded_follow_the_documented_rule() {
+        let events = [ev(0, 0, 0, 1), ev(1, 1, 0, 0), ev(2, 2, 0, 1), ev(3, 2, 0, 0)];
+        let w = Windows::Regular {
+            t0_us: 0,
+            window_us: 10,
+            count: Some(1),
+        };
+        let f = build(&events, &spec(FrameMode::Fresh { contrast: 50 }, w.clone())).unwrap();
+        let FrameData::U8(d) = f.data else { panic!() };
+        assert_eq!(&d[..4], &[177, 77, 127, 127]);
+        let f = build(&events, &spec(FrameMode::Folded { contrast: 50 }, w)).unwrap();
+        let FrameData::U8(d) = f.data else { panic!() };
+        assert_eq!(&d[..4], &[177, 177, 127, 127]);
+    }
+
+    #[test]
+    fn out_of_bounds_and_unsorted_are_errors() {
+        let w = Windows::Regular {
+            t0_us: 0,
+            window_us: 10,
+            count: None,
+        };
+        let e = build(&[ev(0, 4, 0, 1)], &spec(FrameMode::Polarity, w.clone())).unwrap_err();
+        assert!(matches!(e, EventError::OutOfBounds { index: 0, .. }));
+        let e = build(&[ev(5, 0, 0, 1), ev(4, 0, 0, 1)], &spec(FrameMode::Polarity, w)).unwrap_err();
+        assert!(matches!(e, EventError::Unsorted { index: 1, .. }));
+    }
+
+    #[test]
+    fn warp_moves_events_and_counts_drops() {
+        let mut s = spec(
+            FrameMode::Count { wide: false },
+            Windows::Regular {
+                t0_us: 0,
+                window_us: 10,
+                count: Some(1),
+            },
+        );
+        s.warp = Some(Affine2::new([1.0, 0.0, 1.0, 0.0, 1.0, 1.0]).unwrap());
+        let f = build(&[ev(0, 0, 0, 1), ev(1, 3, 2, 1)], &s).unwrap();
+        let FrameData::U16(d) = f.data else { panic!() };
+        assert_eq!(d[4 + 1], 1);
+        assert_eq!(f.dropped_outside, 1);
+    }
+
+    #[test]
+    fn normalized_percentile_clips() {
+        let mut events = vec![];
+        for _ in 0..10 {
+            events.push(ev(0, 0, 0, 1));
+        }
+        events.push(ev(0, 1, 0, 1));
+        let f = build(
+            &events,
+            &spec(
+                FrameMode::Normalized(Normalization::Max),
+                Windows::Regular {
+                    t0_us: 0,
+                    window_us: 10,
+                    count: Some(1),
+                },
+            ),
+        )
+        .unwrap();
+        let FrameData::F32(d) = f.data else { panic!() };
+        assert_eq!(d[0], 1.0);
+        assert!((d[1] - 0.1).abs() < 1e-6);
+    }
+}

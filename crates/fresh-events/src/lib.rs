@@ -1,0 +1,18 @@
+//! `fresh-events`: the event-camera engine of fresh.
+//!
+//! - [`event`]: the in-memory event record (16 bytes, the layout of the NumPy dtype);
+//! - [`io`]: streaming decoders and encoders of event files (EVT3, EVT2, DAT, AEDAT4,
+//!   CSV, NPY/NPZ), format detection and `info`;
+//! - [`frames`]: event frames per window on an external clock, in the modes of the FRESH
+//!   paper, with an optional event → RGB affine warp;
+//! - [`cli`]: the `fresh-events` command line (also reachable from Python).
+
+pub mod cli;
+pub mod error;
+pub mod event;
+pub mod frames;
+pub mod io;
+pub mod output;
+
+pub use error::{EventError, Result};
+pub use event::{Event, SensorSize, Trigger};

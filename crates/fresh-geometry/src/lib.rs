@@ -1,0 +1,1 @@
+//! `fresh-geometry`: the fusion half of the FRESH pipeline.
