@@ -1,13 +1,22 @@
 """fresh: event-RGB fusion for spacecraft pose estimation under harsh lighting.
 
-The package wraps the Rust cores (``fresh._fresh``) in plain Python modules:
+The package wraps the Rust cores (the private native module ``fresh._fresh``) in plain
+Python modules:
 
-- :mod:`fresh.events`: event files, event frames;
+- :mod:`fresh.events`: event files and event frames;
 - :mod:`fresh.geometry`: EPnP, cross-modal RANSAC, box gating, CMKD, metrics;
 - :mod:`fresh.dataset`: the FRESH dataset layout and labels.
 """
 
-from fresh._fresh import __version__
-from fresh.exceptions import EventFileError, FreshError
+from __future__ import annotations
 
-__all__ = ["EventFileError", "FreshError", "__version__"]
+from importlib.metadata import PackageNotFoundError, version
+
+from fresh.exceptions import DatasetError, EventFileError, FreshError, FreshValueError
+
+try:
+    __version__ = version("fresh")
+except PackageNotFoundError:  # running from a source tree
+    __version__ = "0+unknown"
+
+__all__ = ["DatasetError", "EventFileError", "FreshError", "FreshValueError", "__version__"]
