@@ -1,0 +1,48 @@
+//! Mapping of the cores' errors onto the Python exception hierarchy of `fresh.exceptions`.
+
+use pyo3::PyErr;
+use pyo3::exceptions::{PyFileNotFoundError, PyIsADirectoryError, PyOSError, PyPermissionError};
+
+pyo3::import_exception!(fresh.exceptions, EventFileError);
+pyo3::import_exception!(fresh.exceptions, FreshValueError);
+pyo3::import_exception!(fresh.exceptions, FreshError);
+
+/// A core error on its way to Python (a local newtype: the orphan rule forbids
+/// `impl From<EventError> for PyErr` here).
+#[derive(Debug)]
+pub struct PyFreshError(pub PyErr);
+
+impl From<PyFreshError> for PyErr {
+    fn from(e: PyFreshError) -> Self {
+        e.0
+    }
+}
+
+impl From<PyErr> for PyFreshError {
+    fn from(e: PyErr) -> Self {
+        Self(e)
+    }
+}
+
+impl From<fresh_events::EventError> for PyFreshError {
+    fn from(e: fresh_events::EventError) -> Self {
+        use fresh_events::EventError as E;
+        let msg = e.to_string();
+        Self(match &e {
+            E::Io { source, .. } => match source.kind() {
+                std::io::ErrorKind::NotFound => PyFileNotFoundError::new_err(msg),
+                std::io::ErrorKind::PermissionDenied => PyPermissionError::new_err(msg),
+                std::io::ErrorKind::IsADirectory => PyIsADirectoryError::new_err(msg),
+                _ => PyOSError::new_err(msg),
+            },
+            E::InvalidArgument { .. } => FreshValueError::new_err(msg),
+            E::OutOfBounds { location: None, .. } | E::Unsorted { location: None, .. } => {
+                FreshValueError::new_err(msg)
+            }
+            _ => EventFileError::new_err(msg),
+        })
+    }
+}
+
+/// Result alias of the binding functions.
+pub type PyFreshResult<T> = Result<T, PyFreshError>;
