@@ -79,7 +79,9 @@ impl Windows {
                 if n > 10_000_000 {
                     return Err(EventError::invalid(
                         "window_us",
-                        format!("{n} windows of {window_us} us would be needed; pass fewer windows or a longer window"),
+                        format!(
+                            "{n} windows of {window_us} us would be needed; pass fewer windows or a longer window"
+                        ),
                     ));
                 }
                 Ok((0..n as i64)
@@ -204,7 +206,10 @@ impl Affine2 {
     /// Builds a warp, rejecting non-finite or singular matrices.
     pub fn new(m: [f64; 6]) -> Result<Self> {
         if m.iter().any(|v| !v.is_finite()) {
-            return Err(EventError::invalid("warp", format!("entries must be finite, got {m:?}")));
+            return Err(EventError::invalid(
+                "warp",
+                format!("entries must be finite, got {m:?}"),
+            ));
         }
         let det = m[0] * m[4] - m[1] * m[3];
         if det.abs() < 1e-12 {
@@ -344,7 +349,10 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
     if spec.width == 0 || spec.height == 0 {
         return Err(EventError::invalid(
             "size",
-            format!("frame size must be positive, got {}x{}", spec.width, spec.height),
+            format!(
+                "frame size must be positive, got {}x{}",
+                spec.width, spec.height
+            ),
         ));
     }
     if let FrameMode::Normalized(Normalization::Percentile(p)) = spec.mode
@@ -627,7 +635,12 @@ mod tests {
 
     #[test]
     fn fresh_and_folded_follow_the_documented_rule() {
-        let events = [ev(0, 0, 0, 1), ev(1, 1, 0, 0), ev(2, 2, 0, 1), ev(3, 2, 0, 0)];
+        let events = [
+            ev(0, 0, 0, 1),
+            ev(1, 1, 0, 0),
+            ev(2, 2, 0, 1),
+            ev(3, 2, 0, 0),
+        ];
         let w = Windows::Regular {
             t0_us: 0,
             window_us: 10,
@@ -650,7 +663,11 @@ mod tests {
         };
         let e = build(&[ev(0, 4, 0, 1)], &spec(FrameMode::Polarity, w.clone())).unwrap_err();
         assert!(matches!(e, EventError::OutOfBounds { index: 0, .. }));
-        let e = build(&[ev(5, 0, 0, 1), ev(4, 0, 0, 1)], &spec(FrameMode::Polarity, w)).unwrap_err();
+        let e = build(
+            &[ev(5, 0, 0, 1), ev(4, 0, 0, 1)],
+            &spec(FrameMode::Polarity, w),
+        )
+        .unwrap_err();
         assert!(matches!(e, EventError::Unsorted { index: 1, .. }));
     }
 
