@@ -46,3 +46,17 @@ impl From<fresh_events::EventError> for PyFreshError {
 
 /// Result alias of the binding functions.
 pub type PyFreshResult<T> = Result<T, PyFreshError>;
+
+impl From<std::convert::Infallible> for PyFreshError {
+    fn from(e: std::convert::Infallible) -> Self {
+        match e {}
+    }
+}
+
+impl From<numpy::NotContiguousError> for PyFreshError {
+    fn from(e: numpy::NotContiguousError) -> Self {
+        Self(FreshValueError::new_err(format!(
+            "{e}: pass a C-contiguous array (np.ascontiguousarray)"
+        )))
+    }
+}
