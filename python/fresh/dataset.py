@@ -1240,6 +1240,13 @@ def check(
     # Images.
     if not labels_only and seq is not None:
         report.images_checked = True
+        if not seq.frames_dir.is_dir():
+            report.add(
+                None,
+                "missing_image",
+                f"frames folder {seq.frames_dir} does not exist ({2 * f} images referenced)",
+            )
+            return report
         for i in range(f):
             for modality, ip in zip(("RGB", "event"), seq.frame_paths(i), strict=True):
                 if not ip.is_file():
