@@ -38,8 +38,9 @@ real sequences these equal the ``NNNNN`` frame numbers). The Ψ frames of the pa
 the union of both kinds (:meth:`Periods.psi_mask`).
 
 ``write_labels`` writes ``json.dumps(obj, indent=2)`` without a trailing newline: the
-formatting of the authors' files, so that a label file they wrote is reproduced byte
-for byte.
+formatting of the authors' files. Their files use CRLF line endings; ``write_labels``
+writes LF by default and CRLF with ``newline="\\r\\n"``, which reproduces a label
+file they wrote byte for byte.
 """
 
 from __future__ import annotations
@@ -420,15 +421,27 @@ def read_labels(path: PathLike) -> Labels:
     return Labels.from_dict(obj, p)
 
 
-def write_labels(labels: Labels, path: PathLike) -> None:
+def write_labels(labels: Labels, path: PathLike, newline: Literal["\n", "\r\n"] = "\n") -> None:
     """Writes ``labels`` in the label schema, formatted as the authors' files.
 
     The text is ``json.dumps(labels.to_dict(), indent=2)`` with no trailing newline;
     floats are written with Python's shortest round-trip repr, so
-    ``read_labels(path) == labels`` and a file written by the authors comes back byte
-    for byte. Poses are always written as nested 4×4 lists.
+    ``read_labels(path) == labels``. Poses are always written as nested 4×4 lists.
+
+    Parameters
+    ----------
+    labels : Labels
+    path : str or path-like
+    newline : {"\\n", "\\r\\n"}
+        Line ending. The authors' released files use ``"\\r\\n"`` (written on
+        Windows): with it, the real ``satty-4-far/test.json`` is reproduced byte for
+        byte. The default ``"\\n"`` gives the same text with Unix line endings.
     """
-    Path(path).write_text(json.dumps(labels.to_dict(), indent=2), encoding="utf-8")
+    if newline not in ("\n", "\r\n"):
+        raise FreshValueError(f"newline: expected '\\n' or '\\r\\n', got {newline!r}")
+    text = json.dumps(labels.to_dict(), indent=2)
+    with open(path, "w", encoding="utf-8", newline=newline) as fh:
+        fh.write(text)
 
 
 # --------------------------------------------------------------------------- geometry
