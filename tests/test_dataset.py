@@ -451,3 +451,13 @@ def test_timestamps(tmp_path: Path) -> None:
     ts.write_text("00000, 1.0\n00001, x\n")
     with pytest.raises(DatasetError, match="line 2"):
         ds.read_timestamps(ts)
+
+
+def test_landmark_behind_camera(tmp_path: Path) -> None:
+    lab = ds.read_labels(GOLDEN)
+    lab.camera_from_model[1, 2, 3] = 0.0  # landmarks in the camera plane: z = 0
+    p = tmp_path / "test.json"
+    ds.write_labels(lab, p)
+    report = ds.check(p)
+    assert (1, "behind_camera") in kinds(report)
+    assert (1, "keypoints") in kinds(report)

@@ -1172,8 +1172,9 @@ def check(
     # Keypoints against projections.
     if n:
         cam_z = np.einsum("fj,nj->fn", R[:, 2], labels.landmarks_3d) + T[:, None, 2, 3]
-        proj = project(labels.landmarks_3d, T, labels.K)
-        dev = np.abs(proj - labels.keypoints).max(axis=2)
+        with np.errstate(divide="ignore", invalid="ignore"):  # behind_camera reports z ≤ 0
+            proj = project(labels.landmarks_3d, T, labels.K)
+            dev = np.abs(proj - labels.keypoints).max(axis=2)
         dev = np.where(np.isfinite(dev), dev, np.inf)
         report.max_keypoint_deviation_px = float(dev.max())
         for i in range(f):
