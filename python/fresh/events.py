@@ -261,9 +261,7 @@ def write(
             )
         format = _EXT_FORMATS[ext]
     trig = None if triggers is None else np.ascontiguousarray(triggers, dtype=TRIGGER_DTYPE)
-    _fresh.write_events(
-        os.fspath(path), ev, format=format, triggers=trig, **_size(width, height)
-    )
+    _fresh.write_events(os.fspath(path), ev, format=format, triggers=trig, **_size(width, height))
 
 
 @dataclass(frozen=True)

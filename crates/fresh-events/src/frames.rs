@@ -287,7 +287,7 @@ fn validate(events: &[Event], width: u16, height: u16, warp: bool) -> Result<()>
                 index: i as u64,
                 t_us: e.t_us,
                 previous_t_us: prev,
-                location: Some("sort the events by t before building frames".into()),
+                location: None,
             });
         }
         prev = e.t_us;

@@ -1,0 +1,157 @@
+"""Event frames against a NumPy oracle, windows on an external clock, writers."""
+
+from __future__ import annotations
+
+import base64
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import fresh.events as fe
+from conftest import random_events
+from fresh.exceptions import FreshValueError
+
+W, H = 64, 48
+
+
+def oracle_counts(ev: np.ndarray, start: int, end: int, polarity: int | None = None) -> np.ndarray:
+    m = (ev["t"] >= start) & (ev["t"] < end)
+    if polarity is not None:
+        m &= ev["p"] == polarity
+    idx = ev["y"][m].astype(np.int64) * W + ev["x"][m]
+    return np.bincount(idx, minlength=W * H).reshape(H, W)
+
+
+def test_count_frames_match_bincount_and_windows_start_at_t0(rng: np.random.Generator) -> None:
+    # The stream starts 10 s after the sensor clock's zero: windows still start at t0.
+    ev = random_events(rng, 20_000, W, H, 10_000_000, 10_500_000)
+    fr = fe.frames(ev, width=W, height=H, mode="count", t0_us=0, window_us=33_333)
+    assert fr.windows_us[0].tolist() == [0, 33_333]
+    assert fr.windows_us[-1, 1] > ev["t"][-1] >= fr.windows_us[-1, 0]
+    assert (fr.windows_us[:, 1] - fr.windows_us[:, 0] == 33_333).all()
+    assert fr.events_per_frame.sum() == len(ev)
+    for i in range(len(fr)):
+        s, e = fr.windows_us[i]
+        np.testing.assert_array_equal(fr.frames[i], oracle_counts(ev, s, e))
+
+
+def test_timestamps_windows_end_at_each_frame_time(rng: np.random.Generator) -> None:
+    ev = random_events(rng, 10_000, W, H, 0, 1_000_000)
+    taus = np.array([100_000, 150_000, 150_000, 900_000])
+    fr = fe.frames(ev, width=W, height=H, mode="count32", timestamps_us=taus, window_us=40_000)
+    assert fr.frames.dtype == np.uint32
+    for i, tau in enumerate(taus):
+        np.testing.assert_array_equal(fr.frames[i], oracle_counts(ev, tau - 40_000, tau))
+
+
+def test_fresh_folded_polarity_normalized_modes(rng: np.random.Generator) -> None:
+    ev = random_events(rng, 5_000, W, H, 0, 100_000)
+    on = oracle_counts(ev, 0, 100_000, 1)
+    off = oracle_counts(ev, 0, 100_000, 0)
+    net = on - off
+    kw = {"width": W, "height": H, "count": 1, "window_us": 100_000}
+    fresh = fe.frames(ev, mode="fresh", contrast=40, **kw).frames[0]
+    np.testing.assert_array_equal(fresh, np.clip(127 + 40 * net, 0, 255).astype(np.uint8))
+    folded = fe.frames(ev, mode="folded", contrast=40, **kw).frames[0]
+    np.testing.assert_array_equal(folded, np.clip(127 + 40 * np.abs(net), 127, 255))
+    pol = fe.frames(ev, mode="polarity", **kw).frames
+    assert pol.shape == (1, 2, H, W)
+    np.testing.assert_array_equal(pol[0, 0], off)
+    np.testing.assert_array_equal(pol[0, 1], on)
+    norm = fe.frames(ev, mode="normalized", **kw).frames[0]
+    total = on + off
+    np.testing.assert_allclose(norm, total / total.max(), rtol=1e-6)
+    clipped = fe.frames(ev, mode="normalized", percentile=50, **kw).frames[0]
+    assert clipped.max() == 1.0 and (clipped >= norm - 1e-6).all()
+
+
+def test_columns_equal_structured_array(rng: np.random.Generator) -> None:
+    ev = random_events(rng, 3_000, W, H, 0, 70_000)
+    a = fe.frames(ev, width=W, height=H, mode="fresh")
+    b = fe.frames(t=ev["t"], x=ev["x"], y=ev["y"], p=ev["p"], width=W, height=H, mode="fresh")
+    np.testing.assert_array_equal(a.frames, b.frames)
+    packed = np.zeros(len(ev), dtype=[("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
+    for k in "txyp":
+        packed[k] = ev[k]
+    c = fe.frames(packed, width=W, height=H, mode="fresh")
+    np.testing.assert_array_equal(a.frames, c.frames)
+
+
+def test_warp_scales_and_translates_before_binning() -> None:
+    ev = fe.make_events([0, 1, 2], [0, 10, 45], [0, 6, 30], [1, 1, 1])
+    warp = [[1.5, 0, 2], [0, 1.5, 1]]
+    fr = fe.frames(ev, width=W, height=H, mode="count", warp=warp, count=1)
+    f = fr.frames[0]
+    assert f[1, 2] == 1 and f[10, 17] == 1  # (10, 6) -> (17, 10)
+    assert fr.dropped_outside == 1  # (45, 30) -> (69.5, 46) lies right of the frame
+    assert f.sum() == 2
+
+
+def test_bad_inputs_raise_clear_errors(rng: np.random.Generator) -> None:
+    ev = random_events(rng, 100, W, H, 0, 1000)
+    with pytest.raises(FreshValueError, match="earlier than the previous"):
+        fe.frames(ev[::-1], width=W, height=H)
+    with pytest.raises(FreshValueError, match="outside the 10x48 sensor"):
+        fe.frames(ev, width=10, height=H)
+    with pytest.raises(FreshValueError, match="mode must be one of"):
+        fe.frames(ev, width=W, height=H, mode="bogus")
+    with pytest.raises(FreshValueError, match="window_us"):
+        fe.frames(ev, width=W, height=H, window_us=0)
+    with pytest.raises(FreshValueError, match="warp"):
+        fe.frames(ev, width=W, height=H, warp=[1, 2, 3])
+    with pytest.raises(FreshValueError, match="singular"):
+        fe.frames(ev, width=W, height=H, warp=[[0, 0, 0], [0, 0, 0]])
+    with pytest.raises(FreshValueError, match="one length"):
+        fe.make_events([0, 1], [0], [0, 1], [0, 1])
+    with pytest.raises(FreshValueError, match="fields t, x, y, p"):
+        fe.frames(np.zeros(3), width=W, height=H)
+    with pytest.raises(FreshValueError, match="must not decrease"):
+        fe.frames(ev, width=W, height=H, timestamps_us=[5, 4])
+
+
+def test_png_npy_mcap_writers_round_trip(tmp_path: Path, rng: np.random.Generator) -> None:
+    ev = random_events(rng, 4_000, W, H, 0, 100_000)
+    fr = fe.frames(ev, width=W, height=H, mode="fresh", window_us=25_000)
+    fe.save_frames(tmp_path / "seq", fr)
+    for i in range(len(fr)):
+        png = cv2.imread(
+            str(tmp_path / "seq" / "frames" / f"{i:05d}_event.png"), cv2.IMREAD_UNCHANGED
+        )
+        np.testing.assert_array_equal(png, fr.frames[i])
+    index = (tmp_path / "seq" / "event_windows.csv").read_text().splitlines()
+    assert index[0] == "index,name,t_start_us,t_end_us,events"
+    assert index[1].startswith("0,00000_event.png,0,25000,")
+
+    counts = fe.frames(ev, width=W, height=H, mode="count", window_us=25_000)
+    fe.save_frames(tmp_path / "c", counts)
+    png16 = cv2.imread(str(tmp_path / "c" / "frames" / "00001_event.png"), cv2.IMREAD_UNCHANGED)
+    assert png16.dtype == np.uint16
+    np.testing.assert_array_equal(png16, counts.frames[1])
+
+    fe.save_frames(tmp_path / "f.npy", fr)
+    np.testing.assert_array_equal(np.load(tmp_path / "f.npy"), fr.frames)
+
+    from mcap.reader import make_reader
+
+    fe.save_frames(tmp_path / "f.mcap", fr)
+    with open(tmp_path / "f.mcap", "rb") as f:
+        msgs = list(make_reader(f).iter_messages())
+    assert len(msgs) == len(fr)
+    for i, (schema, channel, message) in enumerate(msgs):
+        assert schema is not None and schema.name == "foxglove.RawImage"
+        assert channel.topic == "/events/frame"
+        assert message.log_time == int(fr.windows_us[i, 1]) * 1000
+        body = json.loads(message.data)
+        assert (body["width"], body["height"], body["encoding"]) == (W, H, "mono8")
+        img = np.frombuffer(base64.b64decode(body["data"]), np.uint8).reshape(H, W)
+        np.testing.assert_array_equal(img, fr.frames[i])
+
+
+def test_png_refuses_two_channel_frames(tmp_path: Path, rng: np.random.Generator) -> None:
+    ev = random_events(rng, 100, W, H, 0, 1000)
+    fr = fe.frames(ev, width=W, height=H, mode="polarity")
+    with pytest.raises(FreshValueError, match="one channel"):
+        fe.save_frames(tmp_path / "x", fr)
