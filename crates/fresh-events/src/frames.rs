@@ -404,32 +404,44 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
         }
         FrameMode::Fresh { contrast } | FrameMode::Folded { contrast } => {
             let folded = matches!(spec.mode, FrameMode::Folded { .. });
+            let step = contrast as i32;
             let mut out = vec![GREY; n * plane];
-            dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
-                let mut net = vec![0i32; pixels];
-                let d = net_counts(&events[a..b], &mut net, w, table);
-                let step = contrast as i32;
-                if folded {
-                    for (o, &v) in frame.iter_mut().zip(&net) {
-                        *o = (127 + step.saturating_mul(v.abs())).clamp(127, 255) as u8;
+            dropped = par_frames_scratch(
+                &mut out,
+                plane,
+                &ranges,
+                pixels,
+                |frame, (a, b), scratch| {
+                    let d = scratch.accumulate_net(&events[a..b], w, table);
+                    for &i in &scratch.touched {
+                        let i = i as usize;
+                        let v = scratch.net[i];
+                        frame[i] = if folded {
+                            (127 + step.saturating_mul(v.abs())).clamp(127, 255) as u8
+                        } else {
+                            (127 + step.saturating_mul(v)).clamp(0, 255) as u8
+                        };
                     }
-                } else {
-                    for (o, &v) in frame.iter_mut().zip(&net) {
-                        *o = (127 + step.saturating_mul(v)).clamp(0, 255) as u8;
-                    }
-                }
-                d
-            });
+                    scratch.reset();
+                    d
+                },
+            );
             FrameData::U8(out)
         }
         FrameMode::Normalized(norm) => {
             let mut out = vec![0f32; n * plane];
-            dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
-                let mut counts = vec![0u32; pixels];
-                let d = count_u32(&events[a..b], &mut counts, w, table);
-                normalize(&counts, frame, norm);
-                d
-            });
+            dropped = par_frames_scratch(
+                &mut out,
+                plane,
+                &ranges,
+                pixels,
+                |frame, (a, b), scratch| {
+                    let d = scratch.accumulate_counts(&events[a..b], w, table);
+                    normalize(scratch, frame, norm);
+                    scratch.reset();
+                    d
+                },
+            );
             FrameData::F32(out)
         }
     };
@@ -458,6 +470,97 @@ fn par_frames<T: Send>(
     out.par_chunks_mut(plane)
         .zip(ranges.par_iter())
         .map(|(frame, &r)| f(frame, r))
+        .sum()
+}
+
+/// Per-worker buffers of the modes that need a pass before the output: net or total
+/// counts per pixel, and the pixels touched in this window (so that finishing and
+/// resetting a window costs O(events), not O(pixels)).
+struct Scratch {
+    net: Vec<i32>,
+    counts: Vec<u32>,
+    touched: Vec<u32>,
+}
+
+impl Scratch {
+    fn new(pixels: usize) -> Self {
+        Self {
+            net: vec![0; pixels],
+            counts: vec![0; pixels],
+            touched: Vec::new(),
+        }
+    }
+
+    /// Net (ON − OFF) counts; a pixel is listed in `touched` once.
+    #[inline]
+    fn accumulate_net(&mut self, events: &[Event], w: usize, table: Option<&WarpTable>) -> u64 {
+        let mut dropped = 0;
+        for e in events {
+            let i = match table {
+                None => e.y as usize * w + e.x as usize,
+                Some(t) => t.map(e) as usize,
+            };
+            let (Some(v), Some(c)) = (self.net.get_mut(i), self.counts.get_mut(i)) else {
+                dropped += 1;
+                continue;
+            };
+            if *c == 0 {
+                self.touched.push(i as u32);
+            }
+            *c += 1;
+            *v += if e.p != 0 { 1 } else { -1 };
+        }
+        dropped
+    }
+
+    /// Total counts; a pixel is listed in `touched` once.
+    #[inline]
+    fn accumulate_counts(&mut self, events: &[Event], w: usize, table: Option<&WarpTable>) -> u64 {
+        let mut dropped = 0;
+        for e in events {
+            let i = match table {
+                None => e.y as usize * w + e.x as usize,
+                Some(t) => t.map(e) as usize,
+            };
+            match self.counts.get_mut(i) {
+                Some(c) => {
+                    if *c == 0 {
+                        self.touched.push(i as u32);
+                    }
+                    *c = c.saturating_add(1);
+                }
+                None => dropped += 1,
+            }
+        }
+        dropped
+    }
+
+    fn reset(&mut self) {
+        for &i in &self.touched {
+            self.net[i as usize] = 0;
+            self.counts[i as usize] = 0;
+        }
+        self.touched.clear();
+    }
+}
+
+/// [`par_frames`] with one [`Scratch`] per worker thread.
+fn par_frames_scratch<T: Send>(
+    out: &mut [T],
+    plane: usize,
+    ranges: &[(usize, usize)],
+    pixels: usize,
+    f: impl Fn(&mut [T], (usize, usize), &mut Scratch) -> u64 + Sync,
+) -> u64 {
+    if plane == 0 {
+        return 0;
+    }
+    out.par_chunks_mut(plane)
+        .zip(ranges.par_iter())
+        .map_init(
+            || Scratch::new(pixels),
+            |scratch, (frame, &r)| f(frame, r, scratch),
+        )
         .sum()
 }
 
@@ -535,27 +638,21 @@ fn polarity_u16(
     dropped
 }
 
-#[inline]
-fn net_counts(events: &[Event], net: &mut [i32], w: usize, table: Option<&WarpTable>) -> u64 {
-    let mut dropped = 0;
-    for e in events {
-        let i = match table {
-            None => e.y as usize * w + e.x as usize,
-            Some(t) => t.map(e) as usize,
-        };
-        match net.get_mut(i) {
-            Some(v) => *v += if e.p != 0 { 1 } else { -1 },
-            None => dropped += 1,
-        }
-    }
-    dropped
-}
-
-fn normalize(counts: &[u32], frame: &mut [f32], norm: Normalization) {
+fn normalize(scratch: &Scratch, frame: &mut [f32], norm: Normalization) {
+    let counts = &scratch.counts;
     let scale = match norm {
-        Normalization::Max => counts.iter().copied().max().unwrap_or(0) as f64,
+        Normalization::Max => scratch
+            .touched
+            .iter()
+            .map(|&i| counts[i as usize])
+            .max()
+            .unwrap_or(0) as f64,
         Normalization::Percentile(p) => {
-            let mut nz: Vec<u32> = counts.iter().copied().filter(|&c| c > 0).collect();
+            let mut nz: Vec<u32> = scratch
+                .touched
+                .iter()
+                .map(|&i| counts[i as usize])
+                .collect();
             if nz.is_empty() {
                 0.0
             } else {
@@ -570,8 +667,9 @@ fn normalize(counts: &[u32], frame: &mut [f32], norm: Normalization) {
     if scale <= 0.0 {
         return;
     }
-    for (o, &c) in frame.iter_mut().zip(counts) {
-        *o = ((c as f64).min(scale) / scale) as f32;
+    for &i in &scratch.touched {
+        let i = i as usize;
+        frame[i] = ((counts[i] as f64).min(scale) / scale) as f32;
     }
 }
 
