@@ -364,7 +364,7 @@ fn frames_to_py(py: Python<'_>, f: Frames) -> PyResult<Bound<'_, PyAny>> {
 
 /// Builds event frames; returns `(frames, windows_us (n, 2), events_per_frame, dropped)`.
 #[pyfunction]
-#[pyo3(signature = (events, *, width, height, mode="fresh", t0_us=0, window_us=frames::DEFAULT_WINDOW_US, count=None, ends_us=None, contrast=frames::DEFAULT_CONTRAST, percentile=None, warp=None))]
+#[pyo3(signature = (events, *, width, height, mode="fresh", t0_us=0, window_us=33_333, count=None, ends_us=None, contrast=127, percentile=None, warp=None))]
 #[allow(clippy::too_many_arguments)]
 fn event_frames<'py>(
     py: Python<'py>,
