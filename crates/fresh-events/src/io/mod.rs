@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{EventError, Result};
 use crate::event::{Event, SensorSize, Trigger};
 
+pub use evt3::EVT3_MAX_T_US;
 pub use reader::ByteReader;
 
 /// The event file formats fresh reads and writes.
@@ -269,7 +270,10 @@ pub fn open_as(path: &Path, format: Format, options: &ReadOptions) -> Result<Box
 /// Opens a decoder over bytes in memory (used by the fuzz targets and tests).
 pub fn open_bytes(bytes: Vec<u8>, format: Format, options: &ReadOptions) -> Result<Box<dyn Decoder>> {
     let label = PathBuf::from("<memory>");
-    let reader = ByteReader::new(Box::new(std::io::Cursor::new(bytes.clone())), label.clone());
+    if format == Format::Npz {
+        return Ok(Box::new(npy::NpzDecoder::from_bytes(bytes, label, options)?));
+    }
+    let reader = ByteReader::new(Box::new(std::io::Cursor::new(bytes)), label);
     Ok(match format {
         Format::Evt3 => Box::new(evt3::Evt3Decoder::new(reader, options)?),
         Format::Evt2 => Box::new(evt2::Evt2Decoder::new(reader, options)?),
@@ -277,7 +281,7 @@ pub fn open_bytes(bytes: Vec<u8>, format: Format, options: &ReadOptions) -> Resu
         Format::Aedat4 => Box::new(aedat4::Aedat4Decoder::new(reader, options)?),
         Format::Csv => Box::new(csv::CsvDecoder::new(reader, options)?),
         Format::Npy => Box::new(npy::NpyDecoder::new(reader, options)?),
-        Format::Npz => Box::new(npy::NpzDecoder::from_bytes(bytes, label, options)?),
+        Format::Npz => unreachable!("handled above"),
     })
 }
 
@@ -613,11 +617,51 @@ pub fn create(path: &Path, format: Format, options: &WriteOptions) -> Result<Box
 /// Writes a whole stream to a file.
 pub fn write(path: &Path, format: Format, events: &[Event], triggers: &[Trigger], options: &WriteOptions) -> Result<()> {
     let mut enc = create(path, format, options)?;
-    enc.write_events(events)?;
-    if !triggers.is_empty() {
+    // Triggers first: the EVT encoders queue them and interleave them with the events in
+    // time order (a trigger written after later events could not be placed in time).
+    if !triggers.is_empty() && enc.supports_triggers() {
         enc.write_triggers(triggers)?;
     }
+    enc.write_events(events)?;
     enc.finish()
+}
+
+/// Encodes a whole stream into memory (benchmarks, tests, Python bindings). Triggers are
+/// kept where the format has them.
+pub fn encode_to_vec(format: Format, events: &[Event], triggers: &[Trigger], options: &WriteOptions) -> Result<Vec<u8>> {
+    let path = PathBuf::from("<memory>");
+    let mut buf = std::io::Cursor::new(Vec::with_capacity(events.len() * 4 + 256));
+    match format {
+        Format::Evt3 => {
+            let mut e = evt3::Evt3Encoder::new(&mut buf, path, options)?;
+            e.write_triggers(triggers)?;
+            e.write_events(events)?;
+            e.finish_inner()?;
+        }
+        Format::Evt2 => {
+            let mut e = evt2::Evt2Encoder::new(&mut buf, path, options)?;
+            e.write_triggers(triggers)?;
+            e.write_events(events)?;
+            e.finish_inner()?;
+        }
+        Format::Csv => {
+            let mut e = csv::CsvEncoder::new(&mut buf, path, options)?;
+            e.write_events(events)?;
+            e.finish_inner()?;
+        }
+        Format::Npy => {
+            let mut e = npy::NpyEncoder::new(&mut buf, path, options)?;
+            e.write_events(events)?;
+            e.finish_inner()?;
+        }
+        other => {
+            return Err(EventError::invalid(
+                "format",
+                format!("fresh does not write {other} files (it writes evt3, evt2, csv and npy)"),
+            ));
+        }
+    }
+    Ok(buf.into_inner())
 }
 
 /// Checks that an event lies inside the sensor, with a location for the error.
