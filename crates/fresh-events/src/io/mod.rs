@@ -379,9 +379,13 @@ impl ChunkIter {
         self.decoder.format()
     }
 
+    /// Decodes further batches until an unconsumed event is pending or the file ends;
+    /// triggers not yet handed out are kept.
     fn refill(&mut self) -> Result<()> {
-        if self.pending_pos >= self.pending.events.len() && !self.exhausted {
+        while self.pending_pos >= self.pending.events.len() && !self.exhausted {
+            let rest_triggers = self.pending.triggers.split_off(self.pending_trig_pos.min(self.pending.triggers.len()));
             self.pending.clear();
+            self.pending.triggers = rest_triggers;
             self.pending_pos = 0;
             self.pending_trig_pos = 0;
             if !self.decoder.decode(TIME_BATCH, &mut self.pending)? {
@@ -408,39 +412,29 @@ impl ChunkIter {
 
     fn next_by_time(&mut self, t0_us: i64, window_us: i64) -> Result<Option<TimedChunk>> {
         self.refill()?;
-        if self.exhausted && self.pending_pos >= self.pending.events.len() {
-            // Triggers left after the last event.
-            if self.pending_trig_pos < self.pending.triggers.len() {
-                let triggers = self.pending.triggers[self.pending_trig_pos..].to_vec();
-                self.pending_trig_pos = self.pending.triggers.len();
-                let start = self.next_window.unwrap_or(t0_us);
-                return Ok(Some(TimedChunk {
-                    t_start_us: start,
-                    t_end_us: start + window_us,
-                    chunk: Chunk {
-                        events: Vec::new(),
-                        triggers,
-                    },
-                }));
-            }
-            return Ok(None);
-        }
-        let first_t = self.pending.events[self.pending_pos].t_us;
+        // The time of the first item not yet handed out: an event, else a trigger.
+        let first_t = match (
+            self.pending.events.get(self.pending_pos),
+            self.pending.triggers.get(self.pending_trig_pos),
+        ) {
+            (Some(e), _) => e.t_us,
+            (None, Some(t)) => t.t_us,
+            (None, None) => return Ok(None),
+        };
         let (start, end) = match self.next_window {
             Some(start) => (start, start.saturating_add(window_us)),
             None if first_t < t0_us => (first_t, t0_us),
             None => {
-                let n = (first_t - t0_us) / window_us;
-                let start = t0_us + n * window_us;
-                (start, start + window_us)
+                let n = (first_t - t0_us).div_euclid(window_us);
+                let start = t0_us.saturating_add(n.saturating_mul(window_us));
+                (start, start.saturating_add(window_us))
             }
         };
         let mut out = Chunk::default();
         loop {
             let events = &self.pending.events[self.pending_pos..];
+            // Events out of order (t < start) go to the current window rather than being lost.
             let taken = events.partition_point(|e| e.t_us < end);
-            // Events out of order (t < start) still go to the current window rather than
-            // being lost.
             out.events.extend_from_slice(&events[..taken]);
             self.pending_pos += taken;
             let trig = &self.pending.triggers[self.pending_trig_pos..];
@@ -450,13 +444,8 @@ impl ChunkIter {
             if self.pending_pos < self.pending.events.len() || self.exhausted {
                 break;
             }
-            // Triggers of the finished batch that belong to later windows are kept.
-            let rest_triggers: Vec<Trigger> = self.pending.triggers[self.pending_trig_pos..].to_vec();
+            // The batch ended inside the window: decode the next one.
             self.refill()?;
-            self.pending.triggers.splice(0..0, rest_triggers);
-            if self.exhausted && self.pending.events.is_empty() {
-                break;
-            }
         }
         self.next_window = Some(end);
         Ok(Some(TimedChunk {
