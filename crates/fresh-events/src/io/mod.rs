@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{EventError, Result};
 use crate::event::{Event, SensorSize, Trigger};
 
+pub use evt3::EVT3_MAX_T_US;
 pub use reader::ByteReader;
 
 /// The event file formats fresh reads and writes.
@@ -269,7 +270,10 @@ pub fn open_as(path: &Path, format: Format, options: &ReadOptions) -> Result<Box
 /// Opens a decoder over bytes in memory (used by the fuzz targets and tests).
 pub fn open_bytes(bytes: Vec<u8>, format: Format, options: &ReadOptions) -> Result<Box<dyn Decoder>> {
     let label = PathBuf::from("<memory>");
-    let reader = ByteReader::new(Box::new(std::io::Cursor::new(bytes.clone())), label.clone());
+    if format == Format::Npz {
+        return Ok(Box::new(npy::NpzDecoder::from_bytes(bytes, label, options)?));
+    }
+    let reader = ByteReader::new(Box::new(std::io::Cursor::new(bytes)), label);
     Ok(match format {
         Format::Evt3 => Box::new(evt3::Evt3Decoder::new(reader, options)?),
         Format::Evt2 => Box::new(evt2::Evt2Decoder::new(reader, options)?),
@@ -277,7 +281,7 @@ pub fn open_bytes(bytes: Vec<u8>, format: Format, options: &ReadOptions) -> Resu
         Format::Aedat4 => Box::new(aedat4::Aedat4Decoder::new(reader, options)?),
         Format::Csv => Box::new(csv::CsvDecoder::new(reader, options)?),
         Format::Npy => Box::new(npy::NpyDecoder::new(reader, options)?),
-        Format::Npz => Box::new(npy::NpzDecoder::from_bytes(bytes, label, options)?),
+        Format::Npz => unreachable!("handled above"),
     })
 }
 
@@ -375,9 +379,13 @@ impl ChunkIter {
         self.decoder.format()
     }
 
+    /// Decodes further batches until an unconsumed event is pending or the file ends;
+    /// triggers not yet handed out are kept.
     fn refill(&mut self) -> Result<()> {
-        if self.pending_pos >= self.pending.events.len() && !self.exhausted {
+        while self.pending_pos >= self.pending.events.len() && !self.exhausted {
+            let rest_triggers = self.pending.triggers.split_off(self.pending_trig_pos.min(self.pending.triggers.len()));
             self.pending.clear();
+            self.pending.triggers = rest_triggers;
             self.pending_pos = 0;
             self.pending_trig_pos = 0;
             if !self.decoder.decode(TIME_BATCH, &mut self.pending)? {
@@ -404,39 +412,29 @@ impl ChunkIter {
 
     fn next_by_time(&mut self, t0_us: i64, window_us: i64) -> Result<Option<TimedChunk>> {
         self.refill()?;
-        if self.exhausted && self.pending_pos >= self.pending.events.len() {
-            // Triggers left after the last event.
-            if self.pending_trig_pos < self.pending.triggers.len() {
-                let triggers = self.pending.triggers[self.pending_trig_pos..].to_vec();
-                self.pending_trig_pos = self.pending.triggers.len();
-                let start = self.next_window.unwrap_or(t0_us);
-                return Ok(Some(TimedChunk {
-                    t_start_us: start,
-                    t_end_us: start + window_us,
-                    chunk: Chunk {
-                        events: Vec::new(),
-                        triggers,
-                    },
-                }));
-            }
-            return Ok(None);
-        }
-        let first_t = self.pending.events[self.pending_pos].t_us;
+        // The time of the first item not yet handed out: an event, else a trigger.
+        let first_t = match (
+            self.pending.events.get(self.pending_pos),
+            self.pending.triggers.get(self.pending_trig_pos),
+        ) {
+            (Some(e), _) => e.t_us,
+            (None, Some(t)) => t.t_us,
+            (None, None) => return Ok(None),
+        };
         let (start, end) = match self.next_window {
             Some(start) => (start, start.saturating_add(window_us)),
             None if first_t < t0_us => (first_t, t0_us),
             None => {
-                let n = (first_t - t0_us) / window_us;
-                let start = t0_us + n * window_us;
-                (start, start + window_us)
+                let n = (first_t - t0_us).div_euclid(window_us);
+                let start = t0_us.saturating_add(n.saturating_mul(window_us));
+                (start, start.saturating_add(window_us))
             }
         };
         let mut out = Chunk::default();
         loop {
             let events = &self.pending.events[self.pending_pos..];
+            // Events out of order (t < start) go to the current window rather than being lost.
             let taken = events.partition_point(|e| e.t_us < end);
-            // Events out of order (t < start) still go to the current window rather than
-            // being lost.
             out.events.extend_from_slice(&events[..taken]);
             self.pending_pos += taken;
             let trig = &self.pending.triggers[self.pending_trig_pos..];
@@ -446,13 +444,8 @@ impl ChunkIter {
             if self.pending_pos < self.pending.events.len() || self.exhausted {
                 break;
             }
-            // Triggers of the finished batch that belong to later windows are kept.
-            let rest_triggers: Vec<Trigger> = self.pending.triggers[self.pending_trig_pos..].to_vec();
+            // The batch ended inside the window: decode the next one.
             self.refill()?;
-            self.pending.triggers.splice(0..0, rest_triggers);
-            if self.exhausted && self.pending.events.is_empty() {
-                break;
-            }
         }
         self.next_window = Some(end);
         Ok(Some(TimedChunk {
@@ -613,11 +606,51 @@ pub fn create(path: &Path, format: Format, options: &WriteOptions) -> Result<Box
 /// Writes a whole stream to a file.
 pub fn write(path: &Path, format: Format, events: &[Event], triggers: &[Trigger], options: &WriteOptions) -> Result<()> {
     let mut enc = create(path, format, options)?;
-    enc.write_events(events)?;
-    if !triggers.is_empty() {
+    // Triggers first: the EVT encoders queue them and interleave them with the events in
+    // time order (a trigger written after later events could not be placed in time).
+    if !triggers.is_empty() && enc.supports_triggers() {
         enc.write_triggers(triggers)?;
     }
+    enc.write_events(events)?;
     enc.finish()
+}
+
+/// Encodes a whole stream into memory (benchmarks, tests, Python bindings). Triggers are
+/// kept where the format has them.
+pub fn encode_to_vec(format: Format, events: &[Event], triggers: &[Trigger], options: &WriteOptions) -> Result<Vec<u8>> {
+    let path = PathBuf::from("<memory>");
+    let mut buf = std::io::Cursor::new(Vec::with_capacity(events.len() * 4 + 256));
+    match format {
+        Format::Evt3 => {
+            let mut e = evt3::Evt3Encoder::new(&mut buf, path, options)?;
+            e.write_triggers(triggers)?;
+            e.write_events(events)?;
+            e.finish_inner()?;
+        }
+        Format::Evt2 => {
+            let mut e = evt2::Evt2Encoder::new(&mut buf, path, options)?;
+            e.write_triggers(triggers)?;
+            e.write_events(events)?;
+            e.finish_inner()?;
+        }
+        Format::Csv => {
+            let mut e = csv::CsvEncoder::new(&mut buf, path, options)?;
+            e.write_events(events)?;
+            e.finish_inner()?;
+        }
+        Format::Npy => {
+            let mut e = npy::NpyEncoder::new(&mut buf, path, options)?;
+            e.write_events(events)?;
+            e.finish_inner()?;
+        }
+        other => {
+            return Err(EventError::invalid(
+                "format",
+                format!("fresh does not write {other} files (it writes evt3, evt2, csv and npy)"),
+            ));
+        }
+    }
+    Ok(buf.into_inner())
 }
 
 /// Checks that an event lies inside the sensor, with a location for the error.
