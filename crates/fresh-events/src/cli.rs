@@ -209,8 +209,8 @@ fn progress(quiet: bool, what: &str) -> ProgressBar {
 /// Frame sink for the three output kinds.
 enum Sink {
     Png(PathBuf, Option<output::WindowIndexWriter>),
-    Npy(Option<NpyStackWriter>, PathBuf),
-    Mcap(Option<McapFrameWriter>, PathBuf),
+    Npy(Option<Box<NpyStackWriter>>, PathBuf),
+    Mcap(Option<Box<McapFrameWriter>>, PathBuf),
 }
 
 impl Sink {
@@ -235,7 +235,7 @@ impl Sink {
             }
             Sink::Npy(w, path) => {
                 if w.is_none() {
-                    *w = Some(NpyStackWriter::create(path, f)?);
+                    *w = Some(Box::new(NpyStackWriter::create(path, f)?));
                 }
                 if let Some(w) = w {
                     w.append(f)?;
@@ -243,7 +243,7 @@ impl Sink {
             }
             Sink::Mcap(w, path) => {
                 if w.is_none() {
-                    *w = Some(McapFrameWriter::create(path, f.channels)?);
+                    *w = Some(Box::new(McapFrameWriter::create(path, f.channels)?));
                 }
                 if let Some(w) = w {
                     w.append(f)?;
@@ -345,8 +345,43 @@ fn convert(
             },
         )?;
         let mut before_t0 = 0u64;
-        let mut next_index = 0i64;
+        let mut next_index = 0usize;
         let mut pending: Option<io::TimedChunk> = None;
+        // Builds and writes the windows from `first` (an index on the t0 clock): first
+        // any empty windows since the last batch, so that frame n is always window n.
+        let mut emit = |events: &[crate::event::Event],
+                        first: usize,
+                        count: Option<usize>,
+                        next_index: &mut usize|
+         -> anyhow::Result<()> {
+            while *next_index < first {
+                let gap = (first - *next_index).min(WINDOWS_PER_BATCH as usize);
+                let f = frames::build(
+                    &[],
+                    &spec_for(Windows::Regular {
+                        t0_us: t0_us + *next_index as i64 * window_us,
+                        window_us,
+                        count: Some(gap),
+                    }),
+                )?;
+                sink.push(&f, *next_index)?;
+                *next_index += gap;
+            }
+            let f = frames::build(
+                events,
+                &spec_for(Windows::Regular {
+                    t0_us: t0_us + first as i64 * window_us,
+                    window_us,
+                    count,
+                }),
+            )?;
+            events_total += f.events_per_frame.iter().sum::<u64>();
+            dropped += f.dropped_outside;
+            sink.push(&f, first)?;
+            *next_index = first + f.count;
+            pb.set_message(format!("{} frames", *next_index));
+            Ok(())
+        };
         for chunk in iter {
             let chunk = chunk?;
             if chunk.t_end_us <= t0_us {
@@ -354,42 +389,22 @@ fn convert(
                 continue;
             }
             // Keep one batch back: the last batch is cut at the last event, not at the
-            // end of its 32 windows.
+            // end of its windows.
             if let Some(prev) = pending.replace(chunk) {
-                let n = ((prev.t_start_us - t0_us) / window_us) as usize;
-                let f = frames::build(
+                let first = ((prev.t_start_us - t0_us) / window_us) as usize;
+                emit(
                     &prev.chunk.events,
-                    &spec_for(Windows::Regular {
-                        t0_us: prev.t_start_us,
-                        window_us,
-                        count: Some(WINDOWS_PER_BATCH as usize),
-                    }),
+                    first,
+                    Some(WINDOWS_PER_BATCH as usize),
+                    &mut next_index,
                 )?;
-                events_total += f.events_per_frame.iter().sum::<u64>();
-                dropped += f.dropped_outside;
-                sink.push(&f, n)?;
-                written += f.count;
-                next_index = n as i64 + f.count as i64;
-                pb.set_message(format!("{written} frames"));
             }
         }
         if let Some(last) = pending {
-            let n = ((last.t_start_us - t0_us) / window_us) as usize;
-            let f = frames::build(
-                &last.chunk.events,
-                &spec_for(Windows::Regular {
-                    t0_us: last.t_start_us,
-                    window_us,
-                    count: None,
-                }),
-            )?;
-            events_total += f.events_per_frame.iter().sum::<u64>();
-            dropped += f.dropped_outside;
-            sink.push(&f, n)?;
-            written += f.count;
-            next_index = n as i64 + f.count as i64;
+            let first = ((last.t_start_us - t0_us) / window_us) as usize;
+            emit(&last.chunk.events, first, None, &mut next_index)?;
         }
-        let _ = next_index;
+        written = next_index;
         if before_t0 > 0 {
             eprintln!("fresh-events: {before_t0} events before t0 = {t0_us} us were not binned");
         }
