@@ -1,0 +1,385 @@
+"""Evaluation of pipeline runs: the paper's Table 1 and Table 2, Kelvins scores, PnP
+failure counts, and per-sequence error plots.
+
+A run directory (written by ``fresh run``) holds ``predictions.jsonl`` (one
+:class:`fresh.pipeline.FrameRecord` per line) and ``manifest.json`` (the sequence path,
+methods, options, models, versions). Ground truth comes from the sequence's labels.
+
+Failures follow the paper: a frame whose RANSAC failed (fewer than 4 inliers) is scored
+with OpenCV's default zero pose (identity rotation, zero translation), so it is never a
+success, and it is marked with a red cross in the plots.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from fresh import geometry
+from fresh.exceptions import DatasetError
+
+__all__ = [
+    "MethodResult",
+    "SequenceResult",
+    "evaluate_run",
+    "load_run",
+    "write_report",
+]
+
+METHOD_TITLES = {
+    "rgb-only": "RGB-only",
+    "event-only": "Event-only",
+    "ransac-fusion-prime": "RANSAC-fusion'",
+    "ransac-fusion": "RANSAC-fusion",
+}
+
+
+@dataclass
+class MethodResult:
+    """Per-frame errors and success rates of one method on one sequence."""
+
+    method: str
+    omega: npt.NDArray[np.float64]
+    """Translation error per frame, labels' unit (mm)."""
+    theta_deg: npt.NDArray[np.float64]
+    failed: npt.NDArray[np.bool_]
+    """Frames where RANSAC + PnP failed (scored with the zero pose)."""
+    Omega: float
+    Theta: float
+    Omega_psi: float | None
+    Theta_psi: float | None
+    kelvins: float
+    kelvins_spec2021: float
+    u_rgb: npt.NDArray[np.float64]
+    u_event: npt.NDArray[np.float64]
+    branches: list[str]
+
+    @property
+    def failures(self) -> int:
+        return int(self.failed.sum())
+
+
+@dataclass
+class SequenceResult:
+    """One run: every method on one sequence, plus the detection metrics."""
+
+    name: str
+    num_frames: int
+    methods: dict[str, MethodResult]
+    harsh: npt.NDArray[np.bool_]
+    low_motion: npt.NDArray[np.bool_]
+    detection: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Table 1 entries: name → (mean IoU, IoU success)."""
+
+
+def load_run(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The manifest and the prediction records of a run directory."""
+    manifest_path = run_dir / "manifest.json"
+    preds_path = run_dir / "predictions.jsonl"
+    if not manifest_path.is_file() or not preds_path.is_file():
+        raise DatasetError(
+            f"{run_dir}: not a run directory (needs manifest.json and predictions.jsonl)"
+        )
+    manifest = json.loads(manifest_path.read_text())
+    records = []
+    with preds_path.open() as f:
+        for i, line in enumerate(f, 1):
+            if line.strip():
+                try:
+                    records.append(json.loads(line))
+                except json.JSONDecodeError as e:
+                    raise DatasetError(f"{preds_path}: line {i}: {e}") from e
+    return manifest, records
+
+
+def _zero_pose_errors(
+    t_true: npt.NDArray[np.float64], r_true: npt.NDArray[np.float64]
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Errors of OpenCV's default pose (R = I, t = 0) per frame."""
+    omega = np.linalg.norm(t_true, axis=1)
+    eye = np.broadcast_to(np.eye(3), r_true.shape)
+    theta = geometry.rotation_errors_deg(r_true, eye)
+    return omega, np.asarray(theta, dtype=np.float64)
+
+
+def evaluate_run(
+    manifest: dict[str, Any],
+    records: Sequence[dict[str, Any]],
+    *,
+    sequence_path: Path | None = None,
+    rho: float = 10.0,
+    sigma_deg: float = 10.0,
+) -> SequenceResult:
+    """Scores one run against its sequence's labels and periods."""
+    from fresh.dataset import Sequence as FreshSequence
+
+    path = Path(sequence_path or manifest["sequence"])
+    seq = FreshSequence(path, labels_override=manifest.get("labels_override"))
+    labels = seq.labels
+    n = labels.num_frames
+    t_true = labels.translation
+    r_true = labels.rotation
+    periods = seq.periods
+    harsh = periods.mask("harsh_lighting", n)
+    low = periods.mask("low_motion", n)
+    psi = harsh | low
+    zero_omega, zero_theta = _zero_pose_errors(t_true, r_true)
+    by_method: dict[str, dict[int, dict[str, Any]]] = {}
+    for r in records:
+        by_method.setdefault(r["method"], {})[int(r["frame"])] = r
+    methods: dict[str, MethodResult] = {}
+    detection: dict[str, tuple[float, float]] = {}
+    for method, frames in by_method.items():
+        missing = sorted(set(range(n)) - set(frames))
+        if missing:
+            raise DatasetError(
+                f"{manifest.get('sequence')}: method {method} has no record for frames "
+                f"{missing[:10]}{'…' if len(missing) > 10 else ''}"
+            )
+        recs = [frames[i] for i in range(n)]
+        ok = np.array([bool(r["success"]) for r in recs])
+        t_est = np.array([r["translation"] if r["success"] else [0.0, 0.0, 0.0] for r in recs])
+        r_est = np.array(
+            [np.reshape(r["rotation"], (3, 3)) if r["success"] else np.eye(3) for r in recs]
+        )
+        omega = np.where(ok, np.linalg.norm(t_true - t_est, axis=1), zero_omega)
+        theta = np.where(ok, np.asarray(geometry.rotation_errors_deg(r_true, r_est)), zero_theta)
+        q_true = geometry.quaternions_from_rotations(r_true)
+        q_est = geometry.quaternions_from_rotations(r_est)
+        kel, _ = geometry.kelvins_score(q_true, t_true, q_est, t_est)
+        kel21, _ = geometry.kelvins_score(q_true, t_true, q_est, t_est, spec2021=True)
+        has_psi = bool(psi.any())
+        methods[method] = MethodResult(
+            method=method,
+            omega=omega,
+            theta_deg=theta,
+            failed=~ok,
+            Omega=geometry.success_rate(omega, rho),
+            Theta=geometry.success_rate(theta, sigma_deg),
+            Omega_psi=geometry.success_rate(omega, rho, psi) if has_psi else None,
+            Theta_psi=geometry.success_rate(theta, sigma_deg, psi) if has_psi else None,
+            kelvins=kel,
+            kelvins_spec2021=kel21,
+            u_rgb=np.array([np.nan if r.get("u_rgb") is None else r["u_rgb"] for r in recs]),
+            u_event=np.array([np.nan if r.get("u_event") is None else r["u_event"] for r in recs]),
+            branches=[str(r.get("branch", "")) for r in recs],
+        )
+        if not detection:
+            gt = labels.bbox.astype(np.float64)
+
+            def boxes(
+                key: str, recs: list[dict[str, Any]] = recs
+            ) -> npt.NDArray[np.float64] | None:
+                vals = [r.get(key) for r in recs]
+                if any(v is None for v in vals):
+                    return None
+                return np.asarray(vals, dtype=np.float64).reshape(n, 4)
+
+            for title, key in (
+                ("RGB-only", "rgb_bbox"),
+                ("Event-only", "event_bbox_raw"),
+                ("Event-only w. Alg. 1", "bbox"),
+            ):
+                b = boxes(key)
+                if b is not None:
+                    detection[title] = geometry.iou_metrics(gt, b)
+    return SequenceResult(
+        name=path.name,
+        num_frames=n,
+        methods=methods,
+        harsh=harsh,
+        low_motion=low,
+        detection=detection,
+    )
+
+
+def _fmt(v: float | None) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
+
+
+def _table(header: list[str], rows: list[list[str]], kind: str) -> str:
+    if kind == "md":
+        lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        return "\n".join(lines) + "\n"
+    if kind == "tex":
+        cols = "l" + "c" * (len(header) - 1)
+
+        def esc(s: str) -> str:
+            return s.replace("_", r"\_").replace("%", r"\%").replace("Ψ", r"$\Psi$")
+
+        body = [
+            r"\begin{tabular}{" + cols + "}",
+            r"\hline",
+            " & ".join(map(esc, header)) + r" \\",
+            r"\hline",
+        ]
+        body += [" & ".join(map(esc, r)) + r" \\" for r in rows]
+        body += [r"\hline", r"\end{tabular}"]
+        return "\n".join(body) + "\n"
+    raise ValueError(kind)
+
+
+def table2_rows(
+    results: Sequence[SequenceResult], methods: Sequence[str]
+) -> tuple[list[str], list[list[str]]]:
+    """Table 2: Ω and Θ per sequence × method, all frames and Ψ frames, with averages,
+    Kelvins scores and PnP failures."""
+    header = ["metric", "sequence"]
+    for m in methods:
+        t = METHOD_TITLES.get(m, m)
+        header += [f"{t}", f"{t} Ψ"]
+    rows: list[list[str]] = []
+    for metric in ("Omega", "Theta"):
+        sums: dict[str, list[float]] = {}
+        for r in results:
+            row = ["Ω" if metric == "Omega" else "Θ", r.name]
+            for m in methods:
+                mr = r.methods.get(m)
+                a = None if mr is None else getattr(mr, metric)
+                p = None if mr is None else getattr(mr, metric + "_psi")
+                row += [_fmt(a), _fmt(p)]
+                if a is not None:
+                    sums.setdefault(m, []).append(a)
+                if p is not None:
+                    sums.setdefault(m + "/psi", []).append(p)
+            rows.append(row)
+        avg = ["Ω" if metric == "Omega" else "Θ", "average"]
+        for m in methods:
+            a = sums.get(m)
+            p = sums.get(m + "/psi")
+            avg += [_fmt(float(np.mean(a)) if a else None), _fmt(float(np.mean(p)) if p else None)]
+        rows.append(avg)
+    for label, attr in (
+        ("Kelvins", "kelvins"),
+        ("Kelvins SPEC2021", "kelvins_spec2021"),
+        ("PnP failures", "failures"),
+    ):
+        for r in results:
+            row = [label, r.name]
+            for m in methods:
+                mr = r.methods.get(m)
+                v = None if mr is None else getattr(mr, attr)
+                row += ["–" if v is None else (str(v) if isinstance(v, int) else f"{v:.3f}"), ""]
+            rows.append(row)
+    return header, rows
+
+
+def table1_rows(results: Sequence[SequenceResult]) -> tuple[list[str], list[list[str]]]:
+    """Table 1: mean IoU ξ̄ and IoU success Ξ averaged over sequences."""
+    names = ["RGB-only", "Event-only", "Event-only w. Alg. 1"]
+    header = ["", *names]
+    rows = []
+    for i, sym in enumerate(("mean IoU", "IoU success (>0.5)")):
+        row = [sym]
+        for nme in names:
+            vals = [r.detection[nme][i] for r in results if nme in r.detection]
+            row.append(_fmt(float(np.mean(vals)) if vals else None))
+        rows.append(row)
+    return header, rows
+
+
+def _spans(mask: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
+    spans = []
+    i = 0
+    n = len(mask)
+    while i < n:
+        if mask[i]:
+            j = i
+            while j + 1 < n and mask[j + 1]:
+                j += 1
+            spans.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return spans
+
+
+def plot_sequence(result: SequenceResult, out: Path, methods: Sequence[str]) -> Path:
+    """The paper's error figure: ω and θ over frames per method, harsh-lighting periods
+    pink, low-motion purple, failures as red crosses, U_rgb / U_event on a second axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    frames = np.arange(result.num_frames)
+    colors = {
+        "rgb-only": "tab:orange",
+        "event-only": "tab:blue",
+        "ransac-fusion-prime": "tab:olive",
+        "ransac-fusion": "tab:green",
+    }
+    for ax, key, label in ((axes[0], "omega", "ω (mm)"), (axes[1], "theta_deg", "θ (°)")):
+        for a, b in _spans(result.harsh):
+            ax.axvspan(a - 0.5, b + 0.5, color="pink", alpha=0.5, lw=0)
+        for a, b in _spans(result.low_motion):
+            ax.axvspan(a - 0.5, b + 0.5, color="mediumpurple", alpha=0.3, lw=0)
+        for m in methods:
+            mr = result.methods.get(m)
+            if mr is None:
+                continue
+            y = getattr(mr, key)
+            ax.plot(frames, y, lw=1.0, color=colors.get(m), label=METHOD_TITLES.get(m, m))
+            ax.plot(frames[mr.failed], y[mr.failed], "x", color="red", ms=4)
+        ax.set_ylabel(label)
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        fused = result.methods.get("ransac-fusion")
+        if fused is not None and np.isfinite(fused.u_rgb).any():
+            ax2 = ax.twinx()
+            ax2.plot(frames, fused.u_rgb, ":", color="tab:red", lw=0.8, label="U_rgb")
+            ax2.plot(frames, fused.u_event, ":", color="tab:purple", lw=0.8, label="U_event")
+            ax2.set_ylabel("uncertainty (px)")
+            if ax is axes[0]:
+                ax2.legend(loc="upper right", fontsize=7)
+    axes[0].legend(loc="upper left", fontsize=7, ncol=4)
+    axes[1].set_xlabel("frame")
+    axes[0].set_title(f"{result.name}: pink = harsh lighting, purple = low motion, × = PnP failure")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def write_report(
+    results: Sequence[SequenceResult], out: Path, methods: Sequence[str] | None = None
+) -> dict[str, Path]:
+    """Writes Table 1 and Table 2 as Markdown, CSV and LaTeX, and one figure per
+    sequence; returns the paths by name."""
+    out.mkdir(parents=True, exist_ok=True)
+    if methods is None:
+        seen: list[str] = []
+        for r in results:
+            seen += [m for m in r.methods if m not in seen]
+        methods = [m for m in METHOD_TITLES if m in seen] + [
+            m for m in seen if m not in METHOD_TITLES
+        ]
+    paths: dict[str, Path] = {}
+    for name, (header, rows) in (
+        ("table1", table1_rows(results)),
+        ("table2", table2_rows(results, methods)),
+    ):
+        for kind in ("md", "tex"):
+            p = out / f"{name}.{kind}"
+            p.write_text(_table(header, rows, kind))
+            paths[f"{name}.{kind}"] = p
+        p = out / f"{name}.csv"
+        with p.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(header)
+            w.writerows(rows)
+        paths[f"{name}.csv"] = p
+    for r in results:
+        paths[f"figure:{r.name}"] = plot_sequence(r, out / "figures" / f"{r.name}.png", methods)
+    return paths

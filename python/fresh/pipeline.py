@@ -1,0 +1,401 @@
+"""The FRESH per-frame pipeline: detection with temporal gating, landmarks per channel,
+and the four synthetic-only methods of the paper.
+
+Per frame pair (RGB, event): the event detector gives a box, gated by the paper's Alg. 1
+(:class:`fresh.geometry.BoxGate`; the RGB detector is the fallback while the event
+detector is weak at the start of a sequence); the same box crops both images; each
+channel's landmark network gives keypoints (and, for the uncertainty, Q Monte-Carlo
+dropout samples from its MC twin); then
+
+- ``rgb-only`` and ``event-only``: RANSAC + EPnP on one channel;
+- ``ransac-fusion-prime`` (the paper's RANSAC-fusion'): RANSAC over both channels'
+  correspondences concatenated against the duplicated landmarks;
+- ``ransac-fusion``: the CMKD check, and the channel of lower uncertainty when the
+  channels disagree (:func:`fresh.geometry.fuse`).
+
+One inference pass serves every method. Every paper and authors'-code variant is an
+option of :class:`PipelineOptions` with the paper's value as default
+(:meth:`PipelineOptions.authors_code` gives the code's).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from fresh import geometry
+from fresh.exceptions import FreshValueError
+
+__all__ = ["METHODS", "FrameInputs", "FrameRecord", "Pipeline", "PipelineModels", "PipelineOptions"]
+
+METHODS = ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")
+Method = Literal["rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion"]
+
+
+@dataclass(frozen=True)
+class PipelineOptions:
+    """Hyperparameters, paper values by default.
+
+    Attributes
+    ----------
+    alpha : float
+        CMKD threshold factor: the channels disagree when CMKD > alpha × box diagonal.
+    k_sigma : float
+        Uncertainty = k_sigma × std of the MC samples (paper 3, authors' code 2).
+    aggregation : {"mean", "median"}
+        Pooling of the per-landmark uncertainties (paper: mean of x and y per landmark,
+        then mean; authors' code: median).
+    mc_samples : int
+        Q, the MC-dropout samples per channel and frame (paper 32).
+    mc : {"always", "on_disagreement"}
+        Sample every frame (the uncertainty curves of the paper's plots), or only when
+        CMKD says the channels disagree (faster; the decision is the same).
+    score_threshold, iou_threshold : float
+        Alg. 1 (0.98, 0.6).
+    rgb_fallback : bool
+        Use the RGB detector while the event detector has had no strong detection.
+    threshold_px : float
+        RANSAC reprojection threshold (20 px).
+    preset : str
+        RANSAC preset of :func:`fresh.geometry.ransac_pnp` (``"paper"``: EPnP minimal
+        solver, 10,000 iterations).
+    seed : int
+        RANSAC seed.
+    """
+
+    alpha: float = 0.2
+    k_sigma: float = 3.0
+    aggregation: Literal["mean", "median"] = "mean"
+    mc_samples: int = 32
+    mc: Literal["always", "on_disagreement"] = "always"
+    score_threshold: float = 0.98
+    iou_threshold: float = 0.6
+    rgb_fallback: bool = True
+    threshold_px: float = 20.0
+    preset: str = "paper"
+    seed: int = 0
+
+    @classmethod
+    def authors_code(cls, **overrides: Any) -> PipelineOptions:
+        """The values of the authors' public code (k = 2, median)."""
+        return replace(cls(k_sigma=2.0, aggregation="median"), **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class PipelineModels:
+    """The networks of one target. ``detector_rgb`` (fallback, Table 1) and the MC
+    twins (``ransac-fusion``) are optional."""
+
+    detector_event: Any
+    landmarks_rgb: Any
+    landmarks_event: Any
+    detector_rgb: Any | None = None
+    landmarks_rgb_mc: Any | None = None
+    landmarks_event_mc: Any | None = None
+
+    @classmethod
+    def default(cls, target: str, *, threads: int | None = None) -> PipelineModels:
+        """The models shipped with fresh for ``target``."""
+        from fresh import models
+
+        def load(channel: str, kind: str, mc: bool = False) -> Any:
+            return models.load_default(target, channel, kind, mc, threads=threads)  # type: ignore[arg-type]
+
+        def optional(channel: str, kind: str, mc: bool = False) -> Any | None:
+            try:
+                return load(channel, kind, mc)
+            except FreshValueError:
+                return None
+
+        return cls(
+            detector_event=load("event", "detector"),
+            landmarks_rgb=load("rgb", "landmarks"),
+            landmarks_event=load("event", "landmarks"),
+            detector_rgb=optional("rgb", "detector"),
+            landmarks_rgb_mc=optional("rgb", "landmarks", True),
+            landmarks_event_mc=optional("event", "landmarks", True),
+        )
+
+    @classmethod
+    def from_dir(cls, directory: Any, target: str, *, threads: int | None = None) -> PipelineModels:
+        """The models of ``target`` in a folder laid out like the shipped one (an
+        ``index.json`` listing ONNX files and their metadata)."""
+        from pathlib import Path
+
+        from fresh import models
+
+        infos = models.list_models(Path(directory))
+        found: dict[tuple[str, str, bool], Any] = {}
+        for info in infos:
+            if info.target != target:
+                continue
+            key = (info.channel, info.kind, bool(info.mc_dropout) and info.kind == "landmarks")
+            cls_ = models.Detector if info.kind == "detector" else models.LandmarkRegressor
+            found[key] = cls_(info.path, threads=threads)
+        need = [
+            ("event", "detector", False),
+            ("rgb", "landmarks", False),
+            ("event", "landmarks", False),
+        ]
+        missing = [k for k in need if k not in found]
+        if missing:
+            raise FreshValueError(
+                f"{directory}: no {', '.join(f'{c} {k}' for c, k, _ in missing)} model for target {target!r}"
+            )
+        return cls(
+            detector_event=found[("event", "detector", False)],
+            landmarks_rgb=found[("rgb", "landmarks", False)],
+            landmarks_event=found[("event", "landmarks", False)],
+            detector_rgb=found.get(("rgb", "detector", False)),
+            landmarks_rgb_mc=found.get(("rgb", "landmarks", True)),
+            landmarks_event_mc=found.get(("event", "landmarks", True)),
+        )
+
+    def describe(self) -> dict[str, str | None]:
+        """Model paths for a run manifest."""
+        return {
+            k: (None if v is None else str(getattr(v, "path", v))) for k, v in vars(self).items()
+        }
+
+
+@dataclass(frozen=True)
+class FrameInputs:
+    """One frame pair: RGB (H×W×3 uint8, RGB order) and event frame (H×W uint8)."""
+
+    rgb: npt.NDArray[np.uint8]
+    event: npt.NDArray[np.uint8]
+    index: int = 0
+    t_us: int | None = None
+
+
+@dataclass
+class FrameRecord:
+    """What one method made of one frame (one line of ``predictions.jsonl``)."""
+
+    frame: int
+    method: str
+    success: bool
+    status: str
+    rotation: list[float] | None
+    translation: list[float] | None
+    inliers_rgb: int
+    inliers_event: int
+    rmse_px: float | None
+    bbox: list[float]
+    score: float
+    box_source: str
+    branch: str
+    reason: str = ""
+    cmkd_px: float | None = None
+    cmkd_threshold_px: float | None = None
+    u_rgb: float | None = None
+    u_event: float | None = None
+    event_bbox_raw: list[float] | None = None
+    event_score_raw: float | None = None
+    rgb_bbox: list[float] | None = None
+    rgb_score: float | None = None
+    t_us: int | None = None
+    times_s: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _f(v: Any) -> float | None:
+    return None if v is None else float(v)
+
+
+def _l(v: Any) -> list[float] | None:
+    return None if v is None else [float(x) for x in np.asarray(v).reshape(-1)]
+
+
+class Pipeline:
+    """The per-frame pipeline for one target; keeps the box gate's state across frames.
+
+    Parameters
+    ----------
+    models : PipelineModels
+    landmarks_3d : array_like, shape (Z, 3)
+        The landmarks of the target's model frame, in the labels' unit (mm).
+    K : array_like, shape (3, 3)
+        Intrinsics of the aligned frames.
+    options : PipelineOptions, optional
+    methods : sequence of str, optional
+        Which of :data:`METHODS` to run (default all).
+    """
+
+    def __init__(
+        self,
+        models: PipelineModels,
+        landmarks_3d: npt.ArrayLike,
+        K: npt.ArrayLike,
+        *,
+        options: PipelineOptions | None = None,
+        methods: Sequence[str] | None = None,
+    ) -> None:
+        self.models = models
+        self.landmarks_3d = np.ascontiguousarray(landmarks_3d, dtype=np.float64)
+        if self.landmarks_3d.ndim != 2 or self.landmarks_3d.shape[1] != 3:
+            raise FreshValueError(
+                f"landmarks_3d must have shape (Z, 3), got {self.landmarks_3d.shape}"
+            )
+        self.K = np.ascontiguousarray(K, dtype=np.float64)
+        self.options = options or PipelineOptions()
+        self.methods = tuple(METHODS if methods is None else methods)
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise FreshValueError(f"unknown methods {unknown}; expected some of {METHODS}")
+        z = len(self.landmarks_3d)
+        for name in ("landmarks_rgb", "landmarks_event"):
+            net = getattr(models, name)
+            n = getattr(getattr(net, "info", None), "num_landmarks", z)
+            if n != z:
+                raise FreshValueError(f"{name} predicts {n} landmarks but landmarks_3d has {z}")
+        if "ransac-fusion" in self.methods and (
+            models.landmarks_rgb_mc is None or models.landmarks_event_mc is None
+        ):
+            raise FreshValueError(
+                "ransac-fusion needs the MC-dropout twins of both landmark networks"
+            )
+        self.gate = geometry.BoxGate(self.options.score_threshold, self.options.iou_threshold)
+        self._strong_event_seen = False
+
+    def reset(self) -> None:
+        """Starts a new sequence (forgets the gate's history)."""
+        self.gate.reset()
+        self._strong_event_seen = False
+
+    def _ransac(self, points_2d: npt.NDArray[np.float64], channels: Any = None) -> Any:
+        l3 = self.landmarks_3d
+        if channels is not None:
+            l3 = np.concatenate([l3, l3])
+        o = self.options
+        return geometry.ransac_pnp(
+            points_2d,
+            l3,
+            self.K,
+            channels=channels,
+            threshold_px=o.threshold_px,
+            preset=o.preset,  # type: ignore[arg-type]
+            seed=o.seed,
+        )
+
+    def process(self, frame: FrameInputs) -> dict[str, FrameRecord]:
+        """Runs every method on one frame pair; returns a record per method."""
+        o = self.options
+        m = self.models
+        times: dict[str, float] = {}
+        t0 = time.perf_counter()
+        det_e = m.detector_event.detect(frame.event)
+        det_r = m.detector_rgb.detect(frame.rgb) if m.detector_rgb is not None else None
+        times["detection"] = time.perf_counter() - t0
+        ev_box = det_e.box if det_e.box is not None else np.zeros(4)
+        ev_score = det_e.score
+        fb_box = fb_score = None
+        if (
+            o.rgb_fallback
+            and det_r is not None
+            and det_r.box is not None
+            and not self._strong_event_seen
+        ):
+            fb_box, fb_score = det_r.box, det_r.score
+        gated = self.gate.update(ev_box, ev_score, fb_box, fb_score)
+        if ev_score > o.score_threshold:
+            self._strong_event_seen = True
+        box = gated.bbox
+
+        t0 = time.perf_counter()
+        lm_r = m.landmarks_rgb.predict(frame.rgb, box)
+        lm_e = m.landmarks_event.predict(frame.event, box)
+        times["landmarks"] = time.perf_counter() - t0
+        kp_r, kp_e = lm_r.keypoints, lm_e.keypoints
+
+        cmkd = geometry.cmkd(kp_r, kp_e)
+        thr = geometry.cmkd_threshold(box, o.alpha)
+        u_r = u_e = None
+        t0 = time.perf_counter()
+        if "ransac-fusion" in self.methods and (o.mc == "always" or cmkd > thr):
+            assert m.landmarks_rgb_mc is not None and m.landmarks_event_mc is not None
+            s_r = m.landmarks_rgb_mc.predict_mc(frame.rgb, box, o.mc_samples).samples
+            s_e = m.landmarks_event_mc.predict_mc(frame.event, box, o.mc_samples).samples
+            u_r = geometry.channel_uncertainty(s_r, k_sigma=o.k_sigma, aggregation=o.aggregation)
+            u_e = geometry.channel_uncertainty(s_e, k_sigma=o.k_sigma, aggregation=o.aggregation)
+        times["mc_sampling"] = time.perf_counter() - t0
+
+        common = {
+            "frame": frame.index,
+            "bbox": _l(box) or [],
+            "score": float(gated.score),
+            "box_source": gated.source,
+            "cmkd_px": float(cmkd),
+            "cmkd_threshold_px": float(thr),
+            "u_rgb": _f(u_r),
+            "u_event": _f(u_e),
+            "event_bbox_raw": _l(det_e.box),
+            "event_score_raw": float(det_e.score),
+            "rgb_bbox": None if det_r is None else _l(det_r.box),
+            "rgb_score": None if det_r is None else float(det_r.score),
+            "t_us": frame.t_us,
+        }
+        out: dict[str, FrameRecord] = {}
+        for method in self.methods:
+            t0 = time.perf_counter()
+            reason = ""
+            if method == "rgb-only":
+                r, branch = self._ransac(kp_r), "rgb"
+            elif method == "event-only":
+                r, branch = self._ransac(kp_e), "event"
+            elif method == "ransac-fusion-prime":
+                r = self._ransac(np.concatenate([kp_r, kp_e]), [0] * len(kp_r) + [1] * len(kp_e))
+                branch = "both"
+            else:
+                f = geometry.fuse(
+                    self.landmarks_3d,
+                    kp_r,
+                    kp_e,
+                    box,
+                    self.K,
+                    uncertainty_rgb=u_r,
+                    uncertainty_event=u_e,
+                    alpha=o.alpha,
+                    k_sigma=o.k_sigma,
+                    aggregation=o.aggregation,
+                    threshold_px=o.threshold_px,
+                    preset=o.preset,  # type: ignore[arg-type]
+                    seed=o.seed,
+                )
+                r, branch, reason = f.pnp, f.branch, f.reason
+            ipc = np.asarray(r.inliers_per_channel)
+            n_rgb = int(ipc[0]) if len(ipc) > 0 else 0
+            n_event = int(ipc[1]) if len(ipc) > 1 else 0
+            if method == "event-only":  # one channel: id 0 is the event channel here
+                n_rgb, n_event = 0, n_rgb
+            rec_times = dict(times, fusion=time.perf_counter() - t0)
+            out[method] = FrameRecord(
+                method=method,
+                success=bool(r.success),
+                status=str(r.status),
+                rotation=_l(r.rotation) if r.success else None,
+                translation=_l(r.translation) if r.success else None,
+                inliers_rgb=n_rgb,
+                inliers_event=n_event,
+                rmse_px=_f(r.rmse_px),
+                branch=branch,
+                reason=reason,
+                times_s=rec_times,
+                **common,  # type: ignore[arg-type]
+            )
+        return out
+
+    def run(self, frames: Iterable[FrameInputs]) -> Iterator[dict[str, FrameRecord]]:
+        """Processes frames in order (a sequence, or pairs from a capture session)."""
+        for f in frames:
+            yield self.process(f)
