@@ -1,7 +1,9 @@
 //! Property tests of event frames against a naive per-event reference.
 
 use fresh_events::Event;
-use fresh_events::frames::{self, Affine2, FrameData, FrameMode, FrameSpec, Normalization, Windows};
+use fresh_events::frames::{
+    self, Affine2, FrameData, FrameMode, FrameSpec, Normalization, Windows,
+};
 use proptest::prelude::*;
 
 const W: u16 = 13;
@@ -10,7 +12,9 @@ const H: u16 = 7;
 fn stream() -> impl Strategy<Value = Vec<Event>> {
     prop::collection::vec((0i64..5_000, 0u16..W, 0u16..H, 0u8..2), 0..400).prop_map(|mut v| {
         v.sort_by_key(|e| e.0);
-        v.into_iter().map(|(t, x, y, p)| Event::new(t, x, y, p)).collect()
+        v.into_iter()
+            .map(|(t, x, y, p)| Event::new(t, x, y, p))
+            .collect()
     })
 }
 

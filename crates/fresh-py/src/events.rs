@@ -12,8 +12,8 @@ use fresh_events::frames::{self, Affine2, FrameData, FrameMode, FrameSpec, Frame
 use fresh_events::io::{self, ChunkBy, ChunkIter, Format, ReadOptions, WriteOptions};
 use fresh_events::{Event, SensorSize, Trigger};
 use numpy::{
-    Element, IntoPyArray, PyArray1, PyArray2, PyArrayDescr, PyArrayDyn,
-    PyArrayMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
+    Element, IntoPyArray, PyArray1, PyArray2, PyArrayDescr, PyArrayDyn, PyArrayMethods,
+    PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
@@ -48,7 +48,10 @@ fn make_dtype<'py>(
     spec.set_item("offsets", offsets.to_vec())?;
     spec.set_item("itemsize", itemsize)?;
     let np = py.import("numpy")?;
-    Ok(np.getattr("dtype")?.call1((spec,))?.cast_into::<PyArrayDescr>()?)
+    Ok(np
+        .getattr("dtype")?
+        .call1((spec,))?
+        .cast_into::<PyArrayDescr>()?)
 }
 
 fn event_dtype(py: Python<'_>) -> PyResult<Bound<'_, PyArrayDescr>> {
@@ -69,8 +72,14 @@ fn event_dtype(py: Python<'_>) -> PyResult<Bound<'_, PyArrayDescr>> {
 fn trigger_dtype(py: Python<'_>) -> PyResult<Bound<'_, PyArrayDescr>> {
     TRIGGER_DTYPE
         .get_or_try_init(py, || {
-            make_dtype(py, &["t", "id", "value"], &["<i8", "u1", "u1"], &[0, 8, 9], 16)
-                .map(Bound::unbind)
+            make_dtype(
+                py,
+                &["t", "id", "value"],
+                &["<i8", "u1", "u1"],
+                &[0, 8, 9],
+                16,
+            )
+            .map(Bound::unbind)
         })
         .map(|d| d.bind(py).clone())
 }
@@ -132,13 +141,15 @@ fn events_to_py(py: Python<'_>, events: Vec<Event>) -> Bound<'_, PyArray1<PyEven
 }
 
 fn triggers_to_py(py: Python<'_>, triggers: Vec<Trigger>) -> Bound<'_, PyArray1<PyTrigger>> {
-    triggers.into_iter().map(PyTrigger).collect::<Vec<_>>().into_pyarray(py)
+    triggers
+        .into_iter()
+        .map(PyTrigger)
+        .collect::<Vec<_>>()
+        .into_pyarray(py)
 }
 
 /// Borrows an event array, with a clear error for a wrong dtype or layout.
-fn borrow_events<'py>(
-    arr: &Bound<'py, PyAny>,
-) -> PyResult<PyReadonlyArray1<'py, PyEvent>> {
+fn borrow_events<'py>(arr: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArray1<'py, PyEvent>> {
     match arr.extract::<PyReadonlyArray1<'py, PyEvent>>() {
         Ok(a) if a.is_c_contiguous() => Ok(a),
         Ok(_) => Err(FreshValueError::new_err(
@@ -230,7 +241,10 @@ impl ChunkReader {
                 )
                 .into());
             }
-            (None, Some(w)) => ChunkBy::Time { t0_us, window_us: w },
+            (None, Some(w)) => ChunkBy::Time {
+                t0_us,
+                window_us: w,
+            },
             (Some(n), None) => ChunkBy::Count(n),
             (None, None) => ChunkBy::Count(1 << 20),
         };
