@@ -21,7 +21,7 @@ else
 fi
 
 # One build of all targets (quick: no debug assertions beyond the defaults, 2 jobs).
-"${FUZZ[@]}" build "${EXTRA[@]}" -j "${FUZZ_JOBS:-2}"
+CARGO_BUILD_JOBS="${FUZZ_JOBS:-2}" "${FUZZ[@]}" build "${EXTRA[@]}"
 
 status=0
 for t in $TARGETS; do

@@ -44,7 +44,9 @@ fn bench_encode(c: &mut Criterion) {
     group.sample_size(10);
     group.throughput(Throughput::Elements(N as u64));
     for format in [Format::Evt3, Format::Evt2] {
-        group.bench_function(format.name(), |b| b.iter(|| io::encode_to_vec(format, &events, &[], &opts).expect("encode")));
+        group.bench_function(format.name(), |b| {
+            b.iter(|| io::encode_to_vec(format, &events, &[], &opts).expect("encode"))
+        });
     }
     group.finish();
 }

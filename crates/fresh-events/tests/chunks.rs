@@ -1,13 +1,24 @@
 //! `ChunkIter` cuts streams by count and by windows of an external clock.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use fresh_events::io::{self, ChunkBy, ChunkIter, Format, ReadOptions, WriteOptions};
 use fresh_events::{Event, SensorSize, Trigger};
 use proptest::prelude::*;
 
 fn iter(events: &[Event], triggers: &[Trigger], by: ChunkBy) -> ChunkIter {
-    let bytes =
-        io::encode_to_vec(Format::Evt3, events, triggers, &WriteOptions::with_sensor(Some(SensorSize::new(64, 64)))).unwrap();
-    ChunkIter::new(io::open_bytes(bytes, Format::Evt3, &ReadOptions::default()).unwrap(), by).unwrap()
+    let bytes = io::encode_to_vec(
+        Format::Evt3,
+        events,
+        triggers,
+        &WriteOptions::with_sensor(Some(SensorSize::new(64, 64))),
+    )
+    .unwrap();
+    ChunkIter::new(
+        io::open_bytes(bytes, Format::Evt3, &ReadOptions::default()).unwrap(),
+        by,
+    )
+    .unwrap()
 }
 
 proptest! {
@@ -50,12 +61,32 @@ proptest! {
 #[test]
 fn empty_windows_and_counts() {
     let events = vec![Event::new(5, 0, 0, 1), Event::new(35, 1, 0, 1)];
-    let windows: Vec<_> = iter(&events, &[], ChunkBy::Time { t0_us: 0, window_us: 10 })
-        .map(|c| c.unwrap())
-        .map(|c| (c.t_start_us, c.chunk.events.len()))
-        .collect();
+    let windows: Vec<_> = iter(
+        &events,
+        &[],
+        ChunkBy::Time {
+            t0_us: 0,
+            window_us: 10,
+        },
+    )
+    .map(|c| c.unwrap())
+    .map(|c| (c.t_start_us, c.chunk.events.len()))
+    .collect();
     assert_eq!(windows, vec![(0, 1), (10, 0), (20, 0), (30, 1)]);
-    let counts: Vec<usize> = iter(&events, &[], ChunkBy::Count(1)).map(|c| c.unwrap().chunk.events.len()).collect();
+    let counts: Vec<usize> = iter(&events, &[], ChunkBy::Count(1))
+        .map(|c| c.unwrap().chunk.events.len())
+        .collect();
     assert_eq!(counts, vec![1, 1]);
-    assert!(ChunkIter::new(io::open_bytes(b"% evt 3.0\n".to_vec(), Format::Evt3, &ReadOptions::default()).unwrap(), ChunkBy::Count(0)).is_err());
+    assert!(
+        ChunkIter::new(
+            io::open_bytes(
+                b"% evt 3.0\n".to_vec(),
+                Format::Evt3,
+                &ReadOptions::default()
+            )
+            .unwrap(),
+            ChunkBy::Count(0)
+        )
+        .is_err()
+    );
 }

@@ -1,6 +1,8 @@
 //! Malformed input gives typed errors, never panics, hangs or huge allocations; and the
 //! NPZ layouts NumPy writes are read.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::io::Write;
 
 use fresh_events::io::{self, Chunk, Format, ReadOptions, WriteOptions};
@@ -16,14 +18,23 @@ fn drain(bytes: Vec<u8>, format: Format, sensor: Option<SensorSize>) -> Result<C
 }
 
 fn sample(format: Format) -> Vec<u8> {
-    let ev: Vec<Event> = (0..200).map(|k| Event::new(k * 3, (k % 30) as u16, (k % 20) as u16, (k % 2) as u8)).collect();
+    let ev: Vec<Event> = (0..200)
+        .map(|k| Event::new(k * 3, (k % 30) as u16, (k % 20) as u16, (k % 2) as u8))
+        .collect();
     let tr = [Trigger::new(10, 1, 1)];
-    io::encode_to_vec(format, &ev, &tr, &WriteOptions::with_sensor(Some(SensorSize::new(32, 24)))).unwrap()
+    io::encode_to_vec(
+        format,
+        &ev,
+        &tr,
+        &WriteOptions::with_sensor(Some(SensorSize::new(32, 24))),
+    )
+    .unwrap()
 }
 
 /// A tiny DAT file: header, type/size bytes, records.
 fn dat(records: &[(u32, u32, u32, u32)]) -> Vec<u8> {
-    let mut v = b"% Data file containing Event2d events.\n% Version 2\n% Height 24\n% Width 32\n".to_vec();
+    let mut v =
+        b"% Data file containing Event2d events.\n% Version 2\n% Height 24\n% Width 32\n".to_vec();
     v.extend_from_slice(&[0x0C, 8]);
     for &(t, x, y, p) in records {
         v.extend_from_slice(&t.to_le_bytes());
@@ -85,7 +96,11 @@ fn aedat4(events: &[(i64, i16, i16, bool)], size_x: u16) -> Vec<u8> {
 
 fn npz(members: &[(&str, Vec<u8>)], deflate: bool) -> Vec<u8> {
     let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
-    let method = if deflate { zip::CompressionMethod::Deflated } else { zip::CompressionMethod::Stored };
+    let method = if deflate {
+        zip::CompressionMethod::Deflated
+    } else {
+        zip::CompressionMethod::Stored
+    };
     let opts = zip::write::SimpleFileOptions::default().compression_method(method);
     for (name, bytes) in members {
         w.start_file(*name, opts).unwrap();
@@ -104,7 +119,15 @@ fn npy_column(descr: &str, values: &[u8], shape: &str) -> Vec<u8> {
     v
 }
 
-const ALL: [Format; 7] = [Format::Evt3, Format::Evt2, Format::Dat, Format::Aedat4, Format::Csv, Format::Npy, Format::Npz];
+const ALL: [Format; 7] = [
+    Format::Evt3,
+    Format::Evt2,
+    Format::Dat,
+    Format::Aedat4,
+    Format::Csv,
+    Format::Npy,
+    Format::Npz,
+];
 
 fn valid(format: Format) -> Vec<u8> {
     match format {
@@ -122,7 +145,10 @@ fn valid_samples_decode() {
         assert!(!c.events.is_empty(), "{f}");
     }
     let c = drain(valid(Format::Aedat4), Format::Aedat4, None).unwrap();
-    assert_eq!(c.events, vec![Event::new(100, 1, 2, 1), Event::new(101, 31, 23, 0)]);
+    assert_eq!(
+        c.events,
+        vec![Event::new(100, 1, 2, 1), Event::new(101, 31, 23, 0)]
+    );
 }
 
 #[test]
@@ -135,7 +161,13 @@ fn empty_files() {
 
 #[test]
 fn truncated_files_are_malformed_with_offset() {
-    for f in [Format::Evt3, Format::Evt2, Format::Dat, Format::Aedat4, Format::Npy] {
+    for f in [
+        Format::Evt3,
+        Format::Evt2,
+        Format::Dat,
+        Format::Aedat4,
+        Format::Npy,
+    ] {
         let mut b = valid(f);
         b.truncate(b.len() - 1);
         let e = drain(b.clone(), f, None).unwrap_err();
@@ -165,11 +197,17 @@ fn unknown_headers() {
     for (f, b) in cases {
         let e = drain(b.to_vec(), f, None).unwrap_err();
         assert!(
-            matches!(e, EventError::UnknownFormat { .. } | EventError::Malformed { .. } | EventError::BadLine { .. }),
+            matches!(
+                e,
+                EventError::UnknownFormat { .. }
+                    | EventError::Malformed { .. }
+                    | EventError::BadLine { .. }
+            ),
             "{f}: {e}"
         );
     }
-    let e = io::detect_format_from_bytes(b"\x01\x02garbage\xff", std::path::Path::new("x.bin")).unwrap_err();
+    let e = io::detect_format_from_bytes(b"\x01\x02garbage\xff", std::path::Path::new("x.bin"))
+        .unwrap_err();
     assert!(matches!(e, EventError::UnknownFormat { .. }));
 }
 
@@ -197,9 +235,24 @@ fn random_bytes_after_a_valid_header_never_panic() {
 #[test]
 fn out_of_sensor_coordinates() {
     let s = Some(SensorSize::new(8, 8));
-    for f in [Format::Evt3, Format::Evt2, Format::Csv, Format::Npy, Format::Npz] {
+    for f in [
+        Format::Evt3,
+        Format::Evt2,
+        Format::Csv,
+        Format::Npy,
+        Format::Npz,
+    ] {
         let e = drain(valid(f), f, s).unwrap_err();
-        assert!(matches!(e, EventError::OutOfBounds { location: Some(_), .. }), "{f}: {e}");
+        assert!(
+            matches!(
+                e,
+                EventError::OutOfBounds {
+                    location: Some(_),
+                    ..
+                }
+            ),
+            "{f}: {e}"
+        );
     }
     let e = drain(dat(&[(1, 40, 3, 1)]), Format::Dat, None).unwrap_err();
     assert!(matches!(e, EventError::OutOfBounds { x: 40, .. }), "{e}");
@@ -240,7 +293,14 @@ fn npz_columns_with_sensor() {
         assert_eq!(d.sensor(), Some(SensorSize::new(640, 480)));
         let mut c = Chunk::default();
         while d.decode(2, &mut c).unwrap() {}
-        assert_eq!(c.events, vec![Event::new(5, 1, 4, 0), Event::new(6, 2, 5, 1), Event::new(7, 3, 6, 0)]);
+        assert_eq!(
+            c.events,
+            vec![
+                Event::new(5, 1, 4, 0),
+                Event::new(6, 2, 5, 1),
+                Event::new(7, 3, 6, 0)
+            ]
+        );
     }
 }
 
@@ -248,8 +308,28 @@ fn npz_columns_with_sensor() {
 fn npz_from_a_file() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("e.npz");
-    let sensor = npy_column("<i8", &[640i64, 480, 2].iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>(), "(3,)");
-    std::fs::write(&path, npz(&[("events.npy", sample(Format::Npy)), ("sensor_size.npy", sensor)], false)).unwrap();
+    let sensor = npy_column(
+        "<i8",
+        &[640i64, 480, 2]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<_>>(),
+        "(3,)",
+    );
+    std::fs::write(
+        &path,
+        npz(
+            &[
+                ("events.npy", sample(Format::Npy)),
+                ("sensor_size.npy", sensor),
+            ],
+            false,
+        ),
+    )
+    .unwrap();
     let (s, f, c) = io::read(&path, &ReadOptions::default()).unwrap();
-    assert_eq!((s, f, c.events.len()), (Some(SensorSize::new(640, 480)), Format::Npz, 200));
+    assert_eq!(
+        (s, f, c.events.len()),
+        (Some(SensorSize::new(640, 480)), Format::Npz, 200)
+    );
 }

@@ -7,6 +7,8 @@
 //! the decoded stream, hashing for each event in order the 13 bytes `t` (i64 LE), `x`
 //! (u16 LE), `y` (u16 LE), `p` (u8). Set `FRESH_PRINT_DIGESTS=1` to print them.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 
 use fresh_events::io::{self, Chunk, Format, ReadOptions};
@@ -78,23 +80,40 @@ fn check(x: Expect) {
     let mut chunk = Chunk::default();
     while d.decode(997, &mut chunk).unwrap() {}
     let (_, _, whole) = io::read(&path, &ReadOptions::default()).unwrap();
-    assert_eq!(whole.events, chunk.events, "{}: chunked and whole decoding differ", x.name);
+    assert_eq!(
+        whole.events, chunk.events,
+        "{}: chunked and whole decoding differ",
+        x.name
+    );
     let ev = &chunk.events;
     assert_eq!(ev.len(), x.count, "{}: event count", x.name);
     assert_eq!(ev.first().unwrap().t_us, x.first, "{}: first t", x.name);
     assert_eq!(ev.last().unwrap().t_us, x.last, "{}: last t", x.name);
     if let Some(p) = x.positive_pct {
         let pos = ev.iter().filter(|e| e.p == 1).count() as f64 / ev.len() as f64 * 100.0;
-        assert!((pos - p).abs() < 0.005, "{}: positive share {pos:.4} % vs {p} %", x.name);
+        assert!(
+            (pos - p).abs() < 0.005,
+            "{}: positive share {pos:.4} % vs {p} %",
+            x.name
+        );
     }
     if x.monotonic {
-        assert!(ev.windows(2).all(|w| w[0].t_us <= w[1].t_us), "{}: timestamps decrease", x.name);
+        assert!(
+            ev.windows(2).all(|w| w[0].t_us <= w[1].t_us),
+            "{}: timestamps decrease",
+            x.name
+        );
     }
     let h = digest(&chunk);
     if std::env::var_os("FRESH_PRINT_DIGESTS").is_some() {
         println!("{} {h:016x}", x.name);
     }
-    assert_eq!(h, golden(x.name), "{}: decoded stream differs from the golden digest", x.name);
+    assert_eq!(
+        h,
+        golden(x.name),
+        "{}: decoded stream differs from the golden digest",
+        x.name
+    );
 }
 
 #[test]
@@ -193,7 +212,17 @@ fn aedat4_dvxplorer() {
 
 #[test]
 fn sensors_from_headers() {
-    let s = |n: &str| io::open(&data_dir().join(n), &ReadOptions::default()).unwrap().sensor();
-    assert_eq!(s("evt3_1280x720_a.raw"), Some(fresh_events::SensorSize::new(1280, 720)));
-    assert_eq!(s("evt2_640x480_a.raw"), Some(fresh_events::SensorSize::new(640, 480)));
+    let s = |n: &str| {
+        io::open(&data_dir().join(n), &ReadOptions::default())
+            .unwrap()
+            .sensor()
+    };
+    assert_eq!(
+        s("evt3_1280x720_a.raw"),
+        Some(fresh_events::SensorSize::new(1280, 720))
+    );
+    assert_eq!(
+        s("evt2_640x480_a.raw"),
+        Some(fresh_events::SensorSize::new(640, 480))
+    );
 }

@@ -1,6 +1,8 @@
 //! `write → read` is exact for every writer (EVT3, EVT2, CSV, NPY), triggers included
 //! where the format has them, for random streams with huge timestamps.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use fresh_events::io::{self, Chunk, Format, ReadOptions, WriteOptions};
 use fresh_events::{Event, SensorSize, Trigger};
 use proptest::prelude::*;
@@ -10,10 +12,20 @@ use proptest::prelude::*;
 fn stream(max_t0: i64) -> impl Strategy<Value = (SensorSize, Vec<Event>, Vec<Trigger>)> {
     (1u16..=1280, 1u16..=720, 0..max_t0).prop_flat_map(move |(w, h, t0)| {
         let ev = prop::collection::vec(
-            (prop_oneof![Just(0i64), 0i64..5, 0i64..100_000, 0i64..(1 << 26)], 0..w, 0..h, 0u8..2, 1usize..6, 0u16..3),
+            (
+                prop_oneof![Just(0i64), 0i64..5, 0i64..100_000, 0i64..(1 << 26)],
+                0..w,
+                0..h,
+                0u8..2,
+                1usize..6,
+                0u16..3,
+            ),
             0..120,
         );
-        let tr = prop::collection::vec((prop_oneof![0i64..1000, 0i64..(1 << 30)], 0u8..16, 0u8..2), 0..8);
+        let tr = prop::collection::vec(
+            (prop_oneof![0i64..1000, 0i64..(1 << 30)], 0u8..16, 0u8..2),
+            0..8,
+        );
         (Just(SensorSize::new(w, h)), Just(t0), ev, tr).prop_map(|(s, t0, ev, tr)| {
             let mut t = t0;
             let mut events = Vec::new();
@@ -60,9 +72,20 @@ fn roundtrip(format: Format, sensor: SensorSize, events: &[Event], triggers: &[T
     }
     // Through a file, with format detection, gives the same.
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join(format!("s.{}", if matches!(format, Format::Evt2 | Format::Evt3) { "raw" } else { format.name() }));
+    let path = dir.path().join(format!(
+        "s.{}",
+        if matches!(format, Format::Evt2 | Format::Evt3) {
+            "raw"
+        } else {
+            format.name()
+        }
+    ));
     io::write(&path, format, events, triggers, &opts).unwrap();
-    assert_eq!(std::fs::read(&path).unwrap(), bytes, "{format}: file and memory encodings differ");
+    assert_eq!(
+        std::fs::read(&path).unwrap(),
+        bytes,
+        "{format}: file and memory encodings differ"
+    );
     if !events.is_empty() {
         let (s, f, whole) = io::read(&path, &ReadOptions::default()).unwrap();
         assert_eq!(f, format);
@@ -100,11 +123,18 @@ proptest! {
 #[test]
 fn evt3_wraps_many_times() {
     let s = SensorSize::new(640, 480);
-    let ev: Vec<Event> = (0..50).map(|k| Event::new(k * (3 << 24) + 17, 5, 6, (k % 2) as u8)).collect();
+    let ev: Vec<Event> = (0..50)
+        .map(|k| Event::new(k * (3 << 24) + 17, 5, 6, (k % 2) as u8))
+        .collect();
     let tr = vec![Trigger::new(1 << 25, 3, 1), Trigger::new(200 << 24, 0, 0)];
     roundtrip(Format::Evt3, s, &ev, &tr);
     // Beyond the limit the writer refuses instead of writing megabytes of wraps.
-    let err = io::encode_to_vec(Format::Evt3, &[Event::new(1 << 41, 0, 0, 1)], &[], &WriteOptions::with_sensor(Some(s)));
+    let err = io::encode_to_vec(
+        Format::Evt3,
+        &[Event::new(1 << 41, 0, 0, 1)],
+        &[],
+        &WriteOptions::with_sensor(Some(s)),
+    );
     assert!(err.is_err());
 }
 
@@ -112,7 +142,9 @@ fn evt3_wraps_many_times() {
 fn evt2_unix_epoch_timestamps() {
     let s = SensorSize::new(640, 480);
     let t0 = 1_605_537_493_718_345;
-    let ev: Vec<Event> = (0..100).map(|k| Event::new(t0 + k * 997, (k % 640) as u16, 1, 1)).collect();
+    let ev: Vec<Event> = (0..100)
+        .map(|k| Event::new(t0 + k * 997, (k % 640) as u16, 1, 1))
+        .collect();
     roundtrip(Format::Evt2, s, &ev, &[Trigger::new(t0 + 5, 31, 1)]);
 }
 
@@ -121,7 +153,15 @@ fn encoders_reject_bad_input() {
     let s = Some(SensorSize::new(10, 10));
     let o = WriteOptions::with_sensor(s);
     for f in [Format::Evt3, Format::Evt2] {
-        assert!(io::encode_to_vec(f, &[Event::new(5, 0, 0, 1), Event::new(4, 0, 0, 1)], &[], &o).is_err());
+        assert!(
+            io::encode_to_vec(
+                f,
+                &[Event::new(5, 0, 0, 1), Event::new(4, 0, 0, 1)],
+                &[],
+                &o
+            )
+            .is_err()
+        );
         assert!(io::encode_to_vec(f, &[Event::new(5, 10, 0, 1)], &[], &o).is_err());
         assert!(io::encode_to_vec(f, &[], &[], &WriteOptions::with_sensor(None)).is_err());
     }
@@ -129,9 +169,20 @@ fn encoders_reject_bad_input() {
 
 #[test]
 fn npy_is_what_numpy_writes() {
-    let bytes = io::encode_to_vec(Format::Npy, &[Event::new(1, 2, 3, 1)], &[], &WriteOptions::with_sensor(None)).unwrap();
+    let bytes = io::encode_to_vec(
+        Format::Npy,
+        &[Event::new(1, 2, 3, 1)],
+        &[],
+        &WriteOptions::with_sensor(None),
+    )
+    .unwrap();
     let text = String::from_utf8_lossy(&bytes[10..bytes.len() - 16]).into_owned();
-    assert!(text.contains("'descr': [('t', '<i8'), ('x', '<u2'), ('y', '<u2'), ('p', '|u1'), ('', '|V3')]"), "{text}");
+    assert!(
+        text.contains(
+            "'descr': [('t', '<i8'), ('x', '<u2'), ('y', '<u2'), ('p', '|u1'), ('', '|V3')]"
+        ),
+        "{text}"
+    );
     assert_eq!(bytes.len() % 16, 0);
     assert_eq!((bytes.len() - 16) % 64, 0);
 }

@@ -107,7 +107,9 @@ fn parse_streams(xml: &str) -> Vec<(i32, StreamKind, Option<u16>, Option<u16>)> 
     while let Some(i) = xml[rest..].find("<node name=\"") {
         let at = rest + i;
         let name_start = at + "<node name=\"".len();
-        let Some(name_len) = xml[name_start..].find('"') else { break };
+        let Some(name_len) = xml[name_start..].find('"') else {
+            break;
+        };
         let name = &xml[name_start..name_start + name_len];
         let tag_end = xml[at..].find('>').map_or(xml.len(), |e| at + e);
         let tag = &xml[at..tag_end];
@@ -189,29 +191,57 @@ impl Aedat4Decoder {
             if complete && head.starts_with(b"#!AER-DAT") {
                 return Err(EventError::UnknownFormat {
                     path: reader.path().into(),
-                    reason: format!("`{}`: only AEDAT 4.0 is supported", String::from_utf8_lossy(&head).trim()),
+                    reason: format!(
+                        "`{}`: only AEDAT 4.0 is supported",
+                        String::from_utf8_lossy(&head).trim()
+                    ),
                 });
             }
-            return Err(EventError::malformed(FORMAT, 0, "truncated file magic", reader.path()));
+            return Err(EventError::malformed(
+                FORMAT,
+                0,
+                "truncated file magic",
+                reader.path(),
+            ));
         }
         let mut len = Vec::new();
         if !reader.read_exact_into(&mut len, 4)? {
-            return Err(EventError::malformed(FORMAT, 14, "truncated header size", reader.path()));
+            return Err(EventError::malformed(
+                FORMAT,
+                14,
+                "truncated header size",
+                reader.path(),
+            ));
         }
         let size = u32::from_le_bytes([len[0], len[1], len[2], len[3]]) as usize;
         if size > MAX_HEADER {
-            return Err(EventError::malformed(FORMAT, 14, format!("header size {size} is implausible"), reader.path()));
+            return Err(EventError::malformed(
+                FORMAT,
+                14,
+                format!("header size {size} is implausible"),
+                reader.path(),
+            ));
         }
         let mut hdr = Vec::new();
         if !reader.read_exact_into(&mut hdr, size)? {
-            return Err(EventError::malformed(FORMAT, 18, "truncated IOHeader", reader.path()));
+            return Err(EventError::malformed(
+                FORMAT,
+                18,
+                "truncated IOHeader",
+                reader.path(),
+            ));
         }
-        let bad = |r: &ByteReader, why: &str| EventError::malformed(FORMAT, 18, format!("IOHeader: {why}"), r.path());
+        let bad = |r: &ByteReader, why: &str| {
+            EventError::malformed(FORMAT, 18, format!("IOHeader: {why}"), r.path())
+        };
         let fb = Fb { b: &hdr };
         let root = fb.root().ok_or_else(|| bad(&reader, "no root table"))?;
         let compression = match fb.field(root, 0) {
             None => Compression::None,
-            Some(at) => match fb.u32(at).ok_or_else(|| bad(&reader, "bad compression field"))? {
+            Some(at) => match fb
+                .u32(at)
+                .ok_or_else(|| bad(&reader, "bad compression field"))?
+            {
                 0 => Compression::None,
                 1 | 2 => Compression::Lz4,
                 3 | 4 => Compression::Zstd,
@@ -221,15 +251,21 @@ impl Aedat4Decoder {
         let data_table = match fb.field(root, 1) {
             None => None,
             Some(at) => {
-                let v = fb.i64(at).ok_or_else(|| bad(&reader, "bad dataTablePosition"))?;
+                let v = fb
+                    .i64(at)
+                    .ok_or_else(|| bad(&reader, "bad dataTablePosition"))?;
                 (v >= 0).then_some(v as u64)
             }
         };
         let xml = match fb.field(root, 2) {
             None => String::new(),
             Some(at) => {
-                let s = fb.deref(at).ok_or_else(|| bad(&reader, "bad infoNode offset"))?;
-                let (start, n) = fb.vector(s, 1).ok_or_else(|| bad(&reader, "infoNode outside the header"))?;
+                let s = fb
+                    .deref(at)
+                    .ok_or_else(|| bad(&reader, "bad infoNode offset"))?;
+                let (start, n) = fb
+                    .vector(s, 1)
+                    .ok_or_else(|| bad(&reader, "infoNode outside the header"))?;
                 String::from_utf8_lossy(&hdr[start..start + n]).into_owned()
             }
         };
@@ -246,7 +282,9 @@ impl Aedat4Decoder {
             compression,
             data_table,
             // Without an infoNode, stream 0 is taken to be the events (as aestream does).
-            events_stream: events.map(|s| s.0).or(if streams.is_empty() { Some(0) } else { None }),
+            events_stream: events
+                .map(|s| s.0)
+                .or(if streams.is_empty() { Some(0) } else { None }),
             trigger_stream: triggers.map(|s| s.0),
             packet: Vec::new(),
             plain: Vec::new(),
@@ -266,7 +304,8 @@ impl Aedat4Decoder {
         match self.compression {
             Compression::None => std::mem::swap(&mut self.plain, &mut self.packet),
             Compression::Lz4 => {
-                let mut d = lz4_flex::frame::FrameDecoder::new(&self.packet[..]).take(MAX_PACKET + 1);
+                let mut d =
+                    lz4_flex::frame::FrameDecoder::new(&self.packet[..]).take(MAX_PACKET + 1);
                 d.read_to_end(&mut self.plain)
                     .map_err(|e| bad(format!("LZ4 packet does not decompress: {e}")))?;
             }
@@ -287,7 +326,10 @@ impl Aedat4Decoder {
         }
         let size = u32::from_le_bytes([p[0], p[1], p[2], p[3]]) as usize;
         if size > p.len() - 4 {
-            return Err(bad(format!("packet size prefix {size} exceeds its {} bytes", p.len() - 4)));
+            return Err(bad(format!(
+                "packet size prefix {size} exceeds its {} bytes",
+                p.len() - 4
+            )));
         }
         Ok((4, 4 + size))
     }
@@ -301,16 +343,31 @@ impl Aedat4Decoder {
             }
             let mut h = Vec::new();
             if !self.reader.read_exact_into(&mut h, 8)? {
-                return Err(EventError::malformed(FORMAT, at, "truncated packet header", self.reader.path()));
+                return Err(EventError::malformed(
+                    FORMAT,
+                    at,
+                    "truncated packet header",
+                    self.reader.path(),
+                ));
             }
             let id = i32::from_le_bytes([h[0], h[1], h[2], h[3]]);
             let size = i32::from_le_bytes([h[4], h[5], h[6], h[7]]);
             if size < 0 || size as u64 > MAX_PACKET {
-                return Err(EventError::malformed(FORMAT, at + 4, format!("packet size {size} is invalid"), self.reader.path()));
+                return Err(EventError::malformed(
+                    FORMAT,
+                    at + 4,
+                    format!("packet size {size} is invalid"),
+                    self.reader.path(),
+                ));
             }
             if Some(id) != self.events_stream && Some(id) != self.trigger_stream {
                 if !self.reader.skip(size as u64)? {
-                    return Err(EventError::malformed(FORMAT, at, "truncated packet", self.reader.path()));
+                    return Err(EventError::malformed(
+                        FORMAT,
+                        at,
+                        "truncated packet",
+                        self.reader.path(),
+                    ));
                 }
                 continue;
             }
@@ -318,32 +375,55 @@ impl Aedat4Decoder {
             let complete = self.reader.read_exact_into(&mut packet, size as usize)?;
             self.packet = packet;
             if !complete {
-                return Err(EventError::malformed(FORMAT, at, "truncated packet", self.reader.path()));
+                return Err(EventError::malformed(
+                    FORMAT,
+                    at,
+                    "truncated packet",
+                    self.reader.path(),
+                ));
             }
             let (s, e) = self.unpack(at + 8)?;
             let path = self.reader.path().to_path_buf();
-            let bad = |why: &str| EventError::malformed(FORMAT, at + 8, format!("packet of stream {id}: {why}"), &path);
-            let fb = Fb { b: &self.plain[s..e] };
+            let bad = |why: &str| {
+                EventError::malformed(
+                    FORMAT,
+                    at + 8,
+                    format!("packet of stream {id}: {why}"),
+                    &path,
+                )
+            };
+            let fb = Fb {
+                b: &self.plain[s..e],
+            };
             let root = fb.root().ok_or_else(|| bad("no root table"))?;
             let Some(field) = fb.field(root, 0) else {
                 continue; // no elements
             };
             let vec = fb.deref(field).ok_or_else(|| bad("bad elements offset"))?;
             if Some(id) == self.events_stream {
-                let (start, n) = fb.vector(vec, 16).ok_or_else(|| bad("elements outside the packet"))?;
+                let (start, n) = fb
+                    .vector(vec, 16)
+                    .ok_or_else(|| bad("elements outside the packet"))?;
                 self.cur = Some((s + start, n, 0));
                 self.cur_offset = at;
                 return Ok(true);
             }
             // Triggers: a vector of tables.
-            let (start, n) = fb.vector(vec, 4).ok_or_else(|| bad("elements outside the packet"))?;
+            let (start, n) = fb
+                .vector(vec, 4)
+                .ok_or_else(|| bad("elements outside the packet"))?;
             for k in 0..n {
-                let t = fb.deref(start + 4 * k).ok_or_else(|| bad("bad trigger offset"))?;
+                let t = fb
+                    .deref(start + 4 * k)
+                    .ok_or_else(|| bad("bad trigger offset"))?;
                 let ts = match fb.field(t, 0) {
                     Some(a) => fb.i64(a).ok_or_else(|| bad("bad trigger timestamp"))?,
                     None => 0,
                 };
-                let ty = fb.field(t, 1).and_then(|a| fb.b.get(a).copied()).unwrap_or(0);
+                let ty = fb
+                    .field(t, 1)
+                    .and_then(|a| fb.b.get(a).copied())
+                    .unwrap_or(0);
                 let trig = match ty {
                     1 => Some(Trigger::new(ts, 0, 1)),
                     2 => Some(Trigger::new(ts, 0, 0)),
@@ -384,7 +464,9 @@ impl Decoder for Aedat4Decoder {
             };
             let take = (n - next).min(limit - out.events.len());
             out.events.reserve(take);
-            let (w_lim, h_lim) = self.sensor.map_or((u16::MAX, u16::MAX), |s| (s.width, s.height));
+            let (w_lim, h_lim) = self
+                .sensor
+                .map_or((u16::MAX, u16::MAX), |s| (s.width, s.height));
             let body = &self.plain[pos + 16 * next..pos + 16 * (next + take)];
             for (k, r) in body.chunks_exact(16).enumerate() {
                 let mut tb = [0u8; 8];
@@ -397,7 +479,9 @@ impl Decoder for Aedat4Decoder {
                     return Err(EventError::malformed(
                         FORMAT,
                         self.cur_offset,
-                        format!("event {index} has negative coordinates ({x}, {y}) in the packet at this byte"),
+                        format!(
+                            "event {index} has negative coordinates ({x}, {y}) in the packet at this byte"
+                        ),
                         self.reader.path(),
                     ));
                 }
@@ -405,18 +489,25 @@ impl Decoder for Aedat4Decoder {
                 if e.x >= w_lim || e.y >= h_lim {
                     let at = self.cur_offset;
                     let path = self.reader.path();
-                    check_bounds(&e, self.sensor, index, || format!("packet at byte {at} of {}", path.display()))?;
+                    check_bounds(&e, self.sensor, index, || {
+                        format!("packet at byte {at} of {}", path.display())
+                    })?;
                 }
                 out.events.push(e);
             }
             self.emitted += take as u64;
-            self.cur = if next + take == n { None } else { Some((pos, n, next + take)) };
+            self.cur = if next + take == n {
+                None
+            } else {
+                Some((pos, n, next + take))
+            };
         }
         Ok(true)
     }
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -429,12 +520,20 @@ mod tests {
             <node name="3" path="/m/outInfo/3/"><attr key="typeIdentifier" type="string">TRIG</attr></node>
             </node></dv>"#;
         let s = parse_streams(xml);
-        assert_eq!(s, vec![(0, StreamKind::Events, Some(320), Some(240)), (3, StreamKind::Triggers, None, None)]);
+        assert_eq!(
+            s,
+            vec![
+                (0, StreamKind::Events, Some(320), Some(240)),
+                (3, StreamKind::Triggers, None, None)
+            ]
+        );
     }
 
     #[test]
     fn flatbuffer_reads_are_bounds_checked() {
-        let fb = Fb { b: &[0xFF, 0xFF, 0xFF, 0x7F, 0, 0] };
+        let fb = Fb {
+            b: &[0xFF, 0xFF, 0xFF, 0x7F, 0, 0],
+        };
         assert_eq!(fb.field(0, 0), None);
         assert_eq!(fb.vector(2, 16), None);
         assert_eq!(fb.u32(usize::MAX - 1), None);

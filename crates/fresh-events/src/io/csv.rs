@@ -51,13 +51,15 @@ fn split_fields(line: &str) -> impl Iterator<Item = &str> {
 }
 
 fn column_of(name: &str) -> Option<usize> {
-    Some(match name.trim().trim_matches('"').to_ascii_lowercase().as_str() {
-        "t" | "ts" | "timestamp" | "time" | "t_us" | "timestamp_us" => 0,
-        "x" => 1,
-        "y" => 2,
-        "p" | "pol" | "polarity" | "on" => 3,
-        _ => return None,
-    })
+    Some(
+        match name.trim().trim_matches('"').to_ascii_lowercase().as_str() {
+            "t" | "ts" | "timestamp" | "time" | "t_us" | "timestamp_us" => 0,
+            "x" => 1,
+            "y" => 2,
+            "p" | "pol" | "polarity" | "on" => 3,
+            _ => return None,
+        },
+    )
 }
 
 impl CsvDecoder {
@@ -97,7 +99,10 @@ impl CsvDecoder {
             let Some(raw) = self.next_line()? else { break };
             let text = raw.trim();
             let body = text.trim_start_matches(['%', '#']).trim();
-            if let Some(g) = body.strip_prefix("geometry:").or_else(|| body.strip_prefix("geometry ")) {
+            if let Some(g) = body
+                .strip_prefix("geometry:")
+                .or_else(|| body.strip_prefix("geometry "))
+            {
                 let mut it = g.split([',', 'x', ' ']).filter(|s| !s.is_empty());
                 if let (Some(w), Some(h)) = (it.next(), it.next())
                     && let (Ok(w), Ok(h)) = (w.trim().parse::<u16>(), h.trim().parse::<u16>())
@@ -114,14 +119,17 @@ impl CsvDecoder {
 
     fn next_line(&mut self) -> Result<Option<String>> {
         let start = self.reader.offset();
-        let Some(bytes) = self.reader.read_line(MAX_LINE, "CSV").map_err(|e| match e {
-            EventError::Malformed { .. } => EventError::BadLine {
-                line: self.line + 1,
-                reason: format!("line longer than {MAX_LINE} bytes (starts at byte {start})"),
-                path: self.reader.path().into(),
-            },
-            other => other,
-        })?
+        let Some(bytes) = self
+            .reader
+            .read_line(MAX_LINE, "CSV")
+            .map_err(|e| match e {
+                EventError::Malformed { .. } => EventError::BadLine {
+                    line: self.line + 1,
+                    reason: format!("line longer than {MAX_LINE} bytes (starts at byte {start})"),
+                    path: self.reader.path().into(),
+                },
+                other => other,
+            })?
         else {
             return Ok(None);
         };
@@ -155,11 +163,14 @@ impl CsvDecoder {
             // A header names the columns.
             if fields[..n.min(8)].iter().any(|f| f.parse::<f64>().is_err()) {
                 if n != 4 {
-                    return Err(self.bad(format!("header has {n} columns, expected 4 (t, x, y, p)")));
+                    return Err(
+                        self.bad(format!("header has {n} columns, expected 4 (t, x, y, p)"))
+                    );
                 }
                 let mut cols = [usize::MAX; 4];
                 for (i, f) in fields[..4].iter().enumerate() {
-                    let c = column_of(f).ok_or_else(|| self.bad(format!("unknown column `{f}` in the header")))?;
+                    let c = column_of(f)
+                        .ok_or_else(|| self.bad(format!("unknown column `{f}` in the header")))?;
                     if cols[c] != usize::MAX {
                         return Err(self.bad(format!("column `{f}` appears twice in the header")));
                     }
@@ -204,7 +215,9 @@ impl CsvDecoder {
         if let Some(l) = self.last_t
             && t < l
         {
-            return Err(self.bad(format!("timestamp {t} us is earlier than the previous line's {l} us")));
+            return Err(self.bad(format!(
+                "timestamp {t} us is earlier than the previous line's {l} us"
+            )));
         }
         self.last_t = Some(t);
         Ok(Some(Event::new(t, x, y, p)))
@@ -238,7 +251,9 @@ impl Decoder for CsvDecoder {
             if let Some(e) = self.parse_line(text)? {
                 let line = self.line;
                 let path = self.reader.path();
-                check_bounds(&e, self.sensor, self.emitted, || format!("line {line} of {}", path.display()))?;
+                check_bounds(&e, self.sensor, self.emitted, || {
+                    format!("line {line} of {}", path.display())
+                })?;
                 self.emitted += 1;
                 out.events.push(e);
             }
@@ -256,14 +271,17 @@ pub struct CsvEncoder<W: Write> {
 
 impl<W: Write> std::fmt::Debug for CsvEncoder<W> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("CsvEncoder").field("path", &self.path).finish_non_exhaustive()
+        f.debug_struct("CsvEncoder")
+            .field("path", &self.path)
+            .finish_non_exhaustive()
     }
 }
 
 impl<W: Write> CsvEncoder<W> {
     /// Writes the header line.
     pub fn new(mut w: W, path: PathBuf, _options: &WriteOptions) -> Result<Self> {
-        w.write_all(b"t,x,y,p\n").map_err(|e| EventError::io(&path, e))?;
+        w.write_all(b"t,x,y,p\n")
+            .map_err(|e| EventError::io(&path, e))?;
         Ok(Self {
             w,
             path,
@@ -280,14 +298,15 @@ impl<W: Write> CsvEncoder<W> {
 
 impl<W: Write> Encoder for CsvEncoder<W> {
     fn write_events(&mut self, events: &[Event]) -> Result<()> {
-        use std::io::Write as _;
         for chunk in events.chunks(4096) {
             self.line.clear();
             for e in chunk {
                 // Writing into a Vec cannot fail.
                 let _ = writeln!(self.line, "{},{},{},{}", e.t_us, e.x, e.y, (e.p != 0) as u8);
             }
-            self.w.write_all(&self.line).map_err(|e| EventError::io(&self.path, e))?;
+            self.w
+                .write_all(&self.line)
+                .map_err(|e| EventError::io(&self.path, e))?;
         }
         Ok(())
     }
@@ -306,11 +325,16 @@ impl<W: Write> Encoder for CsvEncoder<W> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
     fn decode(text: &str) -> Result<Vec<Event>> {
-        let mut d = super::super::open_bytes(text.as_bytes().to_vec(), Format::Csv, &ReadOptions::default())?;
+        let mut d = super::super::open_bytes(
+            text.as_bytes().to_vec(),
+            Format::Csv,
+            &ReadOptions::default(),
+        )?;
         let mut c = Chunk::default();
         while d.decode(2, &mut c)? {}
         Ok(c.events)
@@ -334,10 +358,22 @@ mod tests {
 
     #[test]
     fn bad_fields_name_the_line() {
-        assert!(matches!(decode("1,2,3,1\n1,2,3\n").unwrap_err(), EventError::BadLine { line: 2, .. }));
-        assert!(matches!(decode("1,2,3,1\n1,2,z,1\n").unwrap_err(), EventError::BadLine { line: 2, .. }));
-        assert!(matches!(decode("1,2,3,1\n1,2,3,7\n").unwrap_err(), EventError::BadLine { line: 2, .. }));
-        assert!(matches!(decode("1,-2,3,1\n").unwrap_err(), EventError::BadLine { line: 1, .. }));
+        assert!(matches!(
+            decode("1,2,3,1\n1,2,3\n").unwrap_err(),
+            EventError::BadLine { line: 2, .. }
+        ));
+        assert!(matches!(
+            decode("1,2,3,1\n1,2,z,1\n").unwrap_err(),
+            EventError::BadLine { line: 2, .. }
+        ));
+        assert!(matches!(
+            decode("1,2,3,1\n1,2,3,7\n").unwrap_err(),
+            EventError::BadLine { line: 2, .. }
+        ));
+        assert!(matches!(
+            decode("1,-2,3,1\n").unwrap_err(),
+            EventError::BadLine { line: 1, .. }
+        ));
         assert!(matches!(decode("").unwrap_err(), EventError::Empty { .. }));
     }
 

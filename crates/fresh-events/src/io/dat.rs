@@ -64,20 +64,25 @@ impl DatDecoder {
                 });
             }
         }
-        if version.is_some_and(|v| v >= 2) || version.is_none() {
+        if version.is_none_or(|v| v >= 2) {
             // Version 2 files carry the event type and size bytes.
             let at = reader.offset();
             if reader.fill_at_least(2)? < 2 {
                 if reader.buffer().is_empty() {
                     // A header with no events at all.
                     return Ok(Self {
-                        sensor: options.sensor.or(sensor_of(width, height)),
+                        sensor: options.sensor.or_else(|| sensor_of(width, height)),
                         reader,
                         emitted: 0,
                         done: true,
                     });
                 }
-                return Err(EventError::malformed(FORMAT, at, "truncated after the header", reader.path()));
+                return Err(EventError::malformed(
+                    FORMAT,
+                    at,
+                    "truncated after the header",
+                    reader.path(),
+                ));
             }
             let size = reader.buffer()[1];
             if size as usize != RECORD {
@@ -91,7 +96,7 @@ impl DatDecoder {
             reader.consume(2);
         }
         Ok(Self {
-            sensor: options.sensor.or(sensor_of(width, height)),
+            sensor: options.sensor.or_else(|| sensor_of(width, height)),
             reader,
             emitted: 0,
             done: false,
@@ -122,7 +127,9 @@ impl Decoder for DatDecoder {
         let start = out.events.len();
         let limit = start.saturating_add(max_events);
         out.events.reserve(max_events.min(1 << 20));
-        let (w_lim, h_lim) = self.sensor.map_or((u16::MAX, u16::MAX), |s| (s.width, s.height));
+        let (w_lim, h_lim) = self
+            .sensor
+            .map_or((u16::MAX, u16::MAX), |s| (s.width, s.height));
         loop {
             if out.events.len() >= limit {
                 return Ok(true);

@@ -125,15 +125,21 @@ impl State {
                         let index = self.emitted + (events.len() - start_len) as u64;
                         let e = Event::new(t as i64, x, y, 0);
                         let at = offset + consumed as u64;
-                        return Err(check_bounds(&e, sensor, index, || format!("byte {at} of {}", path.display()))
-                            .err()
-                            .unwrap_or_else(|| EventError::malformed(FORMAT, at, "event outside the sensor", path)));
+                        return Err(check_bounds(&e, sensor, index, || {
+                            format!("byte {at} of {}", path.display())
+                        })
+                        .err()
+                        .unwrap_or_else(|| {
+                            EventError::malformed(FORMAT, at, "event outside the sensor", path)
+                        }));
                     }
                     events.push(Event::new(t as i64, x, y, (word >> 28) as u8));
                 }
                 EVT_TIME_HIGH => {
                     let new_raw = ((word & 0x0FFF_FFFF) as u64) << 6;
-                    if new_raw < self.raw_base && self.raw_base - new_raw >= MAX_TIMESTAMP - LOOP_THRESHOLD {
+                    if new_raw < self.raw_base
+                        && self.raw_base - new_raw >= MAX_TIMESTAMP - LOOP_THRESHOLD
+                    {
                         self.loops += 1;
                     }
                     self.raw_base = new_raw;
@@ -141,7 +147,11 @@ impl State {
                 }
                 EXT_TRIGGER => {
                     let t = base + ((word >> 22) & 0x3F) as u64;
-                    out.triggers.push(Trigger::new(t as i64, ((word >> 8) & 0x1F) as u8, (word & 1) as u8));
+                    out.triggers.push(Trigger::new(
+                        t as i64,
+                        ((word >> 8) & 0x1F) as u8,
+                        (word & 1) as u8,
+                    ));
                 }
                 _ => {}
             }
@@ -190,9 +200,14 @@ impl Decoder for Evt2Decoder {
             let offset = self.reader.offset();
             let buf = self.reader.buffer();
             let whole = buf.len() & !3;
-            let consumed =
-                self.state
-                    .decode_words(&buf[..whole], offset, limit, out, self.sensor, self.reader.path())?;
+            let consumed = self.state.decode_words(
+                &buf[..whole],
+                offset,
+                limit,
+                out,
+                self.sensor,
+                self.reader.path(),
+            )?;
             self.reader.consume(consumed);
         }
     }
@@ -274,17 +289,26 @@ impl<W: Write> Evt2Encoder<W> {
             bytes.extend_from_slice(&w.to_le_bytes());
         }
         self.words.clear();
-        self.w.write_all(&bytes).map_err(|e| EventError::io(&self.path, e))
+        self.w
+            .write_all(&bytes)
+            .map_err(|e| EventError::io(&self.path, e))
     }
 
     fn put_trigger(&mut self, tr: Trigger) -> Result<()> {
         if tr.id > 31 {
-            return Err(EventError::invalid("triggers", format!("EVT2 trigger ids are 5 bits, got {}", tr.id)));
+            return Err(EventError::invalid(
+                "triggers",
+                format!("EVT2 trigger ids are 5 bits, got {}", tr.id),
+            ));
         }
         let t = tr.t_us as u64;
         self.set_time(t);
-        self.words
-            .push((EXT_TRIGGER << 28) | (((t & 0x3F) as u32) << 22) | ((tr.id as u32) << 8) | tr.value as u32);
+        self.words.push(
+            (EXT_TRIGGER << 28)
+                | (((t & 0x3F) as u32) << 22)
+                | ((tr.id as u32) << 8)
+                | tr.value as u32,
+        );
         Ok(())
     }
 
@@ -305,14 +329,24 @@ impl<W: Write> Encoder for Evt2Encoder<W> {
         for (i, e) in events.iter().enumerate() {
             let index = self.written + i as u64;
             if e.t_us < 0 {
-                return Err(EventError::invalid("events", format!("event {index} has negative t = {} us", e.t_us)));
+                return Err(EventError::invalid(
+                    "events",
+                    format!("event {index} has negative t = {} us", e.t_us),
+                ));
             }
             if let Some(l) = self.last_t
                 && e.t_us < l
             {
-                return Err(EventError::Unsorted { index, t_us: e.t_us, previous_t_us: l, location: None });
+                return Err(EventError::Unsorted {
+                    index,
+                    t_us: e.t_us,
+                    previous_t_us: l,
+                    location: None,
+                });
             }
-            check_bounds(e, Some(self.sensor), index, || format!("writing {}", self.path.display()))?;
+            check_bounds(e, Some(self.sensor), index, || {
+                format!("writing {}", self.path.display())
+            })?;
             while let Some(tr) = self.triggers.next_before(e.t_us) {
                 self.put_trigger(tr)?;
             }
@@ -344,6 +378,7 @@ impl<W: Write> Encoder for Evt2Encoder<W> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -352,7 +387,8 @@ mod tests {
         for w in words {
             bytes.extend_from_slice(&w.to_le_bytes());
         }
-        let mut d = super::super::open_bytes(bytes, Format::Evt2, &ReadOptions::with_sensor(sensor))?;
+        let mut d =
+            super::super::open_bytes(bytes, Format::Evt2, &ReadOptions::with_sensor(sensor))?;
         let mut c = Chunk::default();
         while d.decode(2, &mut c)? {}
         Ok(c)
@@ -364,14 +400,36 @@ mod tests {
 
     #[test]
     fn cd_words_and_time_high() {
-        let c = decode_words(&[cd(1, 1, 2, 3), 0x8000_0002, cd(1, 5, 640, 7), cd(0, 63, 0, 0)], None).unwrap();
-        assert_eq!(c.events, vec![Event::new(128 + 5, 640, 7, 1), Event::new(128 + 63, 0, 0, 0)]);
+        let c = decode_words(
+            &[
+                cd(1, 1, 2, 3),
+                0x8000_0002,
+                cd(1, 5, 640, 7),
+                cd(0, 63, 0, 0),
+            ],
+            None,
+        )
+        .unwrap();
+        assert_eq!(
+            c.events,
+            vec![
+                Event::new(128 + 5, 640, 7, 1),
+                Event::new(128 + 63, 0, 0, 0)
+            ]
+        );
     }
 
     #[test]
     fn wrap_and_triggers() {
         let c = decode_words(
-            &[0x8FFF_FFFF, cd(0, 1, 0, 0), 0x8000_0000, (0xA << 28) | (3 << 22) | (7 << 8) | 1, 0xE000_0000, 0xF000_0000],
+            &[
+                0x8FFF_FFFF,
+                cd(0, 1, 0, 0),
+                0x8000_0000,
+                (0xA << 28) | (3 << 22) | (7 << 8) | 1,
+                0xE000_0000,
+                0xF000_0000,
+            ],
             None,
         )
         .unwrap();
@@ -381,7 +439,11 @@ mod tests {
 
     #[test]
     fn out_of_sensor_is_an_error() {
-        let e = decode_words(&[0x8000_0000, cd(0, 0, 700, 1)], Some(SensorSize::new(640, 480))).unwrap_err();
+        let e = decode_words(
+            &[0x8000_0000, cd(0, 0, 700, 1)],
+            Some(SensorSize::new(640, 480)),
+        )
+        .unwrap_err();
         assert!(matches!(e, EventError::OutOfBounds { x: 700, .. }), "{e}");
     }
 }

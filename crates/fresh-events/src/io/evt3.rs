@@ -119,7 +119,11 @@ pub(crate) fn check_header_names(
         let bad = if let Some(v) = body.strip_prefix("evt ") {
             v.trim() != version
         } else if let Some(f) = body.strip_prefix("format ") {
-            !f.split(';').next().unwrap_or("").trim().eq_ignore_ascii_case(name)
+            !f.split(';')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .eq_ignore_ascii_case(name)
         } else {
             false
         };
@@ -134,9 +138,19 @@ pub(crate) fn check_header_names(
 }
 
 #[cold]
-fn out_of_bounds(x: u16, y: u16, t: u64, sensor: Option<SensorSize>, index: u64, offset: u64, path: &std::path::Path) -> EventError {
+fn out_of_bounds(
+    x: u16,
+    y: u16,
+    t: u64,
+    sensor: Option<SensorSize>,
+    index: u64,
+    offset: u64,
+    path: &std::path::Path,
+) -> EventError {
     let e = Event::new(t as i64, x, y, 0);
-    match check_bounds(&e, sensor, index, || format!("byte {offset} of {}", path.display())) {
+    match check_bounds(&e, sensor, index, || {
+        format!("byte {offset} of {}", path.display())
+    }) {
         Err(err) => err,
         Ok(()) => EventError::malformed(FORMAT, offset, "event outside the sensor", path),
     }
@@ -227,7 +241,15 @@ impl State {
                     let x = word & 0x7FF;
                     if x >= w_lim || y >= h_lim {
                         let index = index0 + (events.len() - start_len) as u64;
-                        return Err(out_of_bounds(x, y, t, sensor, index, offset + consumed as u64, path));
+                        return Err(out_of_bounds(
+                            x,
+                            y,
+                            t,
+                            sensor,
+                            index,
+                            offset + consumed as u64,
+                            path,
+                        ));
                     }
                     events.push(Event::new(t as i64, x, y, ((word >> 11) & 1) as u8));
                 }
@@ -269,7 +291,11 @@ impl State {
                     }
                 }
                 EXT_TRIGGER => {
-                    out.triggers.push(Trigger::new(t as i64, ((word >> 8) & 0xF) as u8, (word & 1) as u8));
+                    out.triggers.push(Trigger::new(
+                        t as i64,
+                        ((word >> 8) & 0xF) as u8,
+                        (word & 1) as u8,
+                    ));
                 }
                 _ => {}
             }
@@ -338,7 +364,12 @@ impl Decoder for Evt3Decoder {
             self.reader.consume(consumed);
             if consumed == 0 && out.events.len() < limit && self.state.pending_mask == 0 {
                 // Cannot happen (a whole word is always consumed), but never spin.
-                return Err(EventError::malformed(FORMAT, offset, "decoder made no progress", self.reader.path()));
+                return Err(EventError::malformed(
+                    FORMAT,
+                    offset,
+                    "decoder made no progress",
+                    self.reader.path(),
+                ));
             }
         }
     }
@@ -365,7 +396,10 @@ impl TriggerQueue {
         let mut last = self.pending.back().map(|t| t.t_us).or(written_t);
         for (i, tr) in triggers.iter().enumerate() {
             if tr.t_us < 0 {
-                return Err(EventError::invalid("triggers", format!("trigger {i} has negative t = {} us", tr.t_us)));
+                return Err(EventError::invalid(
+                    "triggers",
+                    format!("trigger {i} has negative t = {} us", tr.t_us),
+                ));
             }
             if let Some(l) = last
                 && tr.t_us < l
@@ -437,13 +471,19 @@ impl<W: Write> std::fmt::Debug for Evt3Encoder<W> {
 }
 
 pub(crate) fn require_sensor(options: &WriteOptions, name: &str) -> Result<SensorSize> {
-    let s = options
-        .sensor
-        .ok_or_else(|| EventError::invalid("sensor", format!("{name} files need a sensor size in their header")))?;
+    let s = options.sensor.ok_or_else(|| {
+        EventError::invalid(
+            "sensor",
+            format!("{name} files need a sensor size in their header"),
+        )
+    })?;
     if s.width == 0 || s.height == 0 || s.width > 2048 || s.height > 2048 {
         return Err(EventError::invalid(
             "sensor",
-            format!("{name} stores 11-bit coordinates: the sensor must be 1..=2048 pixels each way, got {}x{}", s.width, s.height),
+            format!(
+                "{name} stores 11-bit coordinates: the sensor must be 1..=2048 pixels each way, got {}x{}",
+                s.width, s.height
+            ),
         ));
     }
     Ok(s)
@@ -479,12 +519,11 @@ impl<W: Write> Evt3Encoder<W> {
         let loops = t >> 24;
         let high = ((t >> 12) & 0xFFF) as u16;
         if !self.started {
-            self.words.push((EVT_TIME_HIGH << 12) | 0);
+            self.words.push(EVT_TIME_HIGH << 12);
             self.started = true;
             self.loops = 0;
             self.high = 0;
         }
-        let mut changed = false;
         while self.loops < loops {
             if self.high != 0xFFF {
                 self.words.push((EVT_TIME_HIGH << 12) | 0xFFF);
@@ -492,14 +531,11 @@ impl<W: Write> Evt3Encoder<W> {
             self.words.push(EVT_TIME_HIGH << 12);
             self.loops += 1;
             self.high = 0;
-            changed = true;
         }
         if self.high != high {
             self.words.push((EVT_TIME_HIGH << 12) | high);
             self.high = high;
-            changed = true;
         }
-        let _ = changed;
         self.words.push((EVT_TIME_LOW << 12) | (t & 0xFFF) as u16);
         self.cur_t = Some(t as i64);
     }
@@ -510,18 +546,30 @@ impl<W: Write> Evt3Encoder<W> {
             bytes.extend_from_slice(&w.to_le_bytes());
         }
         self.words.clear();
-        self.w.write_all(&bytes).map_err(|e| EventError::io(&self.path, e))
+        self.w
+            .write_all(&bytes)
+            .map_err(|e| EventError::io(&self.path, e))
     }
 
     fn put_trigger(&mut self, tr: Trigger) -> Result<()> {
         if tr.id > 15 {
-            return Err(EventError::invalid("triggers", format!("EVT3 trigger ids are 4 bits, got {}", tr.id)));
+            return Err(EventError::invalid(
+                "triggers",
+                format!("EVT3 trigger ids are 4 bits, got {}", tr.id),
+            ));
         }
         if tr.t_us >= EVT3_MAX_T_US {
-            return Err(EventError::invalid("triggers", format!("t = {} us is beyond the EVT3 writer's limit of 2^40 us", tr.t_us)));
+            return Err(EventError::invalid(
+                "triggers",
+                format!(
+                    "t = {} us is beyond the EVT3 writer's limit of 2^40 us",
+                    tr.t_us
+                ),
+            ));
         }
         self.set_time(tr.t_us);
-        self.words.push((EXT_TRIGGER << 12) | ((tr.id as u16) << 8) | tr.value as u16);
+        self.words
+            .push((EXT_TRIGGER << 12) | ((tr.id as u16) << 8) | tr.value as u16);
         Ok(())
     }
 
@@ -546,15 +594,25 @@ impl<W: Write> Encoder for Evt3Encoder<W> {
             if e.t_us < 0 || e.t_us >= EVT3_MAX_T_US {
                 return Err(EventError::invalid(
                     "events",
-                    format!("event {index} has t = {} us; the EVT3 writer takes 0 <= t < 2^40 us", e.t_us),
+                    format!(
+                        "event {index} has t = {} us; the EVT3 writer takes 0 <= t < 2^40 us",
+                        e.t_us
+                    ),
                 ));
             }
             if let Some(l) = self.last_t
                 && e.t_us < l
             {
-                return Err(EventError::Unsorted { index, t_us: e.t_us, previous_t_us: l, location: None });
+                return Err(EventError::Unsorted {
+                    index,
+                    t_us: e.t_us,
+                    previous_t_us: l,
+                    location: None,
+                });
             }
-            check_bounds(&e, Some(self.sensor), index, || format!("writing {}", self.path.display()))?;
+            check_bounds(&e, Some(self.sensor), index, || {
+                format!("writing {}", self.path.display())
+            })?;
             while let Some(tr) = self.triggers.next_before(e.t_us) {
                 self.put_trigger(tr)?;
             }
@@ -582,16 +640,20 @@ impl<W: Write> Encoder for Evt3Encoder<W> {
                 j += 1;
             }
             if j - i >= 2 {
-                self.words.push((VECT_BASE_X << 12) | ((e.p as u16) << 11) | e.x);
+                self.words
+                    .push((VECT_BASE_X << 12) | ((e.p as u16) << 11) | e.x);
                 let mut k = i;
                 let mut base = e.x;
                 while k < j {
                     let mut mask = 0u16;
                     while k < j && events[k].x < base + 12 {
                         // Out-of-sensor events are caught before they are emitted.
-                        check_bounds(&events[k], Some(self.sensor), self.written + k as u64, || {
-                            format!("writing {}", self.path.display())
-                        })?;
+                        check_bounds(
+                            &events[k],
+                            Some(self.sensor),
+                            self.written + k as u64,
+                            || format!("writing {}", self.path.display()),
+                        )?;
                         mask |= 1 << (events[k].x - base);
                         k += 1;
                     }
@@ -599,7 +661,8 @@ impl<W: Write> Encoder for Evt3Encoder<W> {
                     base += 12;
                 }
             } else {
-                self.words.push((EVT_ADDR_X << 12) | ((e.p as u16) << 11) | e.x);
+                self.words
+                    .push((EVT_ADDR_X << 12) | ((e.p as u16) << 11) | e.x);
             }
             self.last_t = Some(events[j - 1].t_us);
             i = j;
@@ -625,6 +688,7 @@ impl<W: Write> Encoder for Evt3Encoder<W> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -633,7 +697,8 @@ mod tests {
         for w in words {
             bytes.extend_from_slice(&w.to_le_bytes());
         }
-        let mut d = super::super::open_bytes(bytes, Format::Evt3, &ReadOptions::with_sensor(sensor))?;
+        let mut d =
+            super::super::open_bytes(bytes, Format::Evt3, &ReadOptions::with_sensor(sensor))?;
         let mut c = Chunk::default();
         while d.decode(3, &mut c)? {}
         Ok(c)
@@ -645,32 +710,59 @@ mod tests {
 
     #[test]
     fn words_before_time_high_are_skipped() {
-        let c = decode_words(&[w(0, 5), w(2, 7), w(8, 1), w(6, 3), w(0, 2), w(2, 0x800 | 4)], None).unwrap();
+        let c = decode_words(
+            &[w(0, 5), w(2, 7), w(8, 1), w(6, 3), w(0, 2), w(2, 0x800 | 4)],
+            None,
+        )
+        .unwrap();
         assert_eq!(c.events, vec![Event::new(4096 + 3, 4, 2, 1)]);
     }
 
     #[test]
     fn vectors_expand_from_the_base() {
         let c = decode_words(
-            &[w(8, 0), w(6, 10), w(0, 1), w(3, 0x800 | 100), w(4, 0b1000_0000_0101), w(5, 0b1000_0001)],
+            &[
+                w(8, 0),
+                w(6, 10),
+                w(0, 1),
+                w(3, 0x800 | 100),
+                w(4, 0b1000_0000_0101),
+                w(5, 0b1000_0001),
+            ],
             None,
         )
         .unwrap();
         let xs: Vec<u16> = c.events.iter().map(|e| e.x).collect();
         assert_eq!(xs, vec![100, 102, 111, 112, 119]);
-        assert!(c.events.iter().all(|e| e.p == 1 && e.y == 1 && e.t_us == 10));
+        assert!(
+            c.events
+                .iter()
+                .all(|e| e.p == 1 && e.y == 1 && e.t_us == 10)
+        );
     }
 
     #[test]
     fn time_high_wraps_and_small_steps_back_do_not() {
         let c = decode_words(
-            &[w(8, 4000), w(2, 1), w(8, 3990), w(2, 2), w(8, 5), w(6, 7), w(2, 3), w(0xA, 0x301)],
+            &[
+                w(8, 4000),
+                w(2, 1),
+                w(8, 3990),
+                w(2, 2),
+                w(8, 5),
+                w(6, 7),
+                w(2, 3),
+                w(0xA, 0x301),
+            ],
             None,
         )
         .unwrap();
         let t: Vec<i64> = c.events.iter().map(|e| e.t_us).collect();
         assert_eq!(t, vec![4000 << 12, 3990 << 12, (1 << 24) + (5 << 12) + 7]);
-        assert_eq!(c.triggers, vec![Trigger::new((1 << 24) + (5 << 12) + 7, 3, 1)]);
+        assert_eq!(
+            c.triggers,
+            vec![Trigger::new((1 << 24) + (5 << 12) + 7, 3, 1)]
+        );
     }
 
     #[test]
@@ -681,14 +773,25 @@ mod tests {
 
     #[test]
     fn others_and_continued_are_consumed() {
-        let c = decode_words(&[w(8, 0), w(0xE, 0x123), w(0xF, 0xFFF), w(7, 1), w(2, 1)], None).unwrap();
+        let c = decode_words(
+            &[w(8, 0), w(0xE, 0x123), w(0xF, 0xFFF), w(7, 1), w(2, 1)],
+            None,
+        )
+        .unwrap();
         assert_eq!(c.events.len(), 1);
     }
 
     #[test]
     fn out_of_sensor_is_an_error() {
-        let err = decode_words(&[w(8, 0), w(0, 10), w(2, 50)], Some(SensorSize::new(40, 40))).unwrap_err();
-        assert!(matches!(err, EventError::OutOfBounds { x: 50, y: 10, .. }), "{err}");
+        let err = decode_words(
+            &[w(8, 0), w(0, 10), w(2, 50)],
+            Some(SensorSize::new(40, 40)),
+        )
+        .unwrap_err();
+        assert!(
+            matches!(err, EventError::OutOfBounds { x: 50, y: 10, .. }),
+            "{err}"
+        );
     }
 
     #[test]

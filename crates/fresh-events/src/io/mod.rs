@@ -72,7 +72,10 @@ impl Format {
 
     /// Whether fresh can write this format.
     pub const fn writable(self) -> bool {
-        matches!(self, Format::Evt3 | Format::Evt2 | Format::Csv | Format::Npy)
+        matches!(
+            self,
+            Format::Evt3 | Format::Evt2 | Format::Csv | Format::Npy
+        )
     }
 }
 
@@ -181,8 +184,9 @@ pub fn detect_format_from_bytes(head: &[u8], path: &Path) -> Result<Format> {
             "dat" => Ok(Format::Dat),
             _ => Err(EventError::UnknownFormat {
                 path: path.into(),
-                reason: "a Prophesee-style `%` header names neither EVT 2.0, EVT 3.0 nor a DAT file"
-                    .into(),
+                reason:
+                    "a Prophesee-style `%` header names neither EVT 2.0, EVT 3.0 nor a DAT file"
+                        .into(),
             }),
         };
     }
@@ -239,7 +243,7 @@ fn looks_like_csv(head: &[u8]) -> bool {
     // At least one line of four numeric fields.
     text.lines().take(50).any(|line| {
         let fields: Vec<&str> = line
-            .split(|c: char| c == ',' || c == ' ' || c == '\t' || c == ';')
+            .split([',', ' ', '\t', ';'])
             .filter(|f| !f.is_empty())
             .collect();
         fields.len() == 4 && fields.iter().all(|f| f.trim().parse::<f64>().is_ok())
@@ -268,12 +272,20 @@ pub fn open_as(path: &Path, format: Format, options: &ReadOptions) -> Result<Box
 }
 
 /// Opens a decoder over bytes in memory (used by the fuzz targets and tests).
-pub fn open_bytes(bytes: Vec<u8>, format: Format, options: &ReadOptions) -> Result<Box<dyn Decoder>> {
+pub fn open_bytes(
+    bytes: Vec<u8>,
+    format: Format,
+    options: &ReadOptions,
+) -> Result<Box<dyn Decoder>> {
     let label = PathBuf::from("<memory>");
     if format == Format::Npz {
-        return Ok(Box::new(npy::NpzDecoder::from_bytes(bytes, label, options)?));
+        return Ok(Box::new(npy::NpzDecoder::from_bytes(
+            bytes, label, options,
+        )?));
     }
-    let reader = ByteReader::new(Box::new(std::io::Cursor::new(bytes)), label);
+    // A buffer no larger than the input (at least 4 KiB: the largest record read at once).
+    let capacity = bytes.len().clamp(4096, 1 << 20);
+    let reader = ByteReader::with_capacity(Box::new(std::io::Cursor::new(bytes)), label, capacity);
     Ok(match format {
         Format::Evt3 => Box::new(evt3::Evt3Decoder::new(reader, options)?),
         Format::Evt2 => Box::new(evt2::Evt2Decoder::new(reader, options)?),
@@ -348,7 +360,9 @@ impl ChunkIter {
     /// Wraps a decoder.
     pub fn new(decoder: Box<dyn Decoder>, by: ChunkBy) -> Result<Self> {
         match by {
-            ChunkBy::Count(0) => return Err(EventError::invalid("chunk_size", "must be at least 1")),
+            ChunkBy::Count(0) => {
+                return Err(EventError::invalid("chunk_size", "must be at least 1"));
+            }
             ChunkBy::Time { window_us, .. } if window_us <= 0 => {
                 return Err(EventError::invalid(
                     "window_us",
@@ -383,7 +397,10 @@ impl ChunkIter {
     /// triggers not yet handed out are kept.
     fn refill(&mut self) -> Result<()> {
         while self.pending_pos >= self.pending.events.len() && !self.exhausted {
-            let rest_triggers = self.pending.triggers.split_off(self.pending_trig_pos.min(self.pending.triggers.len()));
+            let rest_triggers = self
+                .pending
+                .triggers
+                .split_off(self.pending_trig_pos.min(self.pending.triggers.len()));
             self.pending.clear();
             self.pending.triggers = rest_triggers;
             self.pending_pos = 0;
@@ -604,7 +621,13 @@ pub fn create(path: &Path, format: Format, options: &WriteOptions) -> Result<Box
 }
 
 /// Writes a whole stream to a file.
-pub fn write(path: &Path, format: Format, events: &[Event], triggers: &[Trigger], options: &WriteOptions) -> Result<()> {
+pub fn write(
+    path: &Path,
+    format: Format,
+    events: &[Event],
+    triggers: &[Trigger],
+    options: &WriteOptions,
+) -> Result<()> {
     let mut enc = create(path, format, options)?;
     // Triggers first: the EVT encoders queue them and interleave them with the events in
     // time order (a trigger written after later events could not be placed in time).
@@ -617,7 +640,12 @@ pub fn write(path: &Path, format: Format, events: &[Event], triggers: &[Trigger]
 
 /// Encodes a whole stream into memory (benchmarks, tests, Python bindings). Triggers are
 /// kept where the format has them.
-pub fn encode_to_vec(format: Format, events: &[Event], triggers: &[Trigger], options: &WriteOptions) -> Result<Vec<u8>> {
+pub fn encode_to_vec(
+    format: Format,
+    events: &[Event],
+    triggers: &[Trigger],
+    options: &WriteOptions,
+) -> Result<Vec<u8>> {
     let path = PathBuf::from("<memory>");
     let mut buf = std::io::Cursor::new(Vec::with_capacity(events.len() * 4 + 256));
     match format {

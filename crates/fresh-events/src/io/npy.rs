@@ -29,6 +29,8 @@ use crate::event::{Event, SensorSize, Trigger};
 
 const FORMAT: &str = "NPY";
 const MAX_HEADER: usize = 1 << 20;
+/// Largest record read at once (the smallest reader buffer is 4 KiB).
+const MAX_ITEMSIZE: usize = 4096;
 
 // ---------------------------------------------------------------------------------------
 // A small parser of the Python literals of NPY headers.
@@ -123,7 +125,10 @@ impl Lit<'_> {
             }
             _ => {
                 let start = self.i;
-                while self.i < self.s.len() && (self.s[self.i].is_ascii_alphanumeric() || matches!(self.s[self.i], b'-' | b'+' | b'_')) {
+                while self.i < self.s.len()
+                    && (self.s[self.i].is_ascii_alphanumeric()
+                        || matches!(self.s[self.i], b'-' | b'+' | b'_'))
+                {
                     self.i += 1;
                 }
                 let word = std::str::from_utf8(&self.s[start..self.i]).unwrap_or("");
@@ -202,7 +207,15 @@ fn parse_type(s: &str) -> std::result::Result<(usize, Option<Field>), String> {
                 big,
             }),
         )),
-        "?" if size == 0 => Ok((1, Some(Field { offset: 0, size: 1, signed: false, big: false }))),
+        "?" if size == 0 => Ok((
+            1,
+            Some(Field {
+                offset: 0,
+                size: 1,
+                signed: false,
+                big: false,
+            }),
+        )),
         "V" if size < 1 << 16 => Ok((size, None)),
         _ => Err(format!("unsupported dtype `{s}` (fields must be integers)")),
     }
@@ -249,7 +262,9 @@ fn parse_descr(descr: &Py) -> std::result::Result<Layout, String> {
     match descr {
         Py::Str(s) => {
             let (_, f) = parse_type(s)?;
-            return f.map(Layout::Column).ok_or_else(|| format!("unsupported dtype `{s}`"));
+            return f
+                .map(Layout::Column)
+                .ok_or_else(|| format!("unsupported dtype `{s}`"));
         }
         Py::List(items) => {
             let mut offset = 0usize;
@@ -276,7 +291,9 @@ fn parse_descr(descr: &Py) -> std::result::Result<Layout, String> {
             itemsize = offset;
         }
         Py::Dict(d) => {
-            let (Some(Py::List(names)), Some(Py::List(formats))) = (dict_get(d, "names"), dict_get(d, "formats")) else {
+            let (Some(Py::List(names)), Some(Py::List(formats))) =
+                (dict_get(d, "names"), dict_get(d, "formats"))
+            else {
                 return Err("dict `descr` without `names` and `formats`".into());
             };
             if names.len() != formats.len() {
@@ -299,7 +316,10 @@ fn parse_descr(descr: &Py) -> std::result::Result<Layout, String> {
                     return Err("non-string name or format".into());
                 };
                 let (size, f) = parse_type(ty)?;
-                let off = offsets.as_ref().and_then(|o| o.get(k).copied()).unwrap_or(offset);
+                let off = offsets
+                    .as_ref()
+                    .and_then(|o| o.get(k).copied())
+                    .unwrap_or(offset);
                 if let (Some(i), Some(mut f)) = (field_index(name), f) {
                     if found[i].is_some() {
                         return Err(format!("field `{name}` appears twice"));
@@ -318,15 +338,22 @@ fn parse_descr(descr: &Py) -> std::result::Result<Layout, String> {
         _ => return Err("`descr` is neither a type string nor a field list".into()),
     }
     let names = ["t", "x", "y", "p"];
-    let mut fields = [Field { offset: 0, size: 1, signed: false, big: false }; 4];
-    for i in 0..4 {
-        fields[i] = found[i].ok_or_else(|| format!("the records have no field `{}`", names[i]))?;
-        if fields[i].offset + fields[i].size > itemsize {
-            return Err(format!("field `{}` lies outside the record", names[i]));
+    let mut fields = [Field {
+        offset: 0,
+        size: 1,
+        signed: false,
+        big: false,
+    }; 4];
+    for ((field, found), name) in fields.iter_mut().zip(found).zip(names) {
+        *field = found.ok_or_else(|| format!("the records have no field `{name}`"))?;
+        if field.offset + field.size > itemsize {
+            return Err(format!("field `{name}` lies outside the record"));
         }
     }
-    if itemsize == 0 {
-        return Err("empty records".into());
+    if itemsize == 0 || itemsize > MAX_ITEMSIZE {
+        return Err(format!(
+            "records of {itemsize} bytes are not supported (1..={MAX_ITEMSIZE})"
+        ));
     }
     Ok(Layout::Records { itemsize, fields })
 }
@@ -371,7 +398,11 @@ fn read_header(reader: &mut ByteReader) -> Result<Header> {
         v => return Err(malformed(reader, 6, format!("unsupported NPY version {v}"))),
     };
     if len > MAX_HEADER {
-        return Err(malformed(reader, 8, format!("header of {len} bytes is implausibly long")));
+        return Err(malformed(
+            reader,
+            8,
+            format!("header of {len} bytes is implausibly long"),
+        ));
     }
     let at = reader.offset();
     let mut text = Vec::new();
@@ -383,7 +414,8 @@ fn read_header(reader: &mut ByteReader) -> Result<Header> {
     let Py::Dict(d) = lit.value(0).map_err(|e| bad(reader, e))? else {
         return Err(bad(reader, "the header is not a dict".into()));
     };
-    let descr = dict_get(&d, "descr").ok_or_else(|| bad(reader, "no `descr` in the header".into()))?;
+    let descr =
+        dict_get(&d, "descr").ok_or_else(|| bad(reader, "no `descr` in the header".into()))?;
     let layout = parse_descr(descr).map_err(|e| bad(reader, e))?;
     let fortran = matches!(dict_get(&d, "fortran_order"), Some(Py::Bool(true)));
     let count = match dict_get(&d, "shape") {
@@ -391,12 +423,19 @@ fn read_header(reader: &mut ByteReader) -> Result<Header> {
             let mut n: u64 = 1;
             for dim in dims {
                 match dim {
-                    Py::Int(v) if *v >= 0 => n = n.checked_mul(*v as u64).ok_or_else(|| bad(reader, "shape overflows".into()))?,
+                    Py::Int(v) if *v >= 0 => {
+                        n = n
+                            .checked_mul(*v as u64)
+                            .ok_or_else(|| bad(reader, "shape overflows".into()))?
+                    }
                     _ => return Err(bad(reader, "bad `shape`".into())),
                 }
             }
             if dims.len() > 1 && fortran {
-                return Err(bad(reader, "Fortran-order arrays of more than one dimension are not supported".into()));
+                return Err(bad(
+                    reader,
+                    "Fortran-order arrays of more than one dimension are not supported".into(),
+                ));
             }
             if dims.len() > 1 && matches!(layout, Layout::Records { .. }) {
                 return Err(bad(reader, "the event records must be a 1-D array".into()));
@@ -426,7 +465,11 @@ impl NpyStream {
     }
 
     /// Calls `f` on up to `max` whole elements; returns how many.
-    fn read_elements(&mut self, max: usize, mut f: impl FnMut(&[u8], u64) -> Result<()>) -> Result<usize> {
+    fn read_elements(
+        &mut self,
+        max: usize,
+        mut f: impl FnMut(&[u8], u64) -> Result<()>,
+    ) -> Result<usize> {
         let size = self.header.itemsize();
         let want = (max as u64).min(self.remaining) as usize;
         let mut done = 0;
@@ -436,7 +479,10 @@ impl NpyStream {
                 return Err(malformed(
                     &self.reader,
                     self.reader.offset(),
-                    format!("the file ends {} elements early (truncated file)", self.remaining),
+                    format!(
+                        "the file ends {} elements early (truncated file)",
+                        self.remaining
+                    ),
                 ));
             }
             let offset = self.reader.offset();
@@ -450,7 +496,11 @@ impl NpyStream {
             done += n;
         }
         if self.remaining == 0 && !self.reader.at_end()? {
-            return Err(malformed(&self.reader, self.reader.offset(), "bytes after the last element"));
+            return Err(malformed(
+                &self.reader,
+                self.reader.offset(),
+                "bytes after the last element",
+            ));
         }
         Ok(done)
     }
@@ -458,9 +508,15 @@ impl NpyStream {
 
 fn to_event(t: i128, x: i128, y: i128, p: i128, reader_path: &Path, offset: u64) -> Result<Event> {
     let bad = |why: String| EventError::malformed(FORMAT, offset, why, reader_path);
-    let t: i64 = t.try_into().map_err(|_| bad(format!("t = {t} does not fit in i64")))?;
-    let x: u16 = x.try_into().map_err(|_| bad(format!("x = {x} is not a pixel column")))?;
-    let y: u16 = y.try_into().map_err(|_| bad(format!("y = {y} is not a pixel row")))?;
+    let t: i64 = t
+        .try_into()
+        .map_err(|_| bad(format!("t = {t} does not fit in i64")))?;
+    let x: u16 = x
+        .try_into()
+        .map_err(|_| bad(format!("x = {x} is not a pixel column")))?;
+    let y: u16 = y
+        .try_into()
+        .map_err(|_| bad(format!("y = {y} is not a pixel row")))?;
     Ok(Event::new(t, x, y, (p > 0) as u8))
 }
 
@@ -486,7 +542,11 @@ impl NpyDecoder {
     pub fn new(reader: ByteReader, options: &ReadOptions) -> Result<Self> {
         let stream = NpyStream::open(reader)?;
         let Layout::Records { fields, .. } = stream.header.layout else {
-            return Err(malformed(&stream.reader, 0, "not a structured array with fields t, x, y, p"));
+            return Err(malformed(
+                &stream.reader,
+                0,
+                "not a structured array with fields t, x, y, p",
+            ));
         };
         Ok(Self {
             stream,
@@ -507,15 +567,25 @@ impl Decoder for NpyDecoder {
     }
 
     fn decode(&mut self, max_events: usize, out: &mut Chunk) -> Result<bool> {
-        out.events.reserve(max_events.min(1 << 20).min(self.stream.remaining as usize));
+        out.events
+            .reserve(max_events.min(1 << 20).min(self.stream.remaining as usize));
         let [ft, fx, fy, fp] = self.fields;
         let sensor = self.sensor;
         let path = self.stream.reader.path().to_path_buf();
         let mut index = self.emitted;
         let events = &mut out.events;
         let n = self.stream.read_elements(max_events, |rec, off| {
-            let e = to_event(ft.read(rec), fx.read(rec), fy.read(rec), fp.read(rec), &path, off)?;
-            check_bounds(&e, sensor, index, || format!("byte {off} of {}", path.display()))?;
+            let e = to_event(
+                ft.read(rec),
+                fx.read(rec),
+                fy.read(rec),
+                fp.read(rec),
+                &path,
+                off,
+            )?;
+            check_bounds(&e, sensor, index, || {
+                format!("byte {off} of {}", path.display())
+            })?;
             index += 1;
             events.push(e);
             Ok(())
@@ -551,7 +621,8 @@ impl Source {
         match self {
             Source::File(p) => {
                 let mut f = std::fs::File::open(p).map_err(|e| EventError::io(label, e))?;
-                f.seek(SeekFrom::Start(start)).map_err(|e| EventError::io(label, e))?;
+                f.seek(SeekFrom::Start(start))
+                    .map_err(|e| EventError::io(label, e))?;
                 Ok(Box::new(f.take(len)))
             }
             Source::Memory(b) => {
@@ -587,10 +658,20 @@ fn open_member(src: &Source, m: &Member, label: &Path) -> Result<ByteReader> {
 fn small_ints(src: &Source, m: &Member, label: &Path) -> Result<Vec<i64>> {
     let mut s = NpyStream::open(open_member(src, m, label)?)?;
     let Layout::Column(f) = s.header.layout else {
-        return Err(EventError::malformed("NPZ", 0, format!("member `{}` is not an integer array", m.name), label));
+        return Err(EventError::malformed(
+            "NPZ",
+            0,
+            format!("member `{}` is not an integer array", m.name),
+            label,
+        ));
     };
     if s.header.count > 16 {
-        return Err(EventError::malformed("NPZ", 0, format!("member `{}` has too many values", m.name), label));
+        return Err(EventError::malformed(
+            "NPZ",
+            0,
+            format!("member `{}` has too many values", m.name),
+            label,
+        ));
     }
     let mut v = Vec::new();
     s.read_elements(16, |rec, _| {
@@ -602,7 +683,11 @@ fn small_ints(src: &Source, m: &Member, label: &Path) -> Result<Vec<i64>> {
 
 enum NpzBody {
     Records(Box<NpyDecoder>),
-    Columns { cols: Box<[NpyStream; 4]>, fields: [Field; 4], buf: [Vec<i128>; 4] },
+    Columns {
+        cols: Box<[NpyStream; 4]>,
+        fields: [Field; 4],
+        buf: [Vec<i128>; 4],
+    },
 }
 
 /// Streaming `.npz` decoder.
@@ -644,7 +729,12 @@ impl NpzDecoder {
         Self::build(Source::Memory(shared), members, label, options)
     }
 
-    fn build(src: Source, members: Vec<Member>, label: PathBuf, options: &ReadOptions) -> Result<Self> {
+    fn build(
+        src: Source,
+        members: Vec<Member>,
+        label: PathBuf,
+        options: &ReadOptions,
+    ) -> Result<Self> {
         let find = |n: &str| {
             members
                 .iter()
@@ -665,13 +755,23 @@ impl NpzDecoder {
         let sensor = options.sensor.or(sensor);
         let opts = ReadOptions::with_sensor(sensor);
         let body = if let Some(m) = find("events") {
-            NpzBody::Records(Box::new(NpyDecoder::new(open_member(&src, m, &label)?, &opts)?))
-        } else if let (Some(t), Some(x), Some(y), Some(p)) = (find("t"), find("x"), find("y"), find("p")) {
+            NpzBody::Records(Box::new(NpyDecoder::new(
+                open_member(&src, m, &label)?,
+                &opts,
+            )?))
+        } else if let (Some(t), Some(x), Some(y), Some(p)) =
+            (find("t"), find("x"), find("y"), find("p"))
+        {
             let open = |m: &Member| -> Result<(NpyStream, Field)> {
                 let s = NpyStream::open(open_member(&src, m, &label)?)?;
                 match s.header.layout {
                     Layout::Column(f) => Ok((s, f)),
-                    _ => Err(EventError::malformed("NPZ", 0, format!("member `{}` is not an integer column", m.name), &label)),
+                    _ => Err(EventError::malformed(
+                        "NPZ",
+                        0,
+                        format!("member `{}` is not an integer column", m.name),
+                        &label,
+                    )),
                 }
             };
             let (t, ft) = open(t)?;
@@ -679,8 +779,16 @@ impl NpzDecoder {
             let (y, fy) = open(y)?;
             let (p, fp) = open(p)?;
             let n = t.header.count;
-            if [x.header.count, y.header.count, p.header.count].iter().any(|&c| c != n) {
-                return Err(EventError::malformed("NPZ", 0, "the columns t, x, y, p differ in length", &label));
+            if [x.header.count, y.header.count, p.header.count]
+                .iter()
+                .any(|&c| c != n)
+            {
+                return Err(EventError::malformed(
+                    "NPZ",
+                    0,
+                    "the columns t, x, y, p differ in length",
+                    &label,
+                ));
             }
             NpzBody::Columns {
                 cols: Box::new([t, x, y, p]),
@@ -691,7 +799,9 @@ impl NpzDecoder {
             let names: Vec<&str> = members.iter().map(|m| m.name.as_str()).collect();
             return Err(EventError::UnknownFormat {
                 path: label,
-                reason: format!("the archive holds neither `events.npy` nor `t/x/y/p.npy` (members: {names:?})"),
+                reason: format!(
+                    "the archive holds neither `events.npy` nor `t/x/y/p.npy` (members: {names:?})"
+                ),
             });
         };
         Ok(Self {
@@ -712,14 +822,22 @@ fn sensor_from(w: i64, h: i64) -> Option<SensorSize> {
 
 fn list_members<R: Read + Seek>(r: R, label: &Path) -> Result<Vec<Member>> {
     let bad = |why: String| EventError::malformed("NPZ", 0, why, label);
-    let mut zip = zip::ZipArchive::new(r).map_err(|e| bad(format!("not a readable zip archive: {e}")))?;
+    let mut zip =
+        zip::ZipArchive::new(r).map_err(|e| bad(format!("not a readable zip archive: {e}")))?;
     let mut out = Vec::new();
     for i in 0..zip.len().min(10_000) {
-        let f = zip.by_index_raw(i).map_err(|e| bad(format!("zip member {i}: {e}")))?;
+        let f = zip
+            .by_index_raw(i)
+            .map_err(|e| bad(format!("zip member {i}: {e}")))?;
         let deflated = match f.compression() {
             zip::CompressionMethod::Stored => false,
             zip::CompressionMethod::Deflated => true,
-            other => return Err(bad(format!("member `{}` uses unsupported compression {other:?}", f.name()))),
+            other => {
+                return Err(bad(format!(
+                    "member `{}` uses unsupported compression {other:?}",
+                    f.name()
+                )));
+            }
         };
         out.push(Member {
             name: f.name().to_string(),
@@ -745,21 +863,22 @@ impl Decoder for NpzDecoder {
             NpzBody::Records(d) => d.decode(max_events, out),
             NpzBody::Columns { cols, fields, buf } => {
                 let want = max_events.min(1 << 16);
-                for k in 0..4 {
-                    buf[k].clear();
-                    let f = fields[k];
-                    let b = &mut buf[k];
-                    cols[k].read_elements(want, |rec, _| {
+                for ((col, f), b) in cols.iter_mut().zip(fields.iter()).zip(buf.iter_mut()) {
+                    b.clear();
+                    col.read_elements(want, |rec, _| {
                         b.push(f.read(rec));
                         Ok(())
                     })?;
                 }
-                let n = buf[0].len();
+                let [bt, bx, by, bp] = &*buf;
+                let n = bt.len().min(bx.len()).min(by.len()).min(bp.len());
                 let start = out.events.len();
                 for i in 0..n {
-                    let e = to_event(buf[0][i], buf[1][i], buf[2][i], buf[3][i], &self.label, 0)?;
+                    let e = to_event(bt[i], bx[i], by[i], bp[i], &self.label, 0)?;
                     let index = self.emitted + i as u64;
-                    check_bounds(&e, self.sensor, index, || format!("element {index} of {}", self.label.display()))?;
+                    check_bounds(&e, self.sensor, index, || {
+                        format!("element {index} of {}", self.label.display())
+                    })?;
                     out.events.push(e);
                 }
                 self.emitted += n as u64;
@@ -799,14 +918,18 @@ pub struct NpyEncoder<W: Write + Seek> {
 
 impl<W: Write + Seek> std::fmt::Debug for NpyEncoder<W> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("NpyEncoder").field("path", &self.path).field("count", &self.count).finish()
+        f.debug_struct("NpyEncoder")
+            .field("path", &self.path)
+            .field("count", &self.count)
+            .finish()
     }
 }
 
 impl<W: Write + Seek> NpyEncoder<W> {
     /// Writes a provisional header.
     pub fn new(mut w: W, path: PathBuf, _options: &WriteOptions) -> Result<Self> {
-        w.write_all(&header_bytes(0)).map_err(|e| EventError::io(&path, e))?;
+        w.write_all(&header_bytes(0))
+            .map_err(|e| EventError::io(&path, e))?;
         Ok(Self {
             w,
             path,
@@ -837,7 +960,9 @@ impl<W: Write + Seek> Encoder for NpyEncoder<W> {
                 self.buf.extend_from_slice(&e.y.to_le_bytes());
                 self.buf.extend_from_slice(&[(e.p != 0) as u8, 0, 0, 0]);
             }
-            self.w.write_all(&self.buf).map_err(|e| EventError::io(&self.path, e))?;
+            self.w
+                .write_all(&self.buf)
+                .map_err(|e| EventError::io(&self.path, e))?;
         }
         self.count += events.len() as u64;
         Ok(())
@@ -857,6 +982,7 @@ impl<W: Write + Seek> Encoder for NpyEncoder<W> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -884,7 +1010,11 @@ mod tests {
         body.extend_from_slice(&7u16.to_be_bytes());
         body.extend_from_slice(&9i32.to_be_bytes());
         body.extend_from_slice(&123u64.to_be_bytes());
-        let bytes = npy("[('p', 'i1'), ('y', '>u2'), ('x', '>i4'), ('t', '>u8')]", 1, &body);
+        let bytes = npy(
+            "[('p', 'i1'), ('y', '>u2'), ('x', '>i4'), ('t', '>u8')]",
+            1,
+            &body,
+        );
         assert_eq!(decode(bytes).unwrap(), vec![Event::new(123, 9, 7, 0)]);
     }
 
@@ -894,7 +1024,10 @@ mod tests {
         body.extend_from_slice(&5i64.to_le_bytes());
         body.extend_from_slice(&[1, 0, 2, 0, 1, 0, 0, 0]);
         let d = "{'names':['t','x','y','p'],'formats':['<i8','<u2','<u2','u1'],'offsets':[0,8,10,12],'itemsize':16}";
-        assert_eq!(decode(npy(d, 1, &body)).unwrap(), vec![Event::new(5, 1, 2, 1)]);
+        assert_eq!(
+            decode(npy(d, 1, &body)).unwrap(),
+            vec![Event::new(5, 1, 2, 1)]
+        );
         let e = decode(npy(d, 2, &body)).unwrap_err();
         assert!(matches!(e, EventError::Malformed { .. }), "{e}");
     }

@@ -216,7 +216,10 @@ impl ByteReader {
 /// Reads the `%`-prefixed header of a Prophesee file (RAW or DAT): lines are read while
 /// the next byte is `%`; a `% end` line ends the header. Returns the lines without `%`
 /// prefix trimming (as text).
-pub(crate) fn read_percent_header(reader: &mut ByteReader, format: &'static str) -> Result<Vec<String>> {
+pub(crate) fn read_percent_header(
+    reader: &mut ByteReader,
+    format: &'static str,
+) -> Result<Vec<String>> {
     const MAX_LINE: usize = 64 * 1024;
     const MAX_LINES: usize = 10_000;
     let mut lines = Vec::new();
@@ -290,17 +293,25 @@ pub(crate) fn prophesee_geometry(lines: &[String]) -> Option<crate::SensorSize> 
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
     fn reader(bytes: &[u8], cap: usize) -> ByteReader {
-        ByteReader::with_capacity(Box::new(std::io::Cursor::new(bytes.to_vec())), "<t>".into(), cap)
+        ByteReader::with_capacity(
+            Box::new(std::io::Cursor::new(bytes.to_vec())),
+            "<t>".into(),
+            cap,
+        )
     }
 
     #[test]
     fn lines_offsets_and_refills() {
         let mut r = reader(b"% a\r\n% end\nrest", 16);
-        assert_eq!(read_percent_header(&mut r, "X").unwrap(), vec!["% a", "% end"]);
+        assert_eq!(
+            read_percent_header(&mut r, "X").unwrap(),
+            vec!["% a", "% end"]
+        );
         assert_eq!(r.offset(), 11);
         assert_eq!(r.fill_at_least(4).unwrap(), 4);
         assert_eq!(r.buffer(), b"rest");
@@ -324,7 +335,10 @@ mod tests {
             prophesee_geometry(&l(&["% format EVT3;height=720;width=1280"])),
             Some(crate::SensorSize::new(1280, 720))
         );
-        assert_eq!(prophesee_geometry(&l(&["% geometry 640x480"])), Some(crate::SensorSize::new(640, 480)));
+        assert_eq!(
+            prophesee_geometry(&l(&["% geometry 640x480"])),
+            Some(crate::SensorSize::new(640, 480))
+        );
         assert_eq!(
             prophesee_geometry(&l(&["% plugin_name hal_plugin_gen3_fx3"])),
             Some(crate::SensorSize::new(640, 480))
