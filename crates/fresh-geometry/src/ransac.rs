@@ -1,0 +1,800 @@
+//! PnP and RANSAC over correspondences tagged by channel.
+//!
+//! RANSAC after Fischler and Bolles (1981) with MSAC scoring (Torr and Zisserman 2000),
+//! local optimisation of the best model (LO-RANSAC, Chum, Matas and Kittler 2003),
+//! optional PROSAC ordering (Chum and Matas 2005) and adaptive termination. Hypotheses
+//! come from P3P ([`crate::p3p`]) or from EPnP on five points ([`crate::epnp`], the
+//! solver of OpenCV's `solvePnPRansac` the FRESH paper used). The final model is refit on
+//! its inliers by EPnP followed by Levenberg-Marquardt ([`crate::refine`]).
+//!
+//! Correspondences of several channels (RGB, event, …) share their 3D landmarks; the
+//! sampler draws distinct landmarks (a channel-blind sampler draws the same landmark
+//! twice in about a quarter of five-point samples).
+
+use nalgebra::{Vector2, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::camera::{CameraFromModel, PinholeCamera};
+use crate::epnp::epnp;
+use crate::error::{Result, check_finite, check_same_len, invalid};
+use crate::p3p::p3p;
+use crate::refine::{PixelScale, refine_lm, rmse_px, squared_error_px};
+
+/// The solver that turns a minimal sample into hypotheses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum MinimalSolver {
+    /// Three-point solver, up to four hypotheses per sample (fast).
+    P3p,
+    /// EPnP on `sample_size ≥ 4` points, one hypothesis (OpenCV's choice: 5).
+    Epnp {
+        /// Points per sample.
+        sample_size: usize,
+    },
+}
+
+impl MinimalSolver {
+    /// Points per sample.
+    pub fn sample_size(&self) -> usize {
+        match self {
+            Self::P3p => 3,
+            Self::Epnp { sample_size } => *sample_size,
+        }
+    }
+}
+
+/// When RANSAC stops.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum Iterations {
+    /// Exactly this many samples (the FRESH paper: 10,000).
+    Fixed(usize),
+    /// Stop once the probability of having missed an all-inlier sample falls below
+    /// `1 − confidence` (the standard bound `log(1 − p) / log(1 − wᵐ)`), within
+    /// `[min_iterations, max_iterations]`.
+    Adaptive {
+        /// Required confidence, in (0, 1).
+        confidence: f64,
+        /// Lower bound on the samples drawn.
+        min_iterations: usize,
+        /// Upper bound on the samples drawn.
+        max_iterations: usize,
+    },
+}
+
+/// How the final model is refit on its inliers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum FinalRefit {
+    /// Keep the best hypothesis (after local optimisation, if on).
+    None,
+    /// EPnP on the inliers (what OpenCV does).
+    Epnp,
+    /// EPnP on the inliers, then Levenberg-Marquardt on the reprojection error (the
+    /// better of that and LM from the best hypothesis is kept).
+    EpnpLm,
+}
+
+/// Options of [`ransac_pnp`]. `Default` holds the FRESH paper's values (20 px, 10,000
+/// iterations, EPnP samples) with a final EPnP + LM refit; see [`Self::fast`] and
+/// [`Self::opencv_parity`] for the two other presets.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct RansacOptions {
+    /// Inlier threshold on the reprojection error, in (undistorted) pixels.
+    pub threshold_px: f64,
+    /// Stopping rule.
+    pub iterations: Iterations,
+    /// Hypothesis solver.
+    pub minimal_solver: MinimalSolver,
+    /// Local optimisation (LM on the inliers, re-scored) whenever a new best is found.
+    pub local_optimisation: bool,
+    /// Final refit on the inliers.
+    pub final_refit: FinalRefit,
+    /// Fewest inlier correspondences for a success (OpenCV: 4).
+    pub min_inliers: usize,
+    /// Seed of the sampler (ChaCha8).
+    pub seed: u64,
+    /// Order the samples by the per-point confidence (PROSAC) when one is given.
+    pub prosac: bool,
+    /// On failure, report OpenCV's zero pose (identity rotation, zero translation)
+    /// instead of no pose, for evaluation parity with the paper (which counts it as a
+    /// failure). The status still says it failed.
+    pub zero_pose_on_failure: bool,
+}
+
+impl Default for RansacOptions {
+    fn default() -> Self {
+        Self {
+            threshold_px: 20.0,
+            iterations: Iterations::Fixed(10_000),
+            minimal_solver: MinimalSolver::Epnp { sample_size: 5 },
+            local_optimisation: false,
+            final_refit: FinalRefit::EpnpLm,
+            min_inliers: 4,
+            seed: 0,
+            prosac: false,
+            zero_pose_on_failure: false,
+        }
+    }
+}
+
+impl RansacOptions {
+    /// P3P hypotheses, MSAC, LO, adaptive termination at 0.999 confidence (at most
+    /// 10,000 samples), EPnP + LM refit: the fast and accurate preset.
+    pub fn fast() -> Self {
+        Self {
+            iterations: Iterations::Adaptive {
+                confidence: 0.999,
+                min_iterations: 20,
+                max_iterations: 10_000,
+            },
+            minimal_solver: MinimalSolver::P3p,
+            local_optimisation: true,
+            ..Self::default()
+        }
+    }
+
+    /// What the paper's OpenCV call did: EPnP-5 samples, at most 10,000 iterations with
+    /// OpenCV's 0.99 confidence, EPnP refit, zero pose when it fails.
+    pub fn opencv_parity() -> Self {
+        Self {
+            iterations: Iterations::Adaptive {
+                confidence: 0.99,
+                min_iterations: 1,
+                max_iterations: 10_000,
+            },
+            final_refit: FinalRefit::Epnp,
+            zero_pose_on_failure: true,
+            ..Self::default()
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        if !(self.threshold_px.is_finite() && self.threshold_px > 0.0) {
+            return Err(invalid(
+                "threshold_px",
+                self.threshold_px,
+                "must be finite and positive",
+            ));
+        }
+        match self.iterations {
+            Iterations::Fixed(0) => return Err(invalid("iterations", 0, "must be at least 1")),
+            Iterations::Adaptive {
+                confidence,
+                min_iterations,
+                max_iterations,
+            } => {
+                if !(confidence > 0.0 && confidence < 1.0) {
+                    return Err(invalid("confidence", confidence, "must lie in (0, 1)"));
+                }
+                if max_iterations == 0 || min_iterations > max_iterations {
+                    return Err(invalid(
+                        "max_iterations",
+                        max_iterations,
+                        format!("must be ≥ 1 and ≥ min_iterations = {min_iterations}"),
+                    ));
+                }
+            }
+            _ => {}
+        }
+        if let MinimalSolver::Epnp { sample_size } = self.minimal_solver
+            && sample_size < 4
+        {
+            return Err(invalid(
+                "sample_size",
+                sample_size,
+                "EPnP needs at least 4 points",
+            ));
+        }
+        if self.min_inliers < 4 {
+            return Err(invalid(
+                "min_inliers",
+                self.min_inliers,
+                "a pose needs at least 4 inliers",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Why a pose is or is not reported.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum PoseStatus {
+    /// A pose with enough inliers.
+    Success,
+    /// The best model has fewer inliers than required.
+    TooFewInliers {
+        /// Inliers of the best model.
+        found: usize,
+        /// Inliers required.
+        needed: usize,
+    },
+    /// No usable model: fewer than 4 distinct landmarks, coincident, collinear or
+    /// otherwise degenerate points.
+    Degenerate {
+        /// What was degenerate.
+        reason: &'static str,
+    },
+}
+
+impl PoseStatus {
+    /// A short machine-readable name: `success`, `too_few_inliers`, `degenerate`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Success => "success",
+            Self::TooFewInliers { .. } => "too_few_inliers",
+            Self::Degenerate { .. } => "degenerate",
+        }
+    }
+}
+
+impl std::fmt::Display for PoseStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Success => write!(f, "success"),
+            Self::TooFewInliers { found, needed } => {
+                write!(f, "too_few_inliers: {found} inliers, {needed} needed")
+            }
+            Self::Degenerate { reason } => write!(f, "degenerate: {reason}"),
+        }
+    }
+}
+
+/// The outcome of [`ransac_pnp`] (and of [`solve_pnp`], with every point an inlier).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PnpResult {
+    /// Whether a pose was found, and if not, why.
+    pub status: PoseStatus,
+    /// The pose; `None` on failure unless `zero_pose_on_failure` asked for OpenCV's zero pose.
+    pub camera_from_model: Option<CameraFromModel>,
+    /// One flag per correspondence.
+    pub inliers: Vec<bool>,
+    /// Inlier count per channel id (index = channel id).
+    pub inliers_per_channel: Vec<usize>,
+    /// Samples drawn.
+    pub iterations: usize,
+    /// RMS reprojection error over the inliers, px; `None` without a pose.
+    pub rmse_px: Option<f64>,
+}
+
+impl PnpResult {
+    /// True when `status` is [`PoseStatus::Success`].
+    pub fn success(&self) -> bool {
+        self.status == PoseStatus::Success
+    }
+
+    /// Number of inliers.
+    pub fn num_inliers(&self) -> usize {
+        self.inliers.iter().filter(|&&b| b).count()
+    }
+}
+
+/// Validated, normalised correspondences.
+struct Problem {
+    p3: Vec<Vector3<f64>>,
+    p2: Vec<Vector2<f64>>,
+    landmark: Vec<u32>,
+    channel: Vec<u32>,
+    n_landmarks: usize,
+    scale: PixelScale,
+}
+
+fn prepare(
+    points_2d: &[[f64; 2]],
+    points_3d: &[[f64; 3]],
+    camera: &PinholeCamera,
+    channels: Option<&[u32]>,
+) -> Result<Problem> {
+    check_same_len("points_2d", points_2d.len(), "points_3d", points_3d.len())?;
+    if let Some(c) = channels {
+        check_same_len("channels", c.len(), "points_2d", points_2d.len())?;
+    }
+    if points_2d.len() < 4 {
+        return Err(crate::GeometryError::TooFewPoints {
+            argument: "points_2d",
+            got: points_2d.len(),
+            needed: 4,
+        });
+    }
+    check_finite("points_2d", points_2d.iter().flatten())?;
+    check_finite("points_3d", points_3d.iter().flatten())?;
+    // Landmark identity: bitwise-equal 3D points are the same landmark.
+    let mut keys: Vec<([u64; 3], usize)> = points_3d
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (p.map(|v| (v + 0.0).to_bits()), i))
+        .collect();
+    keys.sort_unstable();
+    let mut landmark = vec![0u32; points_3d.len()];
+    let mut id = 0u32;
+    for (j, (key, i)) in keys.iter().enumerate() {
+        if j > 0 && *key != keys[j - 1].0 {
+            id += 1;
+        }
+        landmark[*i] = id;
+    }
+    let k = camera.k();
+    Ok(Problem {
+        p3: points_3d
+            .iter()
+            .map(|p| Vector3::new(p[0], p[1], p[2]))
+            .collect(),
+        p2: points_2d
+            .iter()
+            .map(|p| camera.normalise(Vector2::new(p[0], p[1])))
+            .collect(),
+        landmark,
+        channel: channels.map_or_else(|| vec![0; points_2d.len()], <[u32]>::to_vec),
+        n_landmarks: id as usize + 1,
+        scale: PixelScale {
+            fx: k[(0, 0)],
+            skew: k[(0, 1)],
+            fy: k[(1, 1)],
+        },
+    })
+}
+
+impl Problem {
+    fn inliers(&self, pose: &CameraFromModel, thr2: f64) -> Vec<bool> {
+        self.p3
+            .iter()
+            .zip(&self.p2)
+            .map(|(p, m)| squared_error_px(pose, &self.scale, p, m).is_some_and(|e| e < thr2))
+            .collect()
+    }
+
+    /// MSAC cost, abandoned (∞) as soon as it exceeds `bail`.
+    fn msac(&self, pose: &CameraFromModel, thr2: f64, bail: f64) -> f64 {
+        let mut s = 0.0;
+        for (p, m) in self.p3.iter().zip(&self.p2) {
+            s += squared_error_px(pose, &self.scale, p, m).map_or(thr2, |e| e.min(thr2));
+            if s >= bail {
+                return f64::INFINITY;
+            }
+        }
+        s
+    }
+
+    fn subset(&self, mask: &[bool]) -> (Vec<Vector3<f64>>, Vec<Vector2<f64>>) {
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        for ((p3, p2), &m) in self.p3.iter().zip(&self.p2).zip(mask) {
+            if m {
+                a.push(*p3);
+                b.push(*p2);
+            }
+        }
+        (a, b)
+    }
+
+    fn distinct_landmarks(&self, mask: &[bool]) -> usize {
+        let mut seen = vec![false; self.n_landmarks];
+        let mut n = 0;
+        for (i, &m) in mask.iter().enumerate() {
+            if m && !seen[self.landmark[i] as usize] {
+                seen[self.landmark[i] as usize] = true;
+                n += 1;
+            }
+        }
+        n
+    }
+
+    fn finish(
+        &self,
+        status: PoseStatus,
+        pose: Option<CameraFromModel>,
+        inliers: Vec<bool>,
+        iterations: usize,
+        zero_pose_on_failure: bool,
+    ) -> PnpResult {
+        let n_channels = self
+            .channel
+            .iter()
+            .copied()
+            .max()
+            .map_or(1, |c| c as usize + 1);
+        let mut per = vec![0usize; n_channels];
+        for (i, &m) in inliers.iter().enumerate() {
+            if m {
+                per[self.channel[i] as usize] += 1;
+            }
+        }
+        let ok = status == PoseStatus::Success;
+        let rmse = if ok {
+            pose.and_then(|p| {
+                let (a, b) = self.subset(&inliers);
+                rmse_px(&p, &self.scale, &a, &b)
+            })
+        } else {
+            None
+        };
+        let pose = if ok {
+            pose
+        } else if zero_pose_on_failure {
+            Some(CameraFromModel::zero())
+        } else {
+            None
+        };
+        PnpResult {
+            status,
+            camera_from_model: pose,
+            inliers,
+            inliers_per_channel: per,
+            iterations,
+            rmse_px: rmse,
+        }
+    }
+}
+
+/// Options of [`solve_pnp`].
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct PnpOptions {
+    /// Levenberg-Marquardt refinement after EPnP (on by default).
+    pub refine: bool,
+    /// Most LM iterations.
+    pub max_lm_iterations: usize,
+}
+
+impl Default for PnpOptions {
+    fn default() -> Self {
+        Self {
+            refine: true,
+            max_lm_iterations: 30,
+        }
+    }
+}
+
+/// EPnP on all correspondences (no outlier rejection), then LM refinement.
+///
+/// `points_2d` are pixels (distorted if the camera has distortion), `points_3d` model
+/// coordinates. Errors on bad input; a degenerate configuration is a status, not an error.
+pub fn solve_pnp(
+    points_2d: &[[f64; 2]],
+    points_3d: &[[f64; 3]],
+    camera: &PinholeCamera,
+    options: &PnpOptions,
+) -> Result<PnpResult> {
+    let pb = prepare(points_2d, points_3d, camera, None)?;
+    let all = vec![true; pb.p3.len()];
+    if pb.n_landmarks < 4 {
+        let st = PoseStatus::Degenerate {
+            reason: "fewer than 4 distinct 3D points",
+        };
+        return Ok(pb.finish(st, None, all, 0, false));
+    }
+    // EPnP, plus P3P on a well-spread triple scored on all points: EPnP's linearised
+    // β cases can miss the solution for very few points (n = 4, 5).
+    let mut candidates: Vec<CameraFromModel> = epnp(&pb.p3, &pb.p2).into_iter().collect();
+    let [a, b, c] = spread_triple(&pb.p3);
+    candidates.extend(p3p(
+        &[pb.p3[a], pb.p3[b], pb.p3[c]],
+        &[pb.p2[a], pb.p2[b], pb.p2[c]],
+    ));
+    let Some(mut pose) = candidates
+        .into_iter()
+        .map(|p| (crate::epnp::reprojection_sq_sum(&p, &pb.p3, &pb.p2), p))
+        .filter(|(e, _)| e.is_finite())
+        .min_by(|x, y| x.0.total_cmp(&y.0))
+        .map(|(_, p)| p)
+    else {
+        let st = PoseStatus::Degenerate {
+            reason: "no solution (collinear or coincident points)",
+        };
+        return Ok(pb.finish(st, None, all, 0, false));
+    };
+    if options.refine {
+        pose = refine_lm(&pose, &pb.scale, &pb.p3, &pb.p2, options.max_lm_iterations);
+    }
+    Ok(pb.finish(PoseStatus::Success, Some(pose), all, 1, false))
+}
+
+/// Three well-spread points: the first, the farthest from it, and the one spanning the
+/// largest triangle with those two.
+fn spread_triple(p: &[Vector3<f64>]) -> [usize; 3] {
+    let far = (0..p.len()).max_by(|&i, &j| {
+        (p[i] - p[0])
+            .norm_squared()
+            .total_cmp(&(p[j] - p[0]).norm_squared())
+    });
+    let b = far.unwrap_or(1);
+    let area = |k: usize| (p[b] - p[0]).cross(&(p[k] - p[0])).norm_squared();
+    let c = (0..p.len())
+        .max_by(|&i, &j| area(i).total_cmp(&area(j)))
+        .unwrap_or(2);
+    [0, b, c]
+}
+
+/// Draws `k` correspondences with distinct landmarks from `pool` (indices), or `None`
+/// after too many collisions. With PROSAC, `forced` is drawn first.
+fn sample_distinct(
+    rng: &mut ChaCha8Rng,
+    pool: &[usize],
+    landmark: &[u32],
+    k: usize,
+    forced: Option<usize>,
+    out: &mut Vec<usize>,
+) -> bool {
+    out.clear();
+    if let Some(f) = forced {
+        out.push(f);
+    }
+    let mut tries = 0;
+    while out.len() < k {
+        tries += 1;
+        if tries > 100 * k || pool.is_empty() {
+            return false;
+        }
+        let c = pool[rng.random_range(0..pool.len())];
+        if out.iter().all(|&o| landmark[o] != landmark[c]) {
+            out.push(c);
+        }
+    }
+    true
+}
+
+/// RANSAC PnP over concatenated correspondences.
+///
+/// `channels[i]` tags correspondence `i` (0 = RGB, 1 = event, or any number of
+/// channels); `confidence[i]` orders PROSAC sampling when `options.prosac` is set.
+/// Correspondences with bitwise-equal 3D points are one landmark seen in several
+/// channels; samples never hold one landmark twice.
+pub fn ransac_pnp(
+    points_2d: &[[f64; 2]],
+    points_3d: &[[f64; 3]],
+    camera: &PinholeCamera,
+    channels: Option<&[u32]>,
+    confidence: Option<&[f64]>,
+    options: &RansacOptions,
+) -> Result<PnpResult> {
+    options.validate()?;
+    let pb = prepare(points_2d, points_3d, camera, channels)?;
+    if let Some(c) = confidence {
+        check_same_len("confidence", c.len(), "points_2d", points_2d.len())?;
+        check_finite("confidence", c.iter())?;
+    }
+    let n = pb.p3.len();
+    let m = options.minimal_solver.sample_size();
+    let thr2 = options.threshold_px * options.threshold_px;
+    let zero = options.zero_pose_on_failure;
+    if pb.n_landmarks < m.max(4) {
+        let st = PoseStatus::Degenerate {
+            reason: "fewer distinct 3D landmarks than the minimal sample needs",
+        };
+        return Ok(pb.finish(st, None, vec![false; n], 0, zero));
+    }
+
+    // PROSAC order (highest confidence first) or plain uniform sampling.
+    let mut order: Vec<usize> = (0..n).collect();
+    let prosac = options.prosac && confidence.is_some();
+    if let (true, Some(c)) = (prosac, confidence) {
+        order.sort_by(|&a, &b| c[b].total_cmp(&c[a]));
+    }
+    let (max_iter, adaptive) = match options.iterations {
+        Iterations::Fixed(k) => (k, None),
+        Iterations::Adaptive {
+            confidence,
+            min_iterations,
+            max_iterations,
+        } => (max_iterations, Some((confidence, min_iterations))),
+    };
+    // PROSAC growth schedule (Chum and Matas 2005, Sec. 2.3) with T_N = max_iter.
+    let mut prosac_n = if prosac { m.min(n) } else { n };
+    let mut t_n = {
+        let mut t = max_iter as f64;
+        for i in 0..m {
+            t *= (prosac_n - i) as f64 / (n - i) as f64;
+        }
+        t
+    };
+    let mut t_n_prime = 1usize;
+
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let mut best_cost = f64::INFINITY;
+    let mut best: Option<CameraFromModel> = None;
+    let mut needed = max_iter;
+    let mut sample = Vec::with_capacity(m);
+    let mut hyps = Vec::with_capacity(4);
+    let mut iterations = 0;
+    let mut s3 = Vec::with_capacity(m);
+    let mut s2 = Vec::with_capacity(m);
+    while iterations < max_iter.min(needed.max(adaptive.map_or(0, |a| a.1))) {
+        iterations += 1;
+        // Sample.
+        let ok = if prosac && prosac_n < n {
+            if iterations >= t_n_prime {
+                prosac_n += 1;
+                let next = t_n * prosac_n as f64 / (prosac_n - m) as f64;
+                t_n_prime += (next - t_n).ceil().max(1.0) as usize;
+                t_n = next;
+            }
+            let forced = order[prosac_n - 1];
+            sample_distinct(
+                &mut rng,
+                &order[..prosac_n - 1],
+                &pb.landmark,
+                m,
+                Some(forced),
+                &mut sample,
+            )
+        } else {
+            sample_distinct(
+                &mut rng,
+                &order[..prosac_n],
+                &pb.landmark,
+                m,
+                None,
+                &mut sample,
+            )
+        };
+        if !ok {
+            continue;
+        }
+        // Hypotheses.
+        hyps.clear();
+        match options.minimal_solver {
+            MinimalSolver::P3p => {
+                let x = [pb.p3[sample[0]], pb.p3[sample[1]], pb.p3[sample[2]]];
+                let y = [pb.p2[sample[0]], pb.p2[sample[1]], pb.p2[sample[2]]];
+                hyps.extend(p3p(&x, &y));
+            }
+            MinimalSolver::Epnp { .. } => {
+                s3.clear();
+                s2.clear();
+                s3.extend(sample.iter().map(|&i| pb.p3[i]));
+                s2.extend(sample.iter().map(|&i| pb.p2[i]));
+                hyps.extend(epnp(&s3, &s2));
+            }
+        }
+        // Score.
+        let mut improved = false;
+        for h in &hyps {
+            let c = pb.msac(h, thr2, best_cost);
+            if c < best_cost {
+                best_cost = c;
+                best = Some(*h);
+                improved = true;
+            }
+        }
+        if !improved {
+            continue;
+        }
+        if options.local_optimisation
+            && let Some(b) = best
+        {
+            let (pose, cost) = local_optimisation(&pb, b, best_cost, thr2);
+            best = Some(pose);
+            best_cost = cost;
+        }
+        if let (Some((conf, _)), Some(b)) = (adaptive, best) {
+            let w = pb.inliers(&b, thr2).iter().filter(|&&x| x).count() as f64 / n as f64;
+            let denom = (1.0 - w.powi(m as i32)).ln();
+            needed = if w >= 1.0 {
+                0
+            } else if denom < 0.0 {
+                ((1.0 - conf).ln() / denom).ceil().min(max_iter as f64) as usize
+            } else {
+                max_iter
+            };
+        }
+    }
+
+    let Some(best) = best else {
+        let st = PoseStatus::Degenerate {
+            reason: "no sample gave a hypothesis",
+        };
+        return Ok(pb.finish(st, None, vec![false; n], iterations, zero));
+    };
+    let mut inl = pb.inliers(&best, thr2);
+    let mut pose = best;
+    if inl.iter().filter(|&&b| b).count() >= options.min_inliers && pb.distinct_landmarks(&inl) >= 4
+    {
+        for _ in 0..3 {
+            let (a, b) = pb.subset(&inl);
+            let refit = match options.final_refit {
+                FinalRefit::None => pose,
+                FinalRefit::Epnp => epnp(&a, &b).unwrap_or(pose),
+                FinalRefit::EpnpLm => {
+                    let from_best = refine_lm(&pose, &pb.scale, &a, &b, 30);
+                    let from_epnp = epnp(&a, &b).map(|p| refine_lm(&p, &pb.scale, &a, &b, 30));
+                    match from_epnp {
+                        Some(e)
+                            if pb.msac(&e, thr2, f64::INFINITY)
+                                < pb.msac(&from_best, thr2, f64::INFINITY) =>
+                        {
+                            e
+                        }
+                        _ => from_best,
+                    }
+                }
+            };
+            let new_inl = pb.inliers(&refit, thr2);
+            pose = refit;
+            if new_inl == inl || options.final_refit == FinalRefit::None {
+                inl = new_inl;
+                break;
+            }
+            inl = new_inl;
+        }
+    }
+    let found = inl.iter().filter(|&&b| b).count();
+    if found < options.min_inliers {
+        let st = PoseStatus::TooFewInliers {
+            found,
+            needed: options.min_inliers,
+        };
+        return Ok(pb.finish(st, Some(pose), inl, iterations, zero));
+    }
+    if pb.distinct_landmarks(&inl) < 4 {
+        let st = PoseStatus::Degenerate {
+            reason: "the inliers hold fewer than 4 distinct landmarks",
+        };
+        return Ok(pb.finish(st, Some(pose), inl, iterations, zero));
+    }
+    Ok(pb.finish(PoseStatus::Success, Some(pose), inl, iterations, zero))
+}
+
+/// LO step: LM on the inliers of `pose`, re-scored, repeated while the MSAC cost drops.
+fn local_optimisation(
+    pb: &Problem,
+    mut pose: CameraFromModel,
+    mut cost: f64,
+    thr2: f64,
+) -> (CameraFromModel, f64) {
+    for _ in 0..4 {
+        let inl = pb.inliers(&pose, thr2);
+        if inl.iter().filter(|&&b| b).count() < 4 {
+            break;
+        }
+        let (a, b) = pb.subset(&inl);
+        let cand = refine_lm(&pose, &pb.scale, &a, &b, 10);
+        let c = pb.msac(&cand, thr2, f64::INFINITY);
+        if c < cost {
+            pose = cand;
+            cost = c;
+        } else {
+            break;
+        }
+    }
+    (pose, cost)
+}
+
+/// One frame of a batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchProblem {
+    /// Pixels.
+    pub points_2d: Vec<[f64; 2]>,
+    /// Model points.
+    pub points_3d: Vec<[f64; 3]>,
+    /// Channel tags (optional).
+    pub channels: Option<Vec<u32>>,
+}
+
+/// [`ransac_pnp`] on many frames in parallel (rayon, all cores). Frame `i` is seeded
+/// with `options.seed + i`, so results do not depend on the thread count.
+pub fn ransac_pnp_batch(
+    problems: &[BatchProblem],
+    camera: &PinholeCamera,
+    options: &RansacOptions,
+) -> Vec<Result<PnpResult>> {
+    problems
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mut o = options.clone();
+            o.seed = options.seed.wrapping_add(i as u64);
+            ransac_pnp(
+                &p.points_2d,
+                &p.points_3d,
+                camera,
+                p.channels.as_deref(),
+                None,
+                &o,
+            )
+        })
+        .collect()
+}

@@ -1,0 +1,273 @@
+//! Property tests of the PnP solvers and RANSAC on seeded synthetic problems shaped like
+//! FRESH (K for 800×720, an object of ≈0.45 m at 0.8–1.2 m, in millimetres).
+
+use fresh_geometry::camera::rotation_from_vector;
+use fresh_geometry::{
+    CameraFromModel, Iterations, MinimalSolver, PinholeCamera, PnpOptions, PoseStatus,
+    RansacOptions, ransac_pnp, solve_pnp,
+};
+use nalgebra::{Matrix3, Vector3};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.random_range(1e-12..1.0);
+    let u2: f64 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+struct Synth {
+    camera: PinholeCamera,
+    pose: CameraFromModel,
+    p3: Vec<[f64; 3]>,
+    p2: Vec<[f64; 2]>,
+}
+
+fn synth(seed: u64, n: usize, planar: bool, noise_px: f64) -> Synth {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let f = rng.random_range(1300.0..2400.0);
+    let k = Matrix3::new(
+        f,
+        0.0,
+        400.0,
+        0.0,
+        f * rng.random_range(0.98..1.02),
+        360.0,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let camera = PinholeCamera::new(k).expect("valid K");
+    let omega = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * 1.5;
+    let r = rotation_from_vector(&omega);
+    let t = Vector3::new(
+        rng.random_range(-60.0..60.0),
+        rng.random_range(-60.0..60.0),
+        rng.random_range(800.0..1200.0),
+    );
+    let pose = CameraFromModel::new(r, t);
+    let p3: Vec<[f64; 3]> = (0..n)
+        .map(|_| {
+            let z = if planar {
+                0.0
+            } else {
+                rng.random_range(-80.0..80.0)
+            };
+            [
+                rng.random_range(-225.0..225.0),
+                rng.random_range(-225.0..225.0),
+                z,
+            ]
+        })
+        .collect();
+    let p2 = p3
+        .iter()
+        .map(|p| {
+            let c = pose.transform(&Vector3::new(p[0], p[1], p[2]));
+            let px = camera.project(c).expect("in front");
+            [
+                px.x + noise_px * gauss(&mut rng),
+                px.y + noise_px * gauss(&mut rng),
+            ]
+        })
+        .collect();
+    Synth {
+        camera,
+        pose,
+        p3,
+        p2,
+    }
+}
+
+fn rel_err(a: &CameraFromModel, b: &CameraFromModel) -> (f64, f64) {
+    (
+        (a.rotation - b.rotation).norm(),
+        (a.translation - b.translation).norm() / b.translation.norm(),
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, .. ProptestConfig::default() })]
+
+    #[test]
+    fn epnp_recovers_noise_free_poses(seed in any::<u64>(), n in 4usize..40) {
+        let s = synth(seed, n, false, 0.0);
+        let r = solve_pnp(&s.p2, &s.p3, &s.camera, &PnpOptions::default()).expect("valid");
+        prop_assert!(r.success());
+        let (er, et) = rel_err(&r.camera_from_model.expect("pose"), &s.pose);
+        prop_assert!(er < 1e-9 && et < 1e-9, "rotation {er:e}, translation {et:e}");
+    }
+
+    #[test]
+    fn epnp_recovers_planar_poses(seed in any::<u64>(), n in 4usize..30) {
+        let s = synth(seed, n, true, 0.0);
+        let r = solve_pnp(&s.p2, &s.p3, &s.camera, &PnpOptions::default()).expect("valid");
+        prop_assert!(r.success());
+        let (er, et) = rel_err(&r.camera_from_model.expect("pose"), &s.pose);
+        prop_assert!(er < 1e-9 && et < 1e-9, "rotation {er:e}, translation {et:e}");
+    }
+
+    #[test]
+    fn ransac_noise_free_with_p3p(seed in any::<u64>(), n in 6usize..36) {
+        let s = synth(seed, n, false, 0.0);
+        let r = ransac_pnp(&s.p2, &s.p3, &s.camera, None, None, &RansacOptions::fast()).expect("valid");
+        prop_assert!(r.success());
+        let (er, et) = rel_err(&r.camera_from_model.expect("pose"), &s.pose);
+        prop_assert!(er < 1e-9 && et < 1e-9, "rotation {er:e}, translation {et:e}");
+    }
+}
+
+#[test]
+fn near_planar_sets_are_recovered() {
+    for seed in 0..100 {
+        let mut s = synth(seed, 12, true, 0.0);
+        // 0.05 mm of relief on a 450 mm plate
+        let mut rng = ChaCha8Rng::seed_from_u64(seed + 1000);
+        for p in &mut s.p3 {
+            p[2] = rng.random_range(-0.05..0.05);
+        }
+        let p2: Vec<[f64; 2]> =
+            s.p3.iter()
+                .map(|p| {
+                    let px = s
+                        .camera
+                        .project(s.pose.transform(&Vector3::new(p[0], p[1], p[2])))
+                        .expect("front");
+                    [px.x, px.y]
+                })
+                .collect();
+        let r = solve_pnp(&p2, &s.p3, &s.camera, &PnpOptions::default()).expect("valid");
+        let (er, et) = rel_err(&r.camera_from_model.expect("pose"), &s.pose);
+        assert!(
+            er < 1e-9 && et < 1e-9,
+            "seed {seed}: rotation {er:e}, translation {et:e}"
+        );
+    }
+}
+
+/// Replaces a fraction of the correspondences with random points of the object's image
+/// box; returns the true inlier mask.
+fn add_outliers(s: &mut Synth, fraction: f64, seed: u64) -> Vec<bool> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+    for p in &s.p2 {
+        for c in 0..2 {
+            lo[c] = lo[c].min(p[c]);
+            hi[c] = hi[c].max(p[c]);
+        }
+    }
+    let n = s.p2.len();
+    let n_out = (fraction * n as f64).round() as usize;
+    let mut mask = vec![true; n];
+    let mut idx: Vec<usize> = (0..n).collect();
+    for i in 0..n_out {
+        let j = rng.random_range(i..n);
+        idx.swap(i, j);
+        let k = idx[i];
+        mask[k] = false;
+        s.p2[k] = [
+            rng.random_range(lo[0]..hi[0]),
+            rng.random_range(lo[1]..hi[1]),
+        ];
+    }
+    mask
+}
+
+#[test]
+fn ransac_matches_the_inlier_oracle() {
+    for (solver, opts) in [
+        ("p3p", RansacOptions::fast()),
+        ("epnp5", {
+            let mut o = RansacOptions::default();
+            o.iterations = Iterations::Fixed(2000);
+            o
+        }),
+    ] {
+        let mut same = 0;
+        let trials = 60;
+        for seed in 0..trials {
+            let mut s = synth(seed, 36, false, 2.0);
+            let truth = add_outliers(&mut s, 0.5, seed + 7);
+            let (p2i, p3i): (Vec<_>, Vec<_>) =
+                s.p2.iter()
+                    .zip(&s.p3)
+                    .zip(&truth)
+                    .filter(|(_, t)| **t)
+                    .map(|((a, b), _)| (*a, *b))
+                    .unzip();
+            let oracle = solve_pnp(&p2i, &p3i, &s.camera, &PnpOptions::default()).expect("valid");
+            let o = oracle.camera_from_model.expect("pose");
+            let mut ro = opts.clone();
+            ro.seed = seed;
+            let r = ransac_pnp(&s.p2, &s.p3, &s.camera, None, None, &ro).expect("valid");
+            assert!(r.success(), "{solver} seed {seed}: {}", r.status);
+            let p = r.camera_from_model.expect("pose");
+            let (er, et) = rel_err(&p, &o);
+            // An outlier that happens to land within 20 px may join; the pose stays at
+            // the oracle's accuracy but is not bit-identical, so compare accuracies too.
+            let err_r = (p.translation - s.pose.translation).norm();
+            let err_o = (o.translation - s.pose.translation).norm();
+            if (er < 1e-6 && et < 1e-6) || err_r <= err_o * 1.1 + 0.5 {
+                same += 1;
+            }
+        }
+        assert!(
+            same >= trials * 95 / 100,
+            "{solver}: {same}/{trials} at the oracle's accuracy"
+        );
+    }
+}
+
+#[test]
+fn too_few_inliers_is_a_status_not_a_zero_pose() {
+    let mut s = synth(3, 12, false, 0.0);
+    add_outliers(&mut s, 1.0, 3);
+    // Keep only 3 consistent points: the rest are random.
+    let s2 = synth(3, 12, false, 0.0);
+    s.p2[..3].copy_from_slice(&s2.p2[..3]);
+    let mut opts = RansacOptions::default();
+    opts.threshold_px = 2.0;
+    opts.minimal_solver = MinimalSolver::P3p;
+    let r = ransac_pnp(&s.p2, &s.p3, &s.camera, None, None, &opts).expect("valid");
+    assert!(
+        matches!(r.status, PoseStatus::TooFewInliers { .. }),
+        "{}",
+        r.status
+    );
+    assert!(r.camera_from_model.is_none());
+    assert!(r.rmse_px.is_none());
+    let mut parity = opts;
+    parity.zero_pose_on_failure = true;
+    let r = ransac_pnp(&s.p2, &s.p3, &s.camera, None, None, &parity).expect("valid");
+    assert!(!r.success());
+    assert_eq!(r.camera_from_model, Some(CameraFromModel::zero()));
+}
+
+#[test]
+fn bad_inputs_are_errors_that_name_the_argument() {
+    let s = synth(1, 8, false, 0.0);
+    let e =
+        solve_pnp(&s.p2[..3], &s.p3[..3], &s.camera, &PnpOptions::default()).expect_err("too few");
+    assert!(e.to_string().contains("points_2d"), "{e}");
+    let e = solve_pnp(&s.p2, &s.p3[..7], &s.camera, &PnpOptions::default()).expect_err("mismatch");
+    assert!(e.to_string().contains("points_3d has 7"), "{e}");
+    let mut p = s.p2.clone();
+    p[2][1] = f64::NAN;
+    let e = solve_pnp(&p, &s.p3, &s.camera, &PnpOptions::default()).expect_err("nan");
+    assert!(e.to_string().contains("points_2d: element 5"), "{e}");
+}
+
+#[test]
+fn distinct_landmarks_in_two_channels() {
+    // Two identical channels: the sampler must not draw the same landmark twice, and the
+    // per-channel inlier counts must add up.
+    let s = synth(11, 18, false, 1.0);
+    let p2: Vec<[f64; 2]> = s.p2.iter().chain(&s.p2).copied().collect();
+    let p3: Vec<[f64; 3]> = s.p3.iter().chain(&s.p3).copied().collect();
+    let ch: Vec<u32> = (0..36).map(|i| u32::from(i >= 18)).collect();
+    let r =
+        ransac_pnp(&p2, &p3, &s.camera, Some(&ch), None, &RansacOptions::fast()).expect("valid");
+    assert!(r.success());
+    assert_eq!(r.inliers_per_channel, vec![18, 18]);
+}
