@@ -14,6 +14,8 @@
 //!
 //! Pure Rust, no Python: the bindings live in `fresh-py`.
 
+pub use nalgebra;
+
 pub mod camera;
 pub mod epnp;
 pub mod error;

@@ -46,3 +46,10 @@ impl From<fresh_events::EventError> for PyFreshError {
 
 /// Result alias of the binding functions.
 pub type PyFreshResult<T> = Result<T, PyFreshError>;
+
+impl From<fresh_geometry::GeometryError> for PyFreshError {
+    fn from(e: fresh_geometry::GeometryError) -> Self {
+        // Every geometry error is a bad argument: a `ValueError` naming it.
+        Self(FreshValueError::new_err(e.to_string()))
+    }
+}
