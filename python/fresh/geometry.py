@@ -1,0 +1,869 @@
+"""Geometry of the FRESH fusion: PnP, cross-modal RANSAC, box gating, CMKD, metrics.
+
+All computation happens in the Rust core ``fresh-geometry`` (through the private
+module ``fresh._fresh``); this module validates and coerces the inputs (any array-like
+becomes a C-contiguous ``float64`` array) and wraps the results in typed objects.
+
+Conventions
+-----------
+- Poses are ``camera_from_model``: ``x_cam = R @ x_model + t``, the direction OpenCV's
+  ``solvePnP`` and PoseLib return. ``t`` is in the unit of the 3D points (FRESH labels
+  are millimetres).
+- Quaternions are scalar-first ``[w, x, y, z]``.
+- 2D points are pixels; with ``distortion`` (OpenCV order ``k1, k2, p1, p2, k3``) they
+  are undistorted first and the reprojection errors are measured in undistorted pixels.
+
+Every bad argument (wrong shape, NaN or infinite values, fewer than 4 points,
+mismatched lengths, a singular ``K``) raises :class:`fresh.exceptions.FreshValueError`
+(a ``ValueError``) whose message names the argument.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from fresh import _fresh
+from fresh.exceptions import FreshValueError
+
+__all__ = [
+    "BoxGate",
+    "FusionResult",
+    "GatedBox",
+    "PnpResult",
+    "calibrate_alpha",
+    "channel_uncertainty",
+    "cmkd",
+    "cmkd_threshold",
+    "fuse",
+    "iou",
+    "iou_metrics",
+    "kelvins_score",
+    "pose_metrics",
+    "quaternions_from_rotations",
+    "ransac_pnp",
+    "ransac_pnp_batch",
+    "rotation_errors_deg",
+    "solve_pnp",
+    "success_rate",
+    "translation_errors",
+]
+
+ArrayLike = npt.ArrayLike
+Preset = Literal["paper", "fast", "opencv"]
+
+#: RANSAC presets. ``paper``: the FRESH paper's values (20 px, exactly 10,000 EPnP-5
+#: samples) with an EPnP + Levenberg-Marquardt refit; ``fast``: P3P samples, MSAC, local
+#: optimisation, adaptive stop at 0.999 confidence (≤ 10,000 samples); ``opencv``: what
+#: OpenCV's ``solvePnPRansac`` did for the paper (EPnP-5, ≤ 10,000 samples at 0.99
+#: confidence, EPnP refit, zero pose on failure).
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": dict(
+        iterations=10_000,
+        adaptive=False,
+        confidence=0.99,
+        min_iterations=1,
+        solver="epnp",
+        sample_size=5,
+        local_optimisation=False,
+        final_refit="epnp_lm",
+        zero_pose_on_failure=False,
+    ),
+    "fast": dict(
+        iterations=10_000,
+        adaptive=True,
+        confidence=0.999,
+        min_iterations=20,
+        solver="p3p",
+        sample_size=5,
+        local_optimisation=True,
+        final_refit="epnp_lm",
+        zero_pose_on_failure=False,
+    ),
+    "opencv": dict(
+        iterations=10_000,
+        adaptive=True,
+        confidence=0.99,
+        min_iterations=1,
+        solver="epnp",
+        sample_size=5,
+        local_optimisation=False,
+        final_refit="epnp",
+        zero_pose_on_failure=True,
+    ),
+}
+
+_CHANNEL_NAMES = {"rgb": 0, "event": 1}
+
+
+def _array(name: str, value: ArrayLike, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array of the given shape (``None`` = any)."""
+    try:
+        a = np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise FreshValueError(f"{name}: cannot be read as a float64 array ({e})") from None
+    if a.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape, strict=False)
+    ):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise FreshValueError(f"{name}: shape {a.shape}, expected {want}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise FreshValueError(f"{name}: element {idx} is not finite ({a[idx]})")
+    return a
+
+
+def _points(points_2d: ArrayLike, points_3d: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    p2 = _array("points_2d", points_2d, (None, 2))
+    p3 = _array("points_3d", points_3d, (None, 3))
+    if len(p2) != len(p3):
+        raise FreshValueError(
+            f"points_2d has {len(p2)} rows but points_3d has {len(p3)}: they must match"
+        )
+    if len(p2) < 4:
+        raise FreshValueError(f"points_2d: {len(p2)} points given, at least 4 are needed")
+    return p2, p3
+
+
+def _camera(K: ArrayLike, distortion: ArrayLike | None) -> tuple[np.ndarray, np.ndarray | None]:
+    k = _array("K", K, (3, 3))
+    d = None
+    if distortion is not None:
+        d = _array("distortion", distortion, (None,))
+        if len(d) > 5:
+            raise FreshValueError(
+                f"distortion: {len(d)} coefficients, at most 5 (k1, k2, p1, p2, k3)"
+            )
+    return k, d
+
+
+def _channels(channels: ArrayLike | Sequence[str] | None, n: int) -> np.ndarray | None:
+    if channels is None:
+        return None
+    seq = list(channels) if not isinstance(channels, np.ndarray) else channels
+    if len(seq) and isinstance(seq[0], str):
+        names = dict(_CHANNEL_NAMES)
+        ids = []
+        for c in seq:
+            ids.append(names.setdefault(str(c).lower(), len(names)))
+        arr = np.asarray(ids, dtype=np.int64)
+    else:
+        arr = np.asarray(seq)
+        if arr.dtype.kind not in "iub":
+            raise FreshValueError(
+                f"channels: dtype {arr.dtype}, expected integers or channel names"
+            )
+        arr = np.ascontiguousarray(arr, dtype=np.int64)
+    if arr.ndim != 1 or len(arr) != n:
+        raise FreshValueError(
+            f"channels has shape {arr.shape} but points_2d has {n} rows: they must match"
+        )
+    if (arr < 0).any():
+        raise FreshValueError(f"channels: ids must be ≥ 0, got {int(arr.min())}")
+    return arr
+
+
+@dataclass(frozen=True)
+class PnpResult:
+    """Outcome of :func:`solve_pnp` / :func:`ransac_pnp`.
+
+    Attributes
+    ----------
+    success : bool
+        ``status == "success"``. Never judge success from the pose.
+    status : str
+        ``"success"``, ``"too_few_inliers"`` or ``"degenerate"``.
+    status_detail : str
+        The status with its reason (e.g. ``"too_few_inliers: 3 inliers, 4 needed"``).
+    rotation : numpy.ndarray or None
+        ``R`` of ``camera_from_model`` (3×3); ``None`` on failure, or the identity when
+        ``zero_pose_on_failure`` asked for OpenCV's zero pose.
+    translation : numpy.ndarray or None
+        ``t`` of ``camera_from_model`` (3,), in the unit of the 3D points.
+    inliers : numpy.ndarray
+        Boolean mask, one entry per correspondence.
+    inliers_per_channel : numpy.ndarray
+        Inlier count per channel id (index = id: 0 = RGB, 1 = event).
+    iterations : int
+        RANSAC samples drawn.
+    rmse_px : float or None
+        RMS reprojection error over the inliers, px; ``None`` without a pose.
+    """
+
+    success: bool
+    status: str
+    status_detail: str
+    rotation: np.ndarray | None
+    translation: np.ndarray | None
+    inliers: np.ndarray
+    inliers_per_channel: np.ndarray
+    iterations: int
+    rmse_px: float | None
+
+    @property
+    def num_inliers(self) -> int:
+        """Number of inliers."""
+        return int(self.inliers.sum())
+
+    @property
+    def quaternion_wxyz(self) -> np.ndarray | None:
+        """The rotation as a scalar-first unit quaternion, or ``None``."""
+        if self.rotation is None:
+            return None
+        return quaternions_from_rotations(self.rotation[None])[0]
+
+    @classmethod
+    def _from_native(cls, d: dict[str, Any]) -> PnpResult:
+        return cls(success=d["status"] == "success", **d)
+
+
+def solve_pnp(
+    points_2d: ArrayLike,
+    points_3d: ArrayLike,
+    K: ArrayLike,
+    *,
+    distortion: ArrayLike | None = None,
+    refine: bool = True,
+) -> PnpResult:
+    """EPnP on all correspondences, then Levenberg-Marquardt refinement.
+
+    Parameters
+    ----------
+    points_2d : array_like, shape (N, 2)
+        Pixels, ``N ≥ 4``.
+    points_3d : array_like, shape (N, 3)
+        Model points.
+    K : array_like, shape (3, 3)
+        Intrinsics ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``.
+    distortion : array_like, optional
+        Brown-Conrady coefficients ``k1, k2, p1, p2, k3`` (OpenCV order).
+    refine : bool
+        Run Levenberg-Marquardt after EPnP (default ``True``).
+
+    Returns
+    -------
+    PnpResult
+        Every correspondence is an inlier; ``status`` is ``"degenerate"`` for collinear
+        or coincident points.
+    """
+    p2, p3 = _points(points_2d, points_3d)
+    k, d = _camera(K, distortion)
+    return PnpResult._from_native(_fresh.geometry_solve_pnp(p2, p3, k, d, bool(refine)))
+
+
+def _ransac_kwargs(preset: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    if preset not in PRESETS:
+        raise FreshValueError(f"preset: {preset!r}, expected one of {sorted(PRESETS)}")
+    kw = dict(PRESETS[preset])
+    for key, value in overrides.items():
+        if value is not None:
+            kw[key] = value
+    if kw["solver"] not in ("p3p", "epnp"):
+        raise FreshValueError(f"solver: {kw['solver']!r}, expected 'p3p' or 'epnp'")
+    for key in ("iterations", "min_iterations", "sample_size"):
+        if int(kw[key]) < 0:
+            raise FreshValueError(f"{key}: {kw[key]}, must be ≥ 0")
+        kw[key] = int(kw[key])
+    return kw
+
+
+def ransac_pnp(
+    points_2d: ArrayLike,
+    points_3d: ArrayLike,
+    K: ArrayLike,
+    *,
+    channels: ArrayLike | Sequence[str] | None = None,
+    distortion: ArrayLike | None = None,
+    threshold_px: float = 20.0,
+    preset: Preset = "paper",
+    iterations: int | None = None,
+    adaptive: bool | None = None,
+    confidence: float | None = None,
+    min_iterations: int | None = None,
+    solver: Literal["p3p", "epnp"] | None = None,
+    sample_size: int | None = None,
+    local_optimisation: bool | None = None,
+    final_refit: Literal["none", "epnp", "epnp_lm"] | None = None,
+    min_inliers: int = 4,
+    seed: int = 0,
+    point_confidence: ArrayLike | None = None,
+    zero_pose_on_failure: bool | None = None,
+) -> PnpResult:
+    """RANSAC PnP over concatenated correspondences tagged by channel.
+
+    Correspondences with identical 3D points are one landmark seen in several channels;
+    samples always hold distinct landmarks.
+
+    Parameters
+    ----------
+    points_2d, points_3d, K, distortion
+        As in :func:`solve_pnp`; here the rows of all channels are concatenated
+        (e.g. ``[rgb; event]`` against ``[landmarks; landmarks]``).
+    channels : array_like of int or of str, shape (N,), optional
+        Channel of each row (``0``/``"rgb"``, ``1``/``"event"``, or any ids ≥ 0).
+    threshold_px : float
+        Inlier threshold on the reprojection error, px (paper: 20).
+    preset : {"paper", "fast", "opencv"}
+        Starting values of the options below (see :data:`PRESETS`); any option given
+        explicitly overrides the preset.
+    iterations : int
+        The sample count (``adaptive=False``) or its maximum (``adaptive=True``).
+    adaptive, confidence, min_iterations
+        Adaptive termination at the given confidence.
+    solver, sample_size
+        Minimal solver: ``"p3p"`` or ``"epnp"`` on ``sample_size`` points.
+    local_optimisation : bool
+        LO-RANSAC: Levenberg-Marquardt on the inliers of each new best model.
+    final_refit : {"none", "epnp", "epnp_lm"}
+        Refit on the final inliers.
+    min_inliers : int
+        Fewest inliers for a success (≥ 4).
+    seed : int
+        Seed of the sampler.
+    point_confidence : array_like, shape (N,), optional
+        Per-row confidence: samples follow PROSAC's order (highest first).
+    zero_pose_on_failure : bool
+        Report OpenCV's zero pose (identity, zero translation) on failure, as the paper's
+        evaluation counted; ``success`` stays ``False``.
+
+    Returns
+    -------
+    PnpResult
+    """
+    p2, p3 = _points(points_2d, points_3d)
+    k, d = _camera(K, distortion)
+    ch = _channels(channels, len(p2))
+    pc = None
+    if point_confidence is not None:
+        pc = _array("point_confidence", point_confidence, (len(p2),))
+    kw = _ransac_kwargs(
+        preset,
+        dict(
+            iterations=iterations,
+            adaptive=adaptive,
+            confidence=confidence,
+            min_iterations=min_iterations,
+            solver=solver,
+            sample_size=sample_size,
+            local_optimisation=local_optimisation,
+            final_refit=final_refit,
+            zero_pose_on_failure=zero_pose_on_failure,
+        ),
+    )
+    native = _fresh.geometry_ransac_pnp(
+        p2,
+        p3,
+        k,
+        d,
+        ch,
+        pc,
+        float(threshold_px),
+        kw["iterations"],
+        bool(kw["adaptive"]),
+        float(kw["confidence"]),
+        kw["min_iterations"],
+        kw["solver"],
+        kw["sample_size"],
+        bool(kw["local_optimisation"]),
+        kw["final_refit"],
+        int(min_inliers),
+        int(seed),
+        pc is not None,
+        bool(kw["zero_pose_on_failure"]),
+    )
+    return PnpResult._from_native(native)
+
+
+def ransac_pnp_batch(
+    points_2d: ArrayLike,
+    points_3d: ArrayLike,
+    K: ArrayLike,
+    *,
+    channels: ArrayLike | Sequence[str] | None = None,
+    distortion: ArrayLike | None = None,
+    threshold_px: float = 20.0,
+    preset: Preset = "paper",
+    min_inliers: int = 4,
+    seed: int = 0,
+    **options: Any,
+) -> list[PnpResult]:
+    """:func:`ransac_pnp` on ``F`` frames in one call, in parallel on all cores.
+
+    Parameters
+    ----------
+    points_2d : array_like, shape (F, N, 2)
+    points_3d : array_like, shape (N, 3) or (F, N, 3)
+        Shared landmarks or one set per frame.
+    options
+        The other keyword options of :func:`ransac_pnp` (``iterations``, ``solver``, …).
+        Frame ``i`` is seeded with ``seed + i``.
+    """
+    p2 = _array("points_2d", points_2d, (None, None, 2))
+    f, n = p2.shape[:2]
+    p3 = np.asarray(points_3d, dtype=np.float64)
+    if p3.ndim == 2:
+        p3 = _array("points_3d", p3, (n, 3))
+        p3 = np.ascontiguousarray(np.broadcast_to(p3, (f, n, 3)))
+    else:
+        p3 = _array("points_3d", p3, (f, n, 3))
+    if n < 4:
+        raise FreshValueError(f"points_2d: {n} points per frame given, at least 4 are needed")
+    k, d = _camera(K, distortion)
+    ch = _channels(channels, n)
+    unknown = set(options) - {
+        "iterations",
+        "adaptive",
+        "confidence",
+        "min_iterations",
+        "solver",
+        "sample_size",
+        "local_optimisation",
+        "final_refit",
+        "zero_pose_on_failure",
+    }
+    if unknown:
+        raise FreshValueError(f"options: unknown {sorted(unknown)}")
+    kw = _ransac_kwargs(preset, options)
+    out = _fresh.geometry_ransac_pnp_batch(
+        p2,
+        p3,
+        k,
+        d,
+        ch,
+        float(threshold_px),
+        kw["iterations"],
+        bool(kw["adaptive"]),
+        float(kw["confidence"]),
+        kw["min_iterations"],
+        kw["solver"],
+        kw["sample_size"],
+        bool(kw["local_optimisation"]),
+        kw["final_refit"],
+        int(min_inliers),
+        int(seed),
+        False,
+        bool(kw["zero_pose_on_failure"]),
+    )
+    return [PnpResult._from_native(r) for r in out]
+
+
+# --- boxes and Alg. 1 ---------------------------------------------------------------
+
+
+def iou(boxes_a: ArrayLike, boxes_b: ArrayLike) -> np.ndarray | float:
+    """Intersection over union of ``[x1, y1, x2, y2]`` boxes, row by row.
+
+    Accepts two boxes of shape (4,) (returns a float) or two arrays of shape (N, 4).
+    """
+    a = np.asarray(boxes_a, dtype=np.float64)
+    single = a.ndim == 1
+    a = _array("boxes_a", np.atleast_2d(a), (None, 4))
+    b = _array("boxes_b", np.atleast_2d(np.asarray(boxes_b, dtype=np.float64)), (len(a), 4))
+    out = _fresh.geometry_iou(a, b)
+    return float(out[0]) if single else out
+
+
+class GatedBox(NamedTuple):
+    """A gated detection: the box, its score, and ``source`` (``"initial"``,
+    ``"accepted"``, ``"reused"`` or ``"fallback"``)."""
+
+    bbox: np.ndarray
+    score: float
+    source: str
+
+
+class BoxGate:
+    """The FRESH paper's Alg. 1 as a state machine.
+
+    A detection is kept when ``score > score_threshold`` and its IoU with the last good
+    box ``> iou_threshold``; otherwise the last good box and score are reused. The first
+    frame initialises the last good box. With a fallback detection (the RGB detector),
+    the gate uses it while the event detector has not yet produced a strong detection and
+    scores below it.
+
+    Parameters
+    ----------
+    score_threshold : float
+        Paper: 0.98.
+    iou_threshold : float
+        Paper: 0.6.
+    """
+
+    def __init__(self, score_threshold: float = 0.98, iou_threshold: float = 0.6) -> None:
+        self._gate = _fresh.BoxGate(float(score_threshold), float(iou_threshold))
+
+    def update(
+        self,
+        bbox: ArrayLike,
+        score: float,
+        fallback_bbox: ArrayLike | None = None,
+        fallback_score: float | None = None,
+    ) -> GatedBox:
+        """Gates one frame's detection and returns the box to use."""
+        b = _array("bbox", bbox, (4,))
+        fb = None if fallback_bbox is None else _array("fallback_bbox", fallback_bbox, (4,))
+        if (fb is None) != (fallback_score is None):
+            raise FreshValueError("fallback_bbox and fallback_score must be given together")
+        box, s, source = self._gate.update(
+            b, float(score), fb, None if fallback_score is None else float(fallback_score)
+        )
+        return GatedBox(box, s, source)
+
+    def run(self, boxes: ArrayLike, scores: ArrayLike) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """Gates a whole sequence (``F×4`` boxes, ``F`` scores) from a fresh state."""
+        b = _array("boxes", boxes, (None, 4))
+        s = _array("scores", scores, (len(b),))
+        self.reset()
+        out = [self.update(bi, float(si)) for bi, si in zip(b, s, strict=False)]
+        return (
+            np.array([o.bbox for o in out]).reshape(-1, 4),
+            np.array([o.score for o in out]),
+            [o.source for o in out],
+        )
+
+    def reset(self) -> None:
+        """Forgets the history (a new sequence)."""
+        self._gate.reset()
+
+    @property
+    def last_good(self) -> tuple[np.ndarray, float] | None:
+        """``(bbox, score)`` of the last good detection, or ``None``."""
+        return self._gate.last_good
+
+
+# --- CMKD and uncertainty -----------------------------------------------------------
+
+
+def cmkd(keypoints_rgb: ArrayLike, keypoints_event: ArrayLike) -> float:
+    """Cross-modal keypoint distance, px: the median over landmarks of
+    ``‖m_rgb − m_event‖₂`` (NumPy's median for an even count)."""
+    a = _array("keypoints_rgb", keypoints_rgb, (None, 2))
+    b = _array("keypoints_event", keypoints_event, (len(a), 2))
+    return float(_fresh.geometry_cmkd(a, b))
+
+
+def cmkd_threshold(bbox: ArrayLike, alpha: float = 0.2) -> float:
+    """The CMKD threshold ``α × ‖diagonal(bbox)‖₂``, px (paper: α = 0.2)."""
+    return float(_fresh.geometry_cmkd_threshold(_array("bbox", bbox, (4,)), float(alpha)))
+
+
+def calibrate_alpha(keypoints: ArrayLike, boxes: ArrayLike) -> float:
+    """The paper's α from synthetic labels: the mean over frames of the largest
+    nearest-neighbour distance between a keypoint and the frame's other keypoints,
+    divided by the frame's box diagonal.
+
+    Parameters
+    ----------
+    keypoints : array_like, shape (F, Z, 2)
+    boxes : array_like, shape (F, 4)
+    """
+    kp = _array("keypoints", keypoints, (None, None, 2))
+    b = _array("boxes", boxes, (len(kp), 4))
+    return float(_fresh.geometry_calibrate_alpha(kp, b))
+
+
+def channel_uncertainty(
+    samples: ArrayLike,
+    *,
+    k_sigma: float = 3.0,
+    aggregation: Literal["mean", "median"] = "mean",
+    ddof: int = 0,
+) -> float:
+    """One channel's uncertainty, px, from ``Q`` Monte-Carlo dropout samples.
+
+    Per landmark ``U_z = k_sigma × (std_x + std_y) / 2`` over the samples, pooled over
+    landmarks.
+
+    Parameters
+    ----------
+    samples : array_like, shape (Q, Z, 2)
+    k_sigma : float
+        Paper: 3; the authors' code: 2.
+    aggregation : {"mean", "median"}
+        Pooling over landmarks (the authors' code: median).
+    ddof : int
+        Delta degrees of freedom of the standard deviation (NumPy's default 0).
+    """
+    s = _array("samples", samples, (None, None, 2))
+    if aggregation not in ("mean", "median"):
+        raise FreshValueError(f"aggregation: {aggregation!r}, expected 'mean' or 'median'")
+    return float(_fresh.geometry_channel_uncertainty(s, float(k_sigma), aggregation, int(ddof)))
+
+
+@dataclass(frozen=True)
+class FusionResult:
+    """Outcome of :func:`fuse`.
+
+    Attributes
+    ----------
+    branch : str
+        ``"both"`` (cross-modal RANSAC), ``"rgb"`` or ``"event"``.
+    reason : str
+        Why that branch ran (the CMKD, threshold and uncertainties).
+    cmkd_px, threshold_px : float
+    uncertainty_rgb_px, uncertainty_event_px : float or None
+    pnp : PnpResult
+        RANSAC over ``[rgb; event]`` (2Z rows, channel 0 = RGB, 1 = event); in a
+        single-channel branch the other channel's inlier flags are ``False``.
+    """
+
+    branch: str
+    reason: str
+    cmkd_px: float
+    threshold_px: float
+    uncertainty_rgb_px: float | None
+    uncertainty_event_px: float | None
+    pnp: PnpResult
+
+    @property
+    def success(self) -> bool:
+        """Whether the RANSAC of the chosen branch succeeded."""
+        return self.pnp.success
+
+
+def fuse(
+    landmarks_3d: ArrayLike,
+    keypoints_rgb: ArrayLike,
+    keypoints_event: ArrayLike,
+    bbox: ArrayLike,
+    K: ArrayLike,
+    *,
+    samples_rgb: ArrayLike | None = None,
+    samples_event: ArrayLike | None = None,
+    uncertainty_rgb: float | None = None,
+    uncertainty_event: float | None = None,
+    alpha: float = 0.2,
+    k_sigma: float = 3.0,
+    aggregation: Literal["mean", "median"] = "mean",
+    distortion: ArrayLike | None = None,
+    threshold_px: float = 20.0,
+    preset: Preset = "paper",
+    min_inliers: int = 4,
+    seed: int = 0,
+    **options: Any,
+) -> FusionResult:
+    """The FRESH decision for one frame.
+
+    If ``CMKD ≤ alpha × diagonal(bbox)``, RANSAC on both channels against the duplicated
+    landmarks; otherwise RANSAC on the channel with the lower uncertainty (RGB only when
+    strictly lower). Uncertainties come from ``samples_*`` (shape (Q, Z, 2), see
+    :func:`channel_uncertainty`) or are given directly; they are needed only when the
+    channels disagree.
+
+    Parameters
+    ----------
+    landmarks_3d : array_like, shape (Z, 3)
+    keypoints_rgb, keypoints_event : array_like, shape (Z, 2)
+    bbox : array_like, shape (4,)
+        The detected box ``[x1, y1, x2, y2]``.
+    K : array_like, shape (3, 3)
+    options
+        Further RANSAC options of :func:`ransac_pnp`.
+    """
+    l3 = _array("landmarks_3d", landmarks_3d, (None, 3))
+    kr = _array("keypoints_rgb", keypoints_rgb, (len(l3), 2))
+    ke = _array("keypoints_event", keypoints_event, (len(l3), 2))
+    if len(l3) < 4:
+        raise FreshValueError(f"landmarks_3d: {len(l3)} points given, at least 4 are needed")
+    b = _array("bbox", bbox, (4,))
+    k, d = _camera(K, distortion)
+    ur = uncertainty_rgb
+    ue = uncertainty_event
+    if ur is None and samples_rgb is not None:
+        ur = channel_uncertainty(samples_rgb, k_sigma=k_sigma, aggregation=aggregation)
+    if ue is None and samples_event is not None:
+        ue = channel_uncertainty(samples_event, k_sigma=k_sigma, aggregation=aggregation)
+    unknown = set(options) - {
+        "iterations",
+        "adaptive",
+        "confidence",
+        "min_iterations",
+        "solver",
+        "sample_size",
+        "local_optimisation",
+        "final_refit",
+        "zero_pose_on_failure",
+    }
+    if unknown:
+        raise FreshValueError(f"options: unknown {sorted(unknown)}")
+    kw = _ransac_kwargs(preset, options)
+    r = _fresh.geometry_fuse(
+        l3,
+        kr,
+        ke,
+        b,
+        None if ur is None else float(ur),
+        None if ue is None else float(ue),
+        k,
+        d,
+        float(alpha),
+        float(threshold_px),
+        kw["iterations"],
+        bool(kw["adaptive"]),
+        float(kw["confidence"]),
+        kw["min_iterations"],
+        kw["solver"],
+        kw["sample_size"],
+        bool(kw["local_optimisation"]),
+        kw["final_refit"],
+        int(min_inliers),
+        int(seed),
+        bool(kw["zero_pose_on_failure"]),
+    )
+    pnp = PnpResult._from_native(r.pop("pnp"))
+    return FusionResult(pnp=pnp, **r)
+
+
+# --- metrics ------------------------------------------------------------------------
+
+
+def _valid(valid: ArrayLike | None, n: int) -> np.ndarray | None:
+    if valid is None:
+        return None
+    v = np.ascontiguousarray(valid, dtype=bool)
+    if v.shape != (n,):
+        raise FreshValueError(f"valid: shape {v.shape}, expected ({n},)")
+    return v
+
+
+def quaternions_from_rotations(rotations: ArrayLike) -> np.ndarray:
+    """Rotation matrices (F, 3, 3) → scalar-first unit quaternions (F, 4) with w ≥ 0."""
+    r = _array("rotations", rotations, (None, 3, 3))
+    return _fresh.geometry_quaternions_from_rotations(r)
+
+
+def _quaternions(name: str, value: ArrayLike, valid: np.ndarray | None = None) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim == 3 and a.shape[1:] == (3, 3):
+        if valid is not None:
+            a = np.where(valid[:, None, None], a, np.eye(3))
+        return quaternions_from_rotations(a)
+    if valid is not None and a.ndim == 2 and a.shape[1] == 4:
+        a = np.where(valid[:, None], a, np.array([1.0, 0.0, 0.0, 0.0]))
+    return _array(name, a, (None, 4))
+
+
+def translation_errors(
+    t_true: ArrayLike, t_est: ArrayLike, valid: ArrayLike | None = None
+) -> np.ndarray:
+    """ω = ‖t − t̂‖₂ per frame, in the labels' unit (FRESH: mm); ``inf`` where ``valid``
+    is ``False`` (no estimate)."""
+    tt = _array("t_true", t_true, (None, 3))
+    v = _valid(valid, len(tt))
+    te = np.asarray(t_est, dtype=np.float64)
+    if v is not None and te.shape == tt.shape:
+        te = np.where(v[:, None], te, 0.0)
+    te = _array("t_est", te, (len(tt), 3))
+    return _fresh.geometry_translation_errors(tt, te, v)
+
+
+def rotation_errors_deg(
+    rot_true: ArrayLike, rot_est: ArrayLike, valid: ArrayLike | None = None
+) -> np.ndarray:
+    """θ = 2·arccos|⟨q, q̂⟩| per frame in degrees (argument clipped to 1), from rotation
+    matrices (F, 3, 3) or scalar-first quaternions (F, 4); ``inf`` where not ``valid``."""
+    qt = _quaternions("rot_true", rot_true)
+    v = _valid(valid, len(qt))
+    qe = _quaternions("rot_est", rot_est, v)
+    if len(qe) != len(qt):
+        raise FreshValueError(
+            f"rot_true has {len(qt)} rows but rot_est has {len(qe)}: they must match"
+        )
+    return _fresh.geometry_rotation_errors_deg(qt, qe, v)
+
+
+def _subset(subset: ArrayLike | None, n: int) -> np.ndarray | None:
+    if subset is None:
+        return None
+    s = np.asarray(subset)
+    if s.dtype == bool:
+        if s.shape != (n,):
+            raise FreshValueError(f"subset: boolean mask of shape {s.shape}, expected ({n},)")
+        return np.flatnonzero(s).astype(np.int64)
+    if s.dtype.kind not in "iu":
+        raise FreshValueError(f"subset: dtype {s.dtype}, expected a boolean mask or frame indices")
+    return np.ascontiguousarray(s.ravel(), dtype=np.int64)
+
+
+def success_rate(errors: ArrayLike, threshold: float, subset: ArrayLike | None = None) -> float:
+    """Fraction of frames whose error is strictly below ``threshold`` (Ω with ρ = 10 mm,
+    Θ with σ = 10°), over all frames or over ``subset`` (a boolean mask or frame indices,
+    e.g. the paper's Ψ periods). ``inf``/``nan`` errors count as failures."""
+    e = np.ascontiguousarray(errors, dtype=np.float64)
+    if e.ndim != 1:
+        raise FreshValueError(f"errors: shape {e.shape}, expected (F,)")
+    return float(_fresh.geometry_success_rate(e, float(threshold), _subset(subset, len(e))))
+
+
+def pose_metrics(
+    t_true: ArrayLike,
+    t_est: ArrayLike,
+    rot_true: ArrayLike,
+    rot_est: ArrayLike,
+    *,
+    valid: ArrayLike | None = None,
+    rho: float = 10.0,
+    sigma_deg: float = 10.0,
+    subset: ArrayLike | None = None,
+) -> dict[str, Any]:
+    """The paper's pose metrics for one sequence.
+
+    Returns a dict with per-frame ``omega`` (translation error, labels' unit) and
+    ``theta_deg``, the success rates ``Omega`` (ω < ρ, default 10 mm) and ``Theta``
+    (θ < σ, default 10°) over all frames, and ``Omega_subset``/``Theta_subset`` over
+    ``subset`` when given.
+    """
+    omega = translation_errors(t_true, t_est, valid)
+    theta = rotation_errors_deg(rot_true, rot_est, valid)
+    out: dict[str, Any] = {
+        "omega": omega,
+        "theta_deg": theta,
+        "Omega": success_rate(omega, rho),
+        "Theta": success_rate(theta, sigma_deg),
+    }
+    if subset is not None:
+        out["Omega_subset"] = success_rate(omega, rho, subset)
+        out["Theta_subset"] = success_rate(theta, sigma_deg, subset)
+    return out
+
+
+def iou_metrics(
+    boxes_true: ArrayLike, boxes_est: ArrayLike, lam: float = 0.5
+) -> tuple[float, float]:
+    """Mean IoU ξ̄ and IoU success Ξ (fraction of frames with IoU > λ, default 0.5)."""
+    a = _array("boxes_true", boxes_true, (None, 4))
+    b = _array("boxes_est", boxes_est, (len(a), 4))
+    if len(a) == 0:
+        raise FreshValueError("boxes_true: needs at least one frame")
+    v = _fresh.geometry_iou(a, b)
+    return float(v.mean()), float((v > lam).mean())
+
+
+def kelvins_score(
+    q_true: ArrayLike,
+    t_true: ArrayLike,
+    q_est: ArrayLike,
+    t_est: ArrayLike,
+    *,
+    valid: ArrayLike | None = None,
+    spec2021: bool = False,
+) -> tuple[float, np.ndarray]:
+    """ESA Kelvins / SPEED+ score: ``e_q`` (rad) + ``‖t − t̂‖ / ‖t‖`` per frame and its
+    mean. Rotations as matrices (F, 3, 3) or scalar-first quaternions (F, 4). With
+    ``spec2021`` the SPEC2021 floor zeroes ``e_q < 0.169°`` and ``e_t < 2.173e-3``.
+    Frames not ``valid`` score ``inf``."""
+    qt = _quaternions("q_true", q_true)
+    tt = _array("t_true", t_true, (len(qt), 3))
+    v = _valid(valid, len(qt))
+    qe = _quaternions("q_est", q_est, v)
+    te = np.asarray(t_est, dtype=np.float64)
+    if v is not None and te.shape == tt.shape:
+        te = np.where(v[:, None], te, 0.0)
+    te = _array("t_est", te, (len(qt), 3))
+    s = _fresh.geometry_kelvins_scores(qt, tt, qe, te, v, bool(spec2021))
+    return float(s.mean()), s
