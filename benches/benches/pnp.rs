@@ -15,14 +15,22 @@ fn bench(c: &mut Criterion) {
     let p3_5: Vec<[f64; 3]> = p3[..5].to_vec();
     let p2_5: Vec<[f64; 2]> = p2[..5].to_vec();
     g.bench_function("epnp_lm_5_points", |b| {
-        b.iter(|| solve_pnp(black_box(&p2_5), black_box(&p3_5), &camera, &Default::default()))
+        b.iter(|| {
+            solve_pnp(
+                black_box(&p2_5),
+                black_box(&p3_5),
+                &camera,
+                &Default::default(),
+            )
+        })
     });
     for outliers in [0.0, 0.5, 0.7] {
         let (camera, p2, p3, channels) = pnp_problem(11, outliers);
         let fast = RansacOptions::fast();
-        g.bench_function(format!("ransac_fast_{}pct", (outliers * 100.0) as u32), |b| {
-            b.iter(|| ransac_pnp(black_box(&p2), &p3, &camera, Some(&channels), None, &fast))
-        });
+        g.bench_function(
+            format!("ransac_fast_{}pct", (outliers * 100.0) as u32),
+            |b| b.iter(|| ransac_pnp(black_box(&p2), &p3, &camera, Some(&channels), None, &fast)),
+        );
     }
     let (camera, p2, p3, _) = pnp_problem(11, 0.5);
     let mut fixed = RansacOptions::fast();

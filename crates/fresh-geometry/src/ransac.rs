@@ -693,9 +693,11 @@ pub fn ransac_pnp(
     let mut pose = best;
     if inl.iter().filter(|&&b| b).count() >= options.min_inliers && pb.distinct_landmarks(&inl) >= 4
     {
-        for _ in 0..3 {
+        for round in 0..3 {
             let (a, b) = pb.subset(&inl);
             let refit = match options.final_refit {
+                // After the first round only the inlier set moves a little: LM suffices.
+                FinalRefit::EpnpLm if round > 0 => refine_lm(&pose, &pb.scale, &a, &b, 30),
                 FinalRefit::None => pose,
                 FinalRefit::Epnp => epnp(&a, &b).unwrap_or(pose),
                 FinalRefit::EpnpLm => {
