@@ -60,3 +60,10 @@ impl From<numpy::NotContiguousError> for PyFreshError {
         )))
     }
 }
+
+impl From<fresh_geometry::GeometryError> for PyFreshError {
+    fn from(e: fresh_geometry::GeometryError) -> Self {
+        // Every geometry error is a bad argument: a `ValueError` naming it.
+        Self(FreshValueError::new_err(e.to_string()))
+    }
+}
