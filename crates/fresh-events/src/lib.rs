@@ -7,6 +7,7 @@
 //!   paper, with an optional event → RGB affine warp;
 //! - [`cli`]: the `fresh-events` command line (also reachable from Python).
 
+pub mod capture;
 pub mod cli;
 pub mod error;
 pub mod event;
