@@ -378,6 +378,7 @@ impl Drop for Consumer {
 }
 
 #[cfg(all(test, not(loom)))]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -468,6 +469,7 @@ mod tests {
 
 /// Model checks: `RUSTFLAGS="--cfg loom" cargo test -p fresh-events --release --lib capture::`.
 #[cfg(all(test, loom))]
+#[allow(clippy::unwrap_used)]
 mod loom_tests {
     use super::*;
 
@@ -505,8 +507,8 @@ mod loom_tests {
         loom::model(|| {
             let (mut p, mut c) = ring(2, FullPolicy::DropNewest).unwrap();
             let h = loom::thread::spawn(move || {
-                let a = p.push(&evs(0..2)).unwrap();
-                let b = p.push(&evs(2..5)).unwrap();
+                let a = p.push(&evs(0..1)).unwrap();
+                let b = p.push(&evs(1..4)).unwrap();
                 (a.dropped + b.dropped) as u64
             });
             let mut out = vec![];
@@ -522,7 +524,7 @@ mod loom_tests {
             let dropped = h.join().unwrap();
             let k = c.counters();
             assert_eq!(k.dropped, dropped);
-            assert_eq!(k.produced, 5);
+            assert_eq!(k.produced, 4);
             assert_eq!(k.consumed + k.dropped, k.produced);
             assert_eq!(out.len() as u64, k.consumed);
             assert!(out.windows(2).all(|w| w[0].t_us < w[1].t_us));

@@ -588,11 +588,15 @@ fn worker_loop(
         if shared.cancel.load(Ordering::Relaxed) {
             return Ok(());
         }
+        staging.clear();
+        let popped = events.pop_into(&mut staging, STAGE_EVENTS);
+        // After the pop: a frame published before these events were pushed is visible
+        // now (the pop acquired the ring's tail), so it can be paired with the windows
+        // they close.
         if let Some(f) = rgb.take_new() {
             windower.note_rgb(f);
         }
-        staging.clear();
-        if events.pop_into(&mut staging, STAGE_EVENTS) > 0 {
+        if popped > 0 {
             if !windower.feed(&staging, &mut emit)? {
                 return Ok(());
             }

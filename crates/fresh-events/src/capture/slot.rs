@@ -103,6 +103,7 @@ impl<T: Send + Clone> Reader<T> {
 }
 
 #[cfg(all(test, not(loom)))]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -155,6 +156,7 @@ mod tests {
 
 /// Model checks: `RUSTFLAGS="--cfg loom" cargo test -p fresh-events --release --lib capture::`.
 #[cfg(all(test, loom))]
+#[allow(clippy::unwrap_used)]
 mod loom_tests {
     use super::*;
 

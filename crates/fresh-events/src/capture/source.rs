@@ -100,13 +100,16 @@ where
     for chunk in chunks {
         let chunk = chunk?;
         for batch in chunk.chunks(SOURCE_BATCH) {
-            let (Some(first), Some(last)) = (batch.first(), batch.last()) else {
+            let Some(last) = batch.last() else {
                 continue;
             };
             if !pacer.wait_until(side, last.t_us) {
                 return Ok(());
             }
-            publish_due(side, &mut rgb, first.t_us)?;
+            // The batch is released at its last event's time: every frame exposed by then
+            // is published first, so the frame of τ_n is in the slot when the events
+            // that close window n arrive.
+            publish_due(side, &mut rgb, last.t_us)?;
             side.push_events(batch)?;
         }
     }
@@ -263,7 +266,7 @@ impl SyntheticSensor {
             for k in i..block_end {
                 let hsh = mix(seed ^ k.wrapping_mul(0x9e37_79b9_7f4a_7c15));
                 let x = if hsh >> 60 == 0 {
-                    ((hsh >> 16) & 0xffff_ffff) * w >> 32
+                    (((hsh >> 16) & 0xffff_ffff) * w) >> 32
                 } else {
                     let xx = left + ((((hsh >> 40) & 0xffff) * bw) >> 16);
                     if xx >= w { xx - w } else { xx }
@@ -314,13 +317,13 @@ pub(crate) fn run_synthetic(
         let n = (total - i).min(SOURCE_BATCH as u64) as usize;
         buf.clear();
         sensor.fill(i, n, &mut buf);
-        let (Some(first), Some(last)) = (buf.first().copied(), buf.last().copied()) else {
+        let Some(last) = buf.last().copied() else {
             break;
         };
         if !pacer.wait_until(side, last.t_us) {
             return Ok(());
         }
-        while let Some(f) = sensor.rgb_frame(next_rgb).filter(|f| f.t_us <= first.t_us) {
+        while let Some(f) = sensor.rgb_frame(next_rgb).filter(|f| f.t_us <= last.t_us) {
             side.push_rgb(f)?;
             next_rgb += 1;
         }

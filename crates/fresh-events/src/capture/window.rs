@@ -240,6 +240,7 @@ impl Windower {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::event::SensorSize;
