@@ -1,0 +1,378 @@
+//! An ESIM / v2e-style event simulator.
+//!
+//! Each pixel keeps a memorised log-intensity level `ref`. Between two rendered frames
+//! at `t0_us` and `t1_us` the log intensity `L = ln(I + log_eps)` of the pixel is
+//! assumed to change linearly from `L0` to `L1`; every time it crosses
+//! `ref + C+` (ON, p = 1) or `ref − C−` (OFF, p = 0) an event is emitted at the
+//! interpolated crossing time and `ref` moves to the crossed level, so a change of
+//! k·C gives exactly k events, spread over the interval. Contrast thresholds carry a
+//! per-pixel mismatch (Gaussian, σ = `threshold_sigma_log`, drawn once). A crossing
+//! within `refractory_us` of the pixel's previous event is dropped (its level is still
+//! consumed, as in ESIM/v2e). Background activity (a Poisson process of
+//! `background_rate_hz` per pixel, random polarity) and hot pixels (a fixed random set
+//! of `hot_pixel_fraction` of the pixels, each firing `hot_pixel_rate_hz` with a fixed
+//! polarity) are added; noise events do not change `ref`. Everything is seeded
+//! (ChaCha8), so the output is reproducible bit for bit.
+//!
+//! Kept free of other crate modules so that it can move into `fresh-events` as is.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::error::{RenderError, Result, check_param, check_size};
+
+/// One simulated event: `t_us` in microseconds, pixel `x`, `y`, polarity `p` (1 = ON,
+/// brighter; 0 = OFF). `repr(C)`: 16 bytes, the layout of `fresh.events.EVENT_DTYPE`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct SimEvent {
+    /// Timestamp, microseconds.
+    pub t_us: i64,
+    /// Column, pixels.
+    pub x: u16,
+    /// Row, pixels.
+    pub y: u16,
+    /// Polarity: 1 = ON, 0 = OFF.
+    pub p: u8,
+}
+
+/// Tolerance on a level crossing, log units: a change that falls short of a threshold
+/// by less than this (float rounding of `ln`) still fires.
+pub const LEVEL_TOLERANCE_LOG: f64 = 1e-4;
+
+/// Parameters of the simulator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimConfig {
+    /// Mean ON contrast threshold C+, log-intensity units.
+    pub threshold_pos_log: f32,
+    /// Mean OFF contrast threshold C−, log-intensity units.
+    pub threshold_neg_log: f32,
+    /// Per-pixel threshold mismatch σ, log-intensity units (0 = identical pixels).
+    pub threshold_sigma_log: f32,
+    /// Smallest threshold after mismatch, log units (guards against σ draws ≤ 0).
+    pub threshold_min_log: f32,
+    /// Refractory period after an event, microseconds.
+    pub refractory_us: i64,
+    /// Offset added to the linear intensity before the log (dark floor).
+    pub log_eps: f32,
+    /// Background activity per pixel, events per second (Poisson).
+    pub background_rate_hz: f64,
+    /// Fraction of the pixels that are hot.
+    pub hot_pixel_fraction: f64,
+    /// Rate of each hot pixel, events per second (Poisson).
+    pub hot_pixel_rate_hz: f64,
+    /// RNG seed.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> SimConfig {
+        SimConfig {
+            threshold_pos_log: 0.2,
+            threshold_neg_log: 0.2,
+            threshold_sigma_log: 0.03,
+            threshold_min_log: 0.01,
+            refractory_us: 100,
+            log_eps: 1e-2,
+            background_rate_hz: 0.1,
+            hot_pixel_fraction: 1e-4,
+            hot_pixel_rate_hz: 50.0,
+            seed: 0,
+        }
+    }
+}
+
+impl SimConfig {
+    /// An ideal sensor: thresholds `c_log` for both polarities, no mismatch, no
+    /// refractory period, no noise.
+    pub fn ideal(c_log: f32) -> SimConfig {
+        SimConfig {
+            threshold_pos_log: c_log,
+            threshold_neg_log: c_log,
+            threshold_sigma_log: 0.0,
+            refractory_us: 0,
+            background_rate_hz: 0.0,
+            hot_pixel_fraction: 0.0,
+            hot_pixel_rate_hz: 0.0,
+            ..SimConfig::default()
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let c = self;
+        check_param(
+            "threshold_pos_log",
+            c.threshold_pos_log as f64,
+            c.threshold_pos_log > 0.0,
+            "must be > 0",
+        )?;
+        check_param(
+            "threshold_neg_log",
+            c.threshold_neg_log as f64,
+            c.threshold_neg_log > 0.0,
+            "must be > 0",
+        )?;
+        check_param(
+            "threshold_sigma_log",
+            c.threshold_sigma_log as f64,
+            c.threshold_sigma_log >= 0.0,
+            "must be >= 0",
+        )?;
+        check_param(
+            "threshold_min_log",
+            c.threshold_min_log as f64,
+            c.threshold_min_log > 0.0,
+            "must be > 0",
+        )?;
+        check_param(
+            "refractory_us",
+            c.refractory_us as f64,
+            c.refractory_us >= 0,
+            "must be >= 0",
+        )?;
+        check_param("log_eps", c.log_eps as f64, c.log_eps > 0.0, "must be > 0")?;
+        check_param(
+            "background_rate_hz",
+            c.background_rate_hz,
+            c.background_rate_hz >= 0.0,
+            "must be >= 0",
+        )?;
+        check_param(
+            "hot_pixel_fraction",
+            c.hot_pixel_fraction,
+            (0.0..=1.0).contains(&c.hot_pixel_fraction),
+            "must be in [0, 1]",
+        )?;
+        check_param(
+            "hot_pixel_rate_hz",
+            c.hot_pixel_rate_hz,
+            c.hot_pixel_rate_hz >= 0.0,
+            "must be >= 0",
+        )?;
+        Ok(())
+    }
+}
+
+/// The simulator's state: feed it frames of linear intensity in time order.
+#[derive(Debug, Clone)]
+pub struct EventSimulator {
+    width: usize,
+    height: usize,
+    config: SimConfig,
+    threshold_pos_log: Vec<f32>,
+    threshold_neg_log: Vec<f32>,
+    ref_log: Vec<f32>,
+    prev_log: Vec<f32>,
+    prev_intensity: Vec<f32>,
+    last_event_us: Vec<i64>,
+    hot_pixels: Vec<(u32, u8)>,
+    prev_t_us: Option<i64>,
+    rng: ChaCha8Rng,
+    scratch: Vec<SimEvent>,
+}
+
+fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
+    // Box-Muller; 1 - u in (0, 1] keeps the log finite.
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+fn exponential_us(rng: &mut ChaCha8Rng, rate_per_us: f64) -> f64 {
+    let u: f64 = 1.0 - rng.random::<f64>();
+    -u.ln() / rate_per_us
+}
+
+impl EventSimulator {
+    /// A simulator for a `width × height` sensor.
+    pub fn new(width: usize, height: usize, config: SimConfig) -> Result<EventSimulator> {
+        check_size(width, height)?;
+        config.validate()?;
+        let n = width * height;
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let mut draw = |mean: f32| -> Vec<f32> {
+            (0..n)
+                .map(|_| {
+                    if config.threshold_sigma_log > 0.0 {
+                        let v =
+                            mean as f64 + config.threshold_sigma_log as f64 * gaussian(&mut rng);
+                        (v as f32).max(config.threshold_min_log)
+                    } else {
+                        mean
+                    }
+                })
+                .collect()
+        };
+        let threshold_pos_log = draw(config.threshold_pos_log);
+        let threshold_neg_log = draw(config.threshold_neg_log);
+        let n_hot = (config.hot_pixel_fraction * n as f64).round() as usize;
+        let hot_pixels = rand::seq::index::sample(&mut rng, n, n_hot.min(n))
+            .into_iter()
+            .map(|i| (i as u32, u8::from(rng.random::<bool>())))
+            .collect();
+        Ok(EventSimulator {
+            width,
+            height,
+            config,
+            threshold_pos_log,
+            threshold_neg_log,
+            ref_log: vec![0.0; n],
+            prev_log: vec![0.0; n],
+            prev_intensity: vec![0.0; n],
+            last_event_us: vec![i64::MIN / 2; n],
+            hot_pixels,
+            prev_t_us: None,
+            rng,
+            scratch: Vec::new(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    /// Indices (y · width + x) of the hot pixels.
+    pub fn hot_pixels(&self) -> Vec<u32> {
+        self.hot_pixels.iter().map(|&(i, _)| i).collect()
+    }
+
+    /// Time of the last frame fed, microseconds.
+    pub fn last_t_us(&self) -> Option<i64> {
+        self.prev_t_us
+    }
+
+    /// Feeds a frame of linear intensity (row-major, `width * height`, ≥ 0; NaN and
+    /// negative values count as 0) taken at `t_us`, and appends the events of the
+    /// interval `(previous t_us, t_us]` to `out`, sorted by time. The first frame only
+    /// sets the reference levels. Returns the number of events appended.
+    pub fn step(&mut self, intensity: &[f32], t_us: i64, out: &mut Vec<SimEvent>) -> Result<usize> {
+        let n = self.width * self.height;
+        if intensity.len() != n {
+            return Err(RenderError::BufferLength {
+                what: "intensity",
+                expected: n,
+                got: intensity.len(),
+            });
+        }
+        let eps = self.config.log_eps;
+        let log_of = |v: f32| -> f32 {
+            let v = if v.is_finite() && v > 0.0 { v } else { 0.0 };
+            (v + eps).ln()
+        };
+        let Some(t0_us) = self.prev_t_us else {
+            for (i, &v) in intensity.iter().enumerate() {
+                let l = log_of(v);
+                self.prev_log[i] = l;
+                self.ref_log[i] = l;
+                self.prev_intensity[i] = v;
+            }
+            self.prev_t_us = Some(t_us);
+            return Ok(0);
+        };
+        if t_us <= t0_us {
+            return Err(RenderError::TimeOrder {
+                t_us,
+                prev_t_us: t0_us,
+            });
+        }
+        let dt = (t_us - t0_us) as f64;
+        let refractory = self.config.refractory_us;
+        let w = self.width;
+        let events = &mut self.scratch;
+        events.clear();
+        for (i, &v) in intensity.iter().enumerate() {
+            // Unchanged intensity: the level is inside its band (an invariant after
+            // every step), so no event and no log to take (most of a black sky).
+            if v.to_bits() == self.prev_intensity[i].to_bits() {
+                continue;
+            }
+            self.prev_intensity[i] = v;
+            let l1 = log_of(v);
+            let l0 = self.prev_log[i];
+            self.prev_log[i] = l1;
+            let r0 = self.ref_log[i];
+            let (cp, cn) = (self.threshold_pos_log[i], self.threshold_neg_log[i]);
+            // Fast reject: still inside the band (r0 - C-, r0 + C+).
+            if l1 < r0 + cp - LEVEL_TOLERANCE_LOG as f32
+                && l1 > r0 - cn + LEVEL_TOLERANCE_LOG as f32
+            {
+                continue;
+            }
+            let (l0, l1d) = (l0 as f64, l1 as f64);
+            let mut r = r0 as f64;
+            let span = l1d - l0;
+            let (x, y) = ((i % w) as u16, (i / w) as u16);
+            let mut emit = |level: f64, p: u8, last: &mut i64| {
+                let frac = if span != 0.0 {
+                    ((level - l0) / span).clamp(0.0, 1.0)
+                } else {
+                    1.0
+                };
+                let t_e = t0_us + (frac * dt).round() as i64;
+                if t_e - *last >= refractory {
+                    *last = t_e;
+                    events.push(SimEvent { t_us: t_e, x, y, p });
+                }
+            };
+            let last = &mut self.last_event_us[i];
+            if l1d >= r + cp as f64 - LEVEL_TOLERANCE_LOG {
+                while r + cp as f64 <= l1d + LEVEL_TOLERANCE_LOG {
+                    r += cp as f64;
+                    emit(r, 1, last);
+                }
+            } else {
+                while r - cn as f64 >= l1d - LEVEL_TOLERANCE_LOG {
+                    r -= cn as f64;
+                    emit(r, 0, last);
+                }
+            }
+            self.ref_log[i] = r as f32;
+        }
+        // Background activity: one Poisson process over all pixels.
+        let t0f = t0_us as f64;
+        let bg_rate_per_us = self.config.background_rate_hz * n as f64 * 1e-6;
+        if bg_rate_per_us > 0.0 {
+            let mut t = t0f;
+            loop {
+                t += exponential_us(&mut self.rng, bg_rate_per_us);
+                if t >= t_us as f64 {
+                    break;
+                }
+                let i = self.rng.random_range(0..n);
+                let p = u8::from(self.rng.random::<bool>());
+                // Shift into (t0, t1] like the signal events.
+                let t_e = (t.floor() as i64 + 1).min(t_us);
+                events.push(SimEvent {
+                    t_us: t_e,
+                    x: (i % w) as u16,
+                    y: (i / w) as u16,
+                    p,
+                });
+            }
+        }
+        let hot_rate_per_us = self.config.hot_pixel_rate_hz * self.hot_pixels.len() as f64 * 1e-6;
+        if hot_rate_per_us > 0.0 {
+            let mut t = t0f;
+            loop {
+                t += exponential_us(&mut self.rng, hot_rate_per_us);
+                if t >= t_us as f64 {
+                    break;
+                }
+                let (i, p) = self.hot_pixels[self.rng.random_range(0..self.hot_pixels.len())];
+                let i = i as usize;
+                let t_e = (t.floor() as i64 + 1).min(t_us);
+                events.push(SimEvent {
+                    t_us: t_e,
+                    x: (i % w) as u16,
+                    y: (i / w) as u16,
+                    p,
+                });
+            }
+        }
+        events.sort_by_key(|e| e.t_us);
+        out.extend_from_slice(events);
+        self.prev_t_us = Some(t_us);
+        Ok(events.len())
+    }
+}
