@@ -1,0 +1,364 @@
+//! Bindings of `fresh-render`: procedural targets, the rasteriser, the RGB camera
+//! model and the event simulator (documented in `python/fresh/_fresh_synth.pyi`).
+//!
+//! Wiring (pending until `fresh-events` builds again in every worktree): add
+//! `fresh-render.workspace = true` to this crate's dependencies, `mod synth;` to
+//! `lib.rs`, and `synth::register(m)?;` to the module function.
+//!
+//! Python names: `SynthTarget(name)` (`.name`, `.vertices_mm`, `.triangles`,
+//! `.triangle_material`, `.materials`, `.landmarks_mm`, `.wireframe_points_mm`,
+//! `.wireframe_faces`, `.render(...)`), `synth_expose(...)`, `EventSimulator(...)`
+//! (`.step(intensity, t_us)`, `.hot_pixels`).
+
+use fresh_render::{
+    EventSimulator, Intrinsics, Light, Pose, RenderError, RgbCamera, SimConfig, Target, TargetKind,
+};
+use numpy::ndarray::{Array1, Array2, Array3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArray3,
+    PyUntypedArrayMethods,
+};
+use pyo3::prelude::*;
+
+use crate::errors::{FreshValueError, PyFreshError, PyFreshResult};
+
+impl From<RenderError> for PyFreshError {
+    fn from(e: RenderError) -> Self {
+        // Every RenderError is about an argument (size, index, parameter, time order).
+        Self(FreshValueError::new_err(e.to_string()))
+    }
+}
+
+fn value_error(msg: String) -> PyFreshError {
+    PyFreshError(FreshValueError::new_err(msg))
+}
+
+fn intrinsics(
+    k: &PyReadonlyArray2<'_, f64>,
+    width: usize,
+    height: usize,
+) -> PyFreshResult<Intrinsics> {
+    let k = k.as_array();
+    if k.shape() != [3, 3] {
+        return Err(value_error(format!(
+            "K: expected shape (3, 3), got {:?}",
+            k.shape()
+        )));
+    }
+    Ok(Intrinsics {
+        width,
+        height,
+        fx: k[[0, 0]],
+        fy: k[[1, 1]],
+        cx: k[[0, 2]],
+        cy: k[[1, 2]],
+    })
+}
+
+fn pose(m: &PyReadonlyArray2<'_, f64>) -> PyFreshResult<Pose> {
+    let m = m.as_array();
+    if m.shape() != [4, 4] && m.shape() != [3, 4] {
+        return Err(value_error(format!(
+            "camera_from_model: expected shape (4, 4) or (3, 4), got {:?}",
+            m.shape()
+        )));
+    }
+    let mut rotation = [[0.0; 3]; 3];
+    let mut translation_mm = [0.0; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            rotation[i][j] = m[[i, j]];
+        }
+        translation_mm[i] = m[[i, 3]];
+    }
+    Ok(Pose {
+        rotation,
+        translation_mm,
+    })
+}
+
+fn vec3(name: &str, v: Vec<f64>) -> PyFreshResult<[f64; 3]> {
+    <[f64; 3]>::try_from(v.as_slice())
+        .map_err(|_| value_error(format!("{name}: expected 3 values, got {}", v.len())))
+}
+
+/// Radiance (H, W, 3) and depth (H, W) of one render.
+type Rendered<'py> = (Bound<'py, PyArray3<f32>>, Bound<'py, PyArray2<f32>>);
+
+/// A procedural target (satty, cassini, soho) with its mesh, landmarks and wireframe.
+#[derive(Debug)]
+#[pyclass(name = "SynthTarget", module = "fresh._fresh", frozen)]
+pub struct PySynthTarget {
+    target: Target,
+}
+
+#[pymethods]
+impl PySynthTarget {
+    #[new]
+    fn new(name: &str) -> PyFreshResult<Self> {
+        let kind: TargetKind = name.parse()?;
+        Ok(Self {
+            target: Target::new(kind),
+        })
+    }
+
+    #[getter]
+    fn name(&self) -> &'static str {
+        self.target.kind.name()
+    }
+
+    /// (V, 3) float32 vertices, model frame, millimetres.
+    #[getter]
+    fn vertices_mm<'py>(&self, py: Python<'py>) -> PyFreshResult<Bound<'py, PyArray2<f32>>> {
+        let v = &self.target.mesh.vertices_mm;
+        let flat: Vec<f32> = v.iter().flatten().copied().collect();
+        Ok(Array2::from_shape_vec((v.len(), 3), flat)
+            .map_err(|e| value_error(e.to_string()))?
+            .into_pyarray(py))
+    }
+
+    /// (T, 3) uint32 vertex indices.
+    #[getter]
+    fn triangles<'py>(&self, py: Python<'py>) -> PyFreshResult<Bound<'py, PyArray2<u32>>> {
+        let t = &self.target.mesh.triangles;
+        let flat: Vec<u32> = t.iter().flatten().copied().collect();
+        Ok(Array2::from_shape_vec((t.len(), 3), flat)
+            .map_err(|e| value_error(e.to_string()))?
+            .into_pyarray(py))
+    }
+
+    /// (T,) uint16 material index per triangle.
+    #[getter]
+    fn triangle_material<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u16>> {
+        Array1::from_vec(self.target.mesh.triangle_material.clone()).into_pyarray(py)
+    }
+
+    /// (M, 5) float32 materials: albedo R, G, B, specular strength, shininess.
+    #[getter]
+    fn materials<'py>(&self, py: Python<'py>) -> PyFreshResult<Bound<'py, PyArray2<f32>>> {
+        let m = &self.target.mesh.materials;
+        let flat: Vec<f32> = m
+            .iter()
+            .flat_map(|m| {
+                [
+                    m.albedo[0],
+                    m.albedo[1],
+                    m.albedo[2],
+                    m.specular,
+                    m.shininess,
+                ]
+            })
+            .collect();
+        Ok(Array2::from_shape_vec((m.len(), 5), flat)
+            .map_err(|e| value_error(e.to_string()))?
+            .into_pyarray(py))
+    }
+
+    /// (N, 3) float64 landmarks, model frame, millimetres.
+    #[getter]
+    fn landmarks_mm<'py>(&self, py: Python<'py>) -> PyFreshResult<Bound<'py, PyArray2<f64>>> {
+        points(py, &self.target.landmarks_mm)
+    }
+
+    /// (M, 3) float64 wireframe vertices, millimetres.
+    #[getter]
+    fn wireframe_points_mm<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyFreshResult<Bound<'py, PyArray2<f64>>> {
+        points(py, &self.target.wireframe_points_mm)
+    }
+
+    /// Wireframe faces: closed polygons, lists of point indices.
+    #[getter]
+    fn wireframe_faces(&self) -> Vec<Vec<u32>> {
+        self.target.wireframe_faces.clone()
+    }
+
+    /// Renders the target: returns (radiance (H, W, 3) float32 linear HDR,
+    /// depth_mm (H, W) float32 with inf on the background).
+    #[pyo3(signature = (camera_from_model, *, K, width, height, sun_direction_cam, sun_irradiance=std::f32::consts::PI, ambient_irradiance=0.0))]
+    #[allow(clippy::too_many_arguments, non_snake_case)]
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        camera_from_model: PyReadonlyArray2<'py, f64>,
+        K: PyReadonlyArray2<'py, f64>,
+        width: usize,
+        height: usize,
+        sun_direction_cam: Vec<f64>,
+        sun_irradiance: f32,
+        ambient_irradiance: f32,
+    ) -> PyFreshResult<Rendered<'py>> {
+        let k = intrinsics(&K, width, height)?;
+        let pose = pose(&camera_from_model)?;
+        let light = Light {
+            sun_direction_cam: vec3("sun_direction_cam", sun_direction_cam)?,
+            sun_irradiance,
+            ambient_irradiance,
+        };
+        let mesh = &self.target.mesh;
+        let frame = py.detach(|| fresh_render::render(mesh, &k, &pose, &light))?;
+        let flat: Vec<f32> = frame.radiance.iter().flatten().copied().collect();
+        let radiance = Array3::from_shape_vec((height, width, 3), flat)
+            .map_err(|e| value_error(e.to_string()))?;
+        let depth = Array2::from_shape_vec((height, width), frame.depth_mm)
+            .map_err(|e| value_error(e.to_string()))?;
+        Ok((radiance.into_pyarray(py), depth.into_pyarray(py)))
+    }
+}
+
+fn points<'py>(py: Python<'py>, p: &[[f64; 3]]) -> PyFreshResult<Bound<'py, PyArray2<f64>>> {
+    let flat: Vec<f64> = p.iter().flatten().copied().collect();
+    Ok(Array2::from_shape_vec((p.len(), 3), flat)
+        .map_err(|e| value_error(e.to_string()))?
+        .into_pyarray(py))
+}
+
+/// The RGB camera model: linear radiance (H, W, 3) float32 → uint8 RGB (H, W, 3).
+#[pyfunction]
+#[pyo3(signature = (radiance, *, K, sun_direction_cam, exposure=1.0, bloom_strength=0.5, bloom_radius_px=4, glare_strength=0.08, glare_threshold=0.9, glare_radius_px=40, flare_strength=2.0, flare_max_angle_deg=35.0, flare_streaks=3, gamma=2.2))]
+#[allow(clippy::too_many_arguments, non_snake_case)]
+fn synth_expose<'py>(
+    py: Python<'py>,
+    radiance: PyReadonlyArray3<'py, f32>,
+    K: PyReadonlyArray2<'py, f64>,
+    sun_direction_cam: Vec<f64>,
+    exposure: f32,
+    bloom_strength: f32,
+    bloom_radius_px: usize,
+    glare_strength: f32,
+    glare_threshold: f32,
+    glare_radius_px: usize,
+    flare_strength: f32,
+    flare_max_angle_deg: f64,
+    flare_streaks: usize,
+    gamma: f32,
+) -> PyFreshResult<Bound<'py, PyArray3<u8>>> {
+    let shape = radiance.shape().to_vec();
+    if shape.len() != 3 || shape[2] != 3 {
+        return Err(value_error(format!(
+            "radiance: expected shape (H, W, 3), got {shape:?}"
+        )));
+    }
+    let (height, width) = (shape[0], shape[1]);
+    let k = intrinsics(&K, width, height)?;
+    let sun = vec3("sun_direction_cam", sun_direction_cam)?;
+    let flat = radiance.as_slice()?;
+    let pixels: Vec<[f32; 3]> = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let cam = RgbCamera {
+        exposure,
+        bloom_strength,
+        bloom_radius_px,
+        glare_strength,
+        glare_threshold,
+        glare_radius_px,
+        flare_strength,
+        flare_max_angle_deg,
+        flare_streaks,
+        gamma,
+    };
+    let rgb = py.detach(|| cam.expose(&pixels, &k, sun))?;
+    Ok(Array3::from_shape_vec((height, width, 3), rgb)
+        .map_err(|e| value_error(e.to_string()))?
+        .into_pyarray(py))
+}
+
+/// The event simulator; `step(intensity, t_us)` returns the events of the interval
+/// since the previous frame as columns (t int64 µs, x uint16, y uint16, p uint8).
+#[derive(Debug)]
+#[pyclass(name = "EventSimulator", module = "fresh._fresh")]
+pub struct PyEventSimulator {
+    sim: EventSimulator,
+    width: usize,
+    height: usize,
+}
+
+type Columns<'py> = (
+    Bound<'py, PyArray1<i64>>,
+    Bound<'py, PyArray1<u16>>,
+    Bound<'py, PyArray1<u16>>,
+    Bound<'py, PyArray1<u8>>,
+);
+
+#[pymethods]
+impl PyEventSimulator {
+    #[new]
+    #[pyo3(signature = (width, height, *, threshold_pos_log=0.2, threshold_neg_log=0.2, threshold_sigma_log=0.03, refractory_us=100, log_eps=0.01, background_rate_hz=0.1, hot_pixel_fraction=1e-4, hot_pixel_rate_hz=50.0, seed=0))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        width: usize,
+        height: usize,
+        threshold_pos_log: f32,
+        threshold_neg_log: f32,
+        threshold_sigma_log: f32,
+        refractory_us: i64,
+        log_eps: f32,
+        background_rate_hz: f64,
+        hot_pixel_fraction: f64,
+        hot_pixel_rate_hz: f64,
+        seed: u64,
+    ) -> PyFreshResult<Self> {
+        let config = SimConfig {
+            threshold_pos_log,
+            threshold_neg_log,
+            threshold_sigma_log,
+            refractory_us,
+            log_eps,
+            background_rate_hz,
+            hot_pixel_fraction,
+            hot_pixel_rate_hz,
+            seed,
+            ..SimConfig::default()
+        };
+        Ok(Self {
+            sim: EventSimulator::new(width, height, config)?,
+            width,
+            height,
+        })
+    }
+
+    /// Feeds a (H, W) float32 linear-intensity frame taken at `t_us`.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        intensity: PyReadonlyArray2<'py, f32>,
+        t_us: i64,
+    ) -> PyFreshResult<Columns<'py>> {
+        let shape = intensity.shape().to_vec();
+        if shape != [self.height, self.width] {
+            return Err(value_error(format!(
+                "intensity: expected shape ({}, {}), got {shape:?}",
+                self.height, self.width
+            )));
+        }
+        let data = intensity.as_slice()?;
+        let sim = &mut self.sim;
+        let mut out = Vec::new();
+        py.detach(|| sim.step(data, t_us, &mut out))?;
+        let t: Vec<i64> = out.iter().map(|e| e.t_us).collect();
+        let x: Vec<u16> = out.iter().map(|e| e.x).collect();
+        let y: Vec<u16> = out.iter().map(|e| e.y).collect();
+        let p: Vec<u8> = out.iter().map(|e| e.p).collect();
+        Ok((
+            t.into_pyarray(py),
+            x.into_pyarray(py),
+            y.into_pyarray(py),
+            p.into_pyarray(py),
+        ))
+    }
+
+    /// Indices (y * width + x) of the hot pixels.
+    #[getter]
+    fn hot_pixels<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u32>> {
+        self.sim.hot_pixels().into_pyarray(py)
+    }
+}
+
+/// Adds the synth classes and functions to the module.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PySynthTarget>()?;
+    m.add_class::<PyEventSimulator>()?;
+    m.add_function(wrap_pyfunction!(synth_expose, m)?)?;
+    Ok(())
+}
