@@ -1,0 +1,619 @@
+"""Synthetic FRESH-like sequences: harsh lighting and low motion, with labels and events.
+
+The heavy lifting is native (``crates/fresh-render`` through ``fresh._fresh``): a CPU
+z-buffer rasteriser producing linear HDR radiance, an RGB camera model (exposure,
+saturation, blooming, glare veil, lens flare) and an ESIM/v2e-style event simulator.
+This module plans trajectories and lighting, runs them and writes the FRESH layout::
+
+    <out>/<target>-<trajectory>-<distance>/
+        frames/NNNNN_rgb.png, NNNNN_event.png
+        test.json            (fresh.dataset.write_labels)
+        events/events.txt    ("t,x,y,p" lines, t in µs, p = 1 ON / 0 OFF)
+        timestamps.txt       ("name, t_us" per RGB frame)
+        periods.json         (fresh.dataset.write_periods, from the simulated conditions)
+
+Training sets (``kind="train"``) go to ``<out>/<target>-train-<distance>/`` with
+``train.json`` and ``test.json`` (every fifth frame): the paper's routine (x in 20°
+steps, a full 360° turn about y at 1°/frame per step) under diffuse light without
+camera effects.
+
+Conditions, per frame: *harsh lighting* when at least ``harsh_fraction`` of the
+target's pixels are saturated in the RGB frame, or the sun is within the flare angle of
+the line of sight; *low motion* when the angular speed is below ``low_motion_deg_s``.
+
+Everything is seeded: the same arguments give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from fresh import _fresh
+from fresh.dataset import Labels, Periods, bbox_from_keypoints, project, write_labels, write_periods
+from fresh.exceptions import FreshValueError
+
+__all__ = [
+    "DISTANCES_MM",
+    "FRAME_PERIOD_US",
+    "K_FRESH",
+    "LANDMARK_COUNTS",
+    "TARGETS",
+    "SequenceSpec",
+    "SynthResult",
+    "event_frames_fresh",
+    "make_sequence",
+    "plan_test",
+    "plan_train",
+    "ranges_from_mask",
+    "rotation_matrix",
+    "run_sequence",
+]
+
+TARGETS = ("satty", "cassini", "soho")
+LANDMARK_COUNTS = {"satty": 18, "cassini": 18, "soho": 26}
+WIDTH, HEIGHT = 800, 720
+K_FRESH = np.array([[1289.07, 0.0, 400.0], [0.0, 1289.07, 360.0], [0.0, 0.0, 1.0]])
+"""The FRESH aligned intrinsics (pixels)."""
+FRAME_PERIOD_US = 33_333
+"""RGB frame period (30 fps) and event-frame window, microseconds."""
+DISTANCES_MM = {
+    "satty": {"close": 450.0, "far": 700.0},
+    "cassini": {"close": 1000.0, "far": 1300.0},
+    "soho": {"close": 1000.0, "far": 1300.0},
+}
+"""Camera-target distance per target and distance class, millimetres (the lab's
+0.3/0.7 m and 0.8/1.2 m, lengthened so that the larger procedural meshes stay in frame)."""
+
+EVENT_DTYPE = np.dtype(
+    {
+        "names": ["t", "x", "y", "p"],
+        "formats": ["<i8", "<u2", "<u2", "u1"],
+        "offsets": [0, 8, 10, 12],
+        "itemsize": 16,
+    }
+)
+"""Layout of fresh.events.EVENT_DTYPE (t int64 µs, x, y uint16, p uint8)."""
+
+
+def rotation_matrix(axis: Sequence[float], angle_rad: float) -> npt.NDArray[np.float64]:
+    """Rotation about ``axis`` (normalised here) by ``angle_rad`` (Rodrigues)."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    x, y, z = a
+    s, c = math.sin(angle_rad), math.cos(angle_rad)
+    v = 1.0 - c
+    return np.array(
+        [
+            [c + x * x * v, x * y * v - z * s, x * z * v + y * s],
+            [y * x * v + z * s, c + y * y * v, y * z * v - x * s],
+            [z * x * v - y * s, z * y * v + x * s, c + z * z * v],
+        ]
+    )
+
+
+@dataclass
+class SequenceSpec:
+    """A planned sequence: one pose and sun direction per *render step*.
+
+    Render steps are ``substeps`` per RGB frame; step ``j`` is at ``j * period_us /
+    substeps`` µs, RGB frame ``n`` is step ``(n + 1) * substeps`` (so every frame has a
+    full event window before it). The event simulator starts at step 0.
+    """
+
+    name: str
+    target: str
+    split: str
+    camera_from_model: npt.NDArray[np.float64]  # (S, 4, 4), S = frames * substeps + 1
+    sun_direction_cam: npt.NDArray[np.float64]  # (S, 3), unit, toward the sun
+    frames: int
+    substeps: int = 2
+    period_us: int = FRAME_PERIOD_US
+    sun_irradiance: float = math.pi
+    ambient_irradiance: float = 0.0
+    exposure: float = 1.0
+    camera_effects: bool = True
+    restart_steps: tuple[int, ...] = ()
+    """Steps at which the event simulator restarts (training sweeps); the step is a
+    warm-up render, so its frame still has events."""
+    seed: int = 0
+
+    def step_t_us(self, j: int) -> int:
+        return (j * self.period_us) // self.substeps
+
+    def frame_step(self, n: int) -> int:
+        return (n + 1) * self.substeps
+
+
+def _angle_profile(
+    frames: int, substeps: int, speed_deg_per_frame: Callable[[float], float]
+) -> npt.NDArray[np.float64]:
+    """Cumulative angle (deg) per render step from a speed profile over frame time."""
+    steps = frames * substeps + 1
+    u = np.arange(steps) / substeps  # frame time
+    speed = np.array([speed_deg_per_frame(x) for x in u])
+    ang = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) / substeps)])
+    return ang
+
+
+def _smooth(x: float) -> float:
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _speed_profile(
+    frames: int, pause_start: float, pause_len: float, ramp: float, speed: float
+) -> Callable[[float], float]:
+    """Constant ``speed`` (deg/frame), a smooth deceleration over ``ramp`` frames into a
+    pause of ``pause_len`` frames starting at ``pause_start``, then a smooth restart."""
+
+    def f(u: float) -> float:
+        if u < pause_start - ramp:
+            return speed
+        if u < pause_start:
+            return speed * (1.0 - _smooth((u - pause_start + ramp) / ramp))
+        if u < pause_start + pause_len:
+            return 0.0
+        return speed * _smooth((u - pause_start - pause_len) / ramp)
+
+    return f
+
+
+def _mirror_sun(normal_cam: npt.NDArray[np.float64], view: npt.NDArray[np.float64]):
+    """Sun direction whose mirror reflection off a surface of normal ``normal_cam``
+    goes to the camera along ``view`` (surface → camera, unit)."""
+    n = normal_cam / np.linalg.norm(normal_cam)
+    if n @ view < 0:
+        n = -n
+    sun = 2.0 * (n @ view) * n - view
+    return sun / np.linalg.norm(sun)
+
+
+def _glossy_faces(target: Any) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Outward unit normals (model frame) and areas (mm²) of the target's most specular
+    triangles (outward: away from the model's centre, right for its convex parts)."""
+    v = np.asarray(target.vertices_mm, dtype=np.float64)
+    t = np.asarray(target.triangles, dtype=np.int64)
+    mat = np.asarray(target.materials)
+    tm = np.asarray(target.triangle_material, dtype=np.int64)
+    spec = mat[tm, 3]
+    glossy = np.flatnonzero(spec >= spec.max() - 1e-6)
+    a, b, c = v[t[glossy, 0]], v[t[glossy, 1]], v[t[glossy, 2]]
+    cr = np.cross(b - a, c - a)
+    area = np.linalg.norm(cr, axis=1)
+    normals = cr / np.maximum(area[:, None], 1e-12)
+    centroid = (a + b + c) / 3.0
+    flip = np.einsum("ij,ij->i", normals, centroid) < 0
+    normals[flip] *= -1.0
+    return normals, 0.5 * area
+
+
+def plan_test(
+    target: str,
+    trajectory: int,
+    distance: str,
+    *,
+    frames: int = 60,
+    substeps: int = 2,
+    seed: int = 0,
+) -> SequenceSpec:
+    """Plans test trajectory 1–4 of ``target`` at ``distance`` ("close"/"far").
+
+    1: steady rotation, glare as a glossy surface passes the sun's mirror direction at
+    30 % of the sequence, then a deceleration and pause after the glare subsides (60 %);
+    2: as 1 with the glare at the pause (harsh lighting and low motion overlap);
+    3: a different axis, the sun drifting to near the line of sight behind the target
+    (flare and veiling glare) mid-sequence, pause at 70 %; 4: a tumbling axis, glare at
+    50 %, pause at 20 %.
+    """
+    if target not in TARGETS:
+        raise FreshValueError(f"target: expected one of {TARGETS}, got {target!r}")
+    if trajectory not in (1, 2, 3, 4):
+        raise FreshValueError(f"trajectory: expected 1..4, got {trajectory}")
+    if distance not in ("close", "far"):
+        raise FreshValueError(f"distance: expected close or far, got {distance!r}")
+    if frames < 4:
+        raise FreshValueError(f"frames: expected at least 4, got {frames}")
+    rng = np.random.default_rng([seed, TARGETS.index(target), trajectory])
+    z_mm = DISTANCES_MM[target][distance]
+    axis = {
+        1: [0.15, 1.0, 0.1],
+        2: [0.15, 1.0, 0.1],
+        3: [1.0, 0.3, 0.0],
+        4: [0.5, 0.7, 0.5],
+    }[trajectory] + rng.normal(0.0, 0.02, 3)
+    # Start with the model's +z side (panels, chrome plate, dish, payload) turned
+    # toward the camera, tilted 25° and turned randomly about the model's z.
+    tilt = rotation_matrix([1.0, 0.0, 0.0], math.radians(180.0 - 25.0)) @ rotation_matrix(
+        [0.0, 0.0, 1.0], math.radians(rng.uniform(-20, 20))
+    )
+    speed = 1.5  # deg/frame = 45 deg/s
+    glare_at, pause_at = {1: (0.3, 0.6), 2: (0.55, 0.5), 3: (0.45, 0.7), 4: (0.5, 0.2)}[trajectory]
+    pause_len, ramp = 0.15 * frames, 0.1 * frames
+    prof = _speed_profile(frames, pause_at * frames, pause_len, ramp, speed)
+    ang = _angle_profile(frames, substeps, prof)
+    steps = len(ang)
+    poses = np.zeros((steps, 4, 4))
+    for j in range(steps):
+        poses[j, :3, :3] = rotation_matrix(axis, math.radians(ang[j])) @ tilt
+        poses[j, :3, 3] = [0.0, 0.0, z_mm]
+        poses[j, 3, 3] = 1.0
+    sun = np.zeros((steps, 3))
+    if trajectory == 3:
+        # Sun behind the target, drifting from 60° to 15° off the axis and back.
+        for j in range(steps):
+            u = j / (steps - 1)
+            off = math.radians(60.0 - 45.0 * math.sin(math.pi * u))
+            sun[j] = [math.sin(off) * 0.8, -math.sin(off) * 0.6, math.cos(off)]
+    else:
+        # Mirror direction of the glossy surface that best faces the camera at the
+        # glare frame, so the highlight sweeps through the camera there.
+        g = min(round(glare_at * frames) * substeps, steps - 1)
+        view = np.array([0.0, 0.0, -1.0])
+        normals, area = _glossy_faces(_fresh.SynthTarget(target))
+        normals = normals @ poses[g, :3, :3].T
+        facing = normals @ view
+        # A large glossy face turned toward the camera, whose mirror sun lies behind
+        # the camera (front lighting, as in the lab).
+        score = area * np.clip(facing, 0.0, None) ** 4
+        s = view.copy()
+        for i in np.argsort(-score, kind="stable")[:64]:
+            cand = _mirror_sun(normals[i], view)
+            if facing[i] > 0 and cand[2] < -0.3:
+                s = cand
+                break
+        sun[:] = s
+    return SequenceSpec(
+        name=f"{target}-{trajectory}-{distance}",
+        target=target,
+        split="test",
+        camera_from_model=poses,
+        sun_direction_cam=sun,
+        frames=frames,
+        substeps=substeps,
+        seed=seed,
+    )
+
+
+def plan_train(
+    target: str, distance: str, *, frames: int | None = None, seed: int = 0
+) -> SequenceSpec:
+    """The paper's training routine: x in 20° steps, a full 360° turn about y at
+    1°/frame for each, under diffuse light (strong ambient, weak sun, no camera
+    effects). ``frames`` truncates the 18 × 360 = 6480 frames."""
+    if target not in TARGETS:
+        raise FreshValueError(f"target: expected one of {TARGETS}, got {target!r}")
+    if distance not in ("close", "far"):
+        raise FreshValueError(f"distance: expected close or far, got {distance!r}")
+    total = 18 * 360 if frames is None else frames
+    if total < 1:
+        raise FreshValueError(f"frames: expected at least 1, got {total}")
+    z_mm = DISTANCES_MM[target][distance]
+    # One render step per frame, plus a warm-up step (y = -1°) before each sweep.
+    poses, restarts = [], []
+    for n in range(total):
+        xi, yi = divmod(n, 360)
+        if yi == 0:
+            restarts.append(len(poses))
+            poses.append((xi * 20.0, -1.0))
+        poses.append((xi * 20.0, float(yi)))
+    mats = np.zeros((len(poses), 4, 4))
+    for j, (ax, ay) in enumerate(poses):
+        r = rotation_matrix([0, 1, 0], math.radians(ay)) @ rotation_matrix(
+            [1, 0, 0], math.radians(ax)
+        )
+        mats[j, :3, :3] = r
+        mats[j, :3, 3] = [0.0, 0.0, z_mm]
+        mats[j, 3, 3] = 1.0
+    sun = np.tile(
+        np.array([0.3, -0.4, -0.866]) / np.linalg.norm([0.3, -0.4, -0.866]), (len(mats), 1)
+    )
+    return SequenceSpec(
+        name=f"{target}-train-{distance}",
+        target=target,
+        split="train",
+        camera_from_model=mats,
+        sun_direction_cam=sun,
+        frames=total,
+        substeps=1,
+        sun_irradiance=0.6,
+        ambient_irradiance=2.2,
+        camera_effects=False,
+        restart_steps=tuple(restarts),
+        seed=seed,
+    )
+
+
+def ranges_from_mask(mask: npt.ArrayLike) -> list[tuple[int, int]]:
+    """Inclusive ``(first, last)`` index ranges of the True runs of ``mask``."""
+    m = np.asarray(mask, dtype=bool)
+    if m.size == 0:
+        return []
+    d = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
+    starts = np.flatnonzero(d == 1)
+    ends = np.flatnonzero(d == -1) - 1
+    return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
+
+
+def event_frames_fresh(
+    t: npt.NDArray[np.int64],
+    x: npt.NDArray[np.uint16],
+    y: npt.NDArray[np.uint16],
+    p: npt.NDArray[np.uint8],
+    timestamps_us: npt.NDArray[np.int64],
+    *,
+    window_us: int = FRAME_PERIOD_US,
+    contrast: int = 127,
+) -> npt.NDArray[np.uint8]:
+    """FRESH event frames (grey 127, ``clip(127 + contrast·(on − off))``) over windows
+    ``[tau_n − window_us, tau_n)``.
+
+    Stand-in to be replaced by ``fresh.events.frames(..., mode="fresh")`` (same
+    definition) once the native events module builds with the synth bindings.
+    """
+    out = np.full((len(timestamps_us), HEIGHT, WIDTH), 127, dtype=np.uint8)
+    lo = np.searchsorted(t, np.asarray(timestamps_us) - window_us, side="left")
+    hi = np.searchsorted(t, np.asarray(timestamps_us), side="left")
+    for n, (a, b) in enumerate(zip(lo, hi, strict=True)):
+        if b <= a:
+            continue
+        idx = y[a:b].astype(np.int64) * WIDTH + x[a:b]
+        sign = np.where(p[a:b] > 0, 1, -1)
+        net = np.bincount(idx, weights=sign, minlength=WIDTH * HEIGHT).reshape(HEIGHT, WIDTH)
+        out[n] = np.clip(127 + contrast * net, 0, 255).astype(np.uint8)
+    return out
+
+
+def _event_frames(t, x, y, p, timestamps_us) -> npt.NDArray[np.uint8]:
+    try:
+        from fresh import events as fe  # needs the native events module
+
+        ev = np.zeros(len(t), dtype=fe.EVENT_DTYPE)
+        ev["t"], ev["x"], ev["y"], ev["p"] = t, x, y, p
+        fr = fe.frames(
+            ev,
+            width=WIDTH,
+            height=HEIGHT,
+            mode="fresh",
+            timestamps_us=timestamps_us,
+            window_us=FRAME_PERIOD_US,
+        )
+        return np.asarray(fr.data if hasattr(fr, "data") else fr, dtype=np.uint8)
+    except (ImportError, AttributeError):
+        return event_frames_fresh(t, x, y, p, timestamps_us)
+
+
+@dataclass
+class SynthResult:
+    """What :func:`run_sequence` produced, in memory (also what was written)."""
+
+    spec: SequenceSpec
+    rgb: list[npt.NDArray[np.uint8]] = field(default_factory=list)
+    masks: list[npt.NDArray[np.bool_]] = field(default_factory=list)
+    events: npt.NDArray[Any] = field(default_factory=lambda: np.zeros(0, EVENT_DTYPE))
+    event_frames: npt.NDArray[np.uint8] | None = None
+    timestamps_us: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    saturated_fraction: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    sun_angle_deg: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    angular_speed_deg_s: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    periods: Periods = field(default_factory=Periods)
+    labels: Labels | None = None
+
+
+def _angular_speed_deg_s(spec: SequenceSpec) -> npt.NDArray[np.float64]:
+    """Angular speed at each RGB frame (central difference over render steps), deg/s."""
+    r = spec.camera_from_model[:, :3, :3]
+    out = np.zeros(spec.frames)
+    dt_s = spec.period_us / spec.substeps * 1e-6
+    for n in range(spec.frames):
+        j = spec.frame_step(n) if spec.split == "test" else n
+        j = min(j, len(r) - 1)
+        a, b = max(j - 1, 0), min(j + 1, len(r) - 1)
+        rel = r[b] @ r[a].T
+        c = np.clip((np.trace(rel) - 1.0) / 2.0, -1.0, 1.0)
+        out[n] = math.degrees(math.acos(c)) / ((b - a) * dt_s) if b > a else 0.0
+    return out
+
+
+def run_sequence(
+    spec: SequenceSpec,
+    *,
+    harsh_fraction: float = 0.05,
+    flare_max_angle_deg: float = 35.0,
+    low_motion_deg_s: float = 8.0,
+    progress: bool = True,
+    sim_options: dict[str, Any] | None = None,
+) -> SynthResult:
+    """Renders, exposes and simulates events for ``spec``; nothing is written."""
+    tgt = _fresh.SynthTarget(spec.target)
+    opts = {"seed": spec.seed}
+    opts.update(sim_options or {})
+    sim = _fresh.EventSimulator(WIDTH, HEIGHT, **opts)
+    res = SynthResult(spec=spec)
+    cols: list[tuple[Any, Any, Any, Any]] = []
+    frame_of_step: dict[int, int] = {}
+    if spec.split == "test":
+        frame_of_step = {spec.frame_step(n): n for n in range(spec.frames)}
+        n_steps = spec.frame_step(spec.frames - 1) + 1
+        step_t = [spec.step_t_us(j) for j in range(n_steps)]
+    else:
+        # One step per frame, warm-up steps share the time grid (frames 1 period apart).
+        n_steps = len(spec.camera_from_model)
+        restarts = set(spec.restart_steps)
+        n = 0
+        step_t = []
+        for j in range(n_steps):
+            step_t.append((j + 1) * spec.period_us)
+            if j not in restarts:
+                frame_of_step[j] = n
+                n += 1
+    ts = np.zeros(spec.frames, dtype=np.int64)
+    sat = np.zeros(spec.frames)
+    sun_ang = np.zeros(spec.frames)
+    it: Iterable[int] = range(n_steps)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=spec.name, unit="step", leave=False)
+    restart_set = set(spec.restart_steps)
+    for j in it:
+        pose = spec.camera_from_model[j]
+        sun = [float(v) for v in spec.sun_direction_cam[j]]
+        radiance, depth = tgt.render(
+            pose,
+            K=K_FRESH,
+            width=WIDTH,
+            height=HEIGHT,
+            sun_direction_cam=sun,
+            sun_irradiance=spec.sun_irradiance,
+            ambient_irradiance=spec.ambient_irradiance,
+        )
+        lum = np.ascontiguousarray(
+            radiance @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), dtype=np.float32
+        )
+        if j in restart_set:
+            sim = _fresh.EventSimulator(WIDTH, HEIGHT, **{**opts, "seed": spec.seed + j})
+        cols.append(sim.step(lum * np.float32(spec.exposure), step_t[j]))
+        n = frame_of_step.get(j)
+        if n is None:
+            continue
+        if spec.camera_effects:
+            rgb = _fresh.synth_expose(
+                radiance,
+                K=K_FRESH,
+                sun_direction_cam=sun,
+                exposure=spec.exposure,
+                flare_max_angle_deg=flare_max_angle_deg,
+            )
+        else:
+            rgb = _fresh.synth_expose(
+                radiance,
+                K=K_FRESH,
+                sun_direction_cam=sun,
+                exposure=spec.exposure,
+                bloom_strength=0.0,
+                glare_strength=0.0,
+                flare_strength=0.0,
+            )
+        mask = np.isfinite(depth)
+        res.rgb.append(rgb)
+        res.masks.append(mask)
+        ts[n] = step_t[j]
+        covered = int(mask.sum())
+        sat[n] = float((rgb[mask].max(axis=-1) == 255).sum()) / covered if covered else 0.0
+        s = np.asarray(sun)
+        sun_ang[n] = math.degrees(math.acos(float(np.clip(s[2] / np.linalg.norm(s), -1, 1))))
+    t = np.concatenate([c[0] for c in cols]) if cols else np.zeros(0, np.int64)
+    ev = np.zeros(len(t), dtype=EVENT_DTYPE)
+    if len(t):
+        ev["t"] = t
+        ev["x"] = np.concatenate([c[1] for c in cols])
+        ev["y"] = np.concatenate([c[2] for c in cols])
+        ev["p"] = np.concatenate([c[3] for c in cols])
+    res.events = ev
+    res.timestamps_us = ts
+    res.saturated_fraction = sat
+    res.sun_angle_deg = sun_ang
+    res.angular_speed_deg_s = _angular_speed_deg_s(spec)
+    res.event_frames = _event_frames(ev["t"], ev["x"], ev["y"], ev["p"], ts)
+    if spec.camera_effects:
+        harsh = (sat >= harsh_fraction) | (sun_ang < flare_max_angle_deg)
+    else:
+        harsh = np.zeros(spec.frames, dtype=bool)
+    low = res.angular_speed_deg_s < low_motion_deg_s
+    res.periods = Periods(harsh_lighting=ranges_from_mask(harsh), low_motion=ranges_from_mask(low))
+    # Labels.
+    landmarks = np.asarray(tgt.landmarks_mm, dtype=np.float64)
+    frame_steps = sorted(frame_of_step, key=lambda j: frame_of_step[j])
+    poses = spec.camera_from_model[frame_steps]
+    kp = project(landmarks, poses, K_FRESH)
+    res.labels = Labels(
+        landmarks_3d=landmarks,
+        wireframe_points=np.asarray(tgt.wireframe_points_mm, dtype=np.float64),
+        wireframe_faces=[np.asarray(f, dtype=np.int64) for f in tgt.wireframe_faces],
+        K=K_FRESH.copy(),
+        filenames_rgb=[f"{n:05d}_rgb.png" for n in range(spec.frames)],
+        filenames_event=[f"{n:05d}_event.png" for n in range(spec.frames)],
+        camera_from_model=poses,
+        keypoints=kp,
+        bbox=bbox_from_keypoints(kp),
+    )
+    return res
+
+
+def _write_png(path: Path, img: npt.NDArray[np.uint8]) -> None:
+    import cv2
+
+    bgr = img[..., ::-1] if img.ndim == 3 else img
+    if not cv2.imwrite(os.fspath(path), np.ascontiguousarray(bgr)):
+        raise OSError(f"could not write {path}")
+
+
+def _subset(labels: Labels, idx: Sequence[int]) -> Labels:
+    i = list(idx)
+    return Labels(
+        landmarks_3d=labels.landmarks_3d,
+        wireframe_points=labels.wireframe_points,
+        wireframe_faces=labels.wireframe_faces,
+        K=labels.K,
+        filenames_rgb=[labels.filenames_rgb[k] for k in i],
+        filenames_event=[labels.filenames_event[k] for k in i],
+        camera_from_model=labels.camera_from_model[i],
+        keypoints=labels.keypoints[i],
+        bbox=np.asarray(labels.bbox)[i],
+    )
+
+
+def write_result(res: SynthResult, out: os.PathLike[str] | str) -> Path:
+    """Writes ``res`` in the FRESH layout under ``out / res.spec.name``; returns it."""
+    seq = Path(out) / res.spec.name
+    (seq / "frames").mkdir(parents=True, exist_ok=True)
+    (seq / "events").mkdir(exist_ok=True)
+    assert res.labels is not None and res.event_frames is not None
+    for n in range(res.spec.frames):
+        _write_png(seq / "frames" / f"{n:05d}_rgb.png", res.rgb[n])
+        _write_png(seq / "frames" / f"{n:05d}_event.png", res.event_frames[n])
+    if res.spec.split == "test":
+        write_labels(res.labels, seq / "test.json")
+    else:
+        test_idx = list(range(0, res.spec.frames, 5))
+        train_idx = [n for n in range(res.spec.frames) if n % 5]
+        write_labels(_subset(res.labels, train_idx), seq / "train.json")
+        write_labels(_subset(res.labels, test_idx), seq / "test.json")
+    write_periods(res.periods, seq / "periods.json")
+    with open(seq / "timestamps.txt", "w", encoding="utf-8", newline="\n") as fh:
+        for n, t in enumerate(res.timestamps_us):
+            fh.write(f"{n:05d}_rgb.png, {int(t)}\n")
+    ev = res.events
+    table = np.stack(
+        [
+            ev["t"].astype(np.int64),
+            ev["x"].astype(np.int64),
+            ev["y"].astype(np.int64),
+            ev["p"].astype(np.int64),
+        ],
+        axis=1,
+    )
+    with open(seq / "events" / "events.txt", "w", encoding="utf-8", newline="\n") as fh:
+        np.savetxt(fh, table, fmt="%d", delimiter=",")
+    return seq
+
+
+def make_sequence(
+    out: os.PathLike[str] | str,
+    spec: SequenceSpec,
+    *,
+    progress: bool = True,
+    **options: Any,
+) -> SynthResult:
+    """Plans nothing: runs ``spec`` (see :func:`run_sequence`) and writes it."""
+    res = run_sequence(spec, progress=progress, **options)
+    write_result(res, out)
+    return res
