@@ -1,0 +1,102 @@
+"""``fresh synth``: synthetic FRESH-layout sequences with harsh lighting and low motion.
+
+``fresh synth --out DIR [--target satty|cassini|soho|all] [--kind test|train]
+[--trajectory 1|2|3|4|all] [--distance close|far|all] [--frames N] [--substeps S]
+[--seed S] [--no-progress]`` writes one folder per sequence (see :mod:`fresh.synth`).
+The defaults (one 60-frame Satty test sequence, trajectory 1, far) run in about a
+minute.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "synth"
+HELP = "render synthetic FRESH sequences (RGB, events, labels, periods)"
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Adds the ``fresh synth`` arguments to ``parser``."""
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    parser.add_argument(
+        "--target",
+        choices=["satty", "cassini", "soho", "all"],
+        default="satty",
+        help="target (default satty)",
+    )
+    parser.add_argument(
+        "--kind",
+        choices=["test", "train"],
+        default="test",
+        help="test trajectories or the training routine (default test)",
+    )
+    parser.add_argument(
+        "--trajectory",
+        choices=["1", "2", "3", "4", "all"],
+        default="1",
+        help="test trajectory (default 1; 2 overlaps glare and low motion)",
+    )
+    parser.add_argument(
+        "--distance", choices=["close", "far", "all"], default="far", help="default far"
+    )
+    parser.add_argument(
+        "--frames",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="frames per sequence (default 60 for test, all 6480 for train)",
+    )
+    parser.add_argument(
+        "--substeps",
+        type=_positive,
+        default=2,
+        metavar="S",
+        help="renders per RGB frame for the event simulator (test; default 2)",
+    )
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="RNG seed (default 0)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from fresh import synth
+
+    targets = list(synth.TARGETS) if args.target == "all" else [args.target]
+    distances = ["close", "far"] if args.distance == "all" else [args.distance]
+    trajectories = [1, 2, 3, 4] if args.trajectory == "all" else [int(args.trajectory)]
+    specs = []
+    for target in targets:
+        for distance in distances:
+            if args.kind == "train":
+                specs.append(synth.plan_train(target, distance, frames=args.frames, seed=args.seed))
+            else:
+                for traj in trajectories:
+                    specs.append(
+                        synth.plan_test(
+                            target,
+                            traj,
+                            distance,
+                            frames=args.frames or 60,
+                            substeps=args.substeps,
+                            seed=args.seed,
+                        )
+                    )
+    for spec in specs:
+        res = synth.make_sequence(args.out, spec, progress=not args.no_progress)
+        p = res.periods
+        print(
+            f"{args.out / spec.name}: {spec.frames} frames, {len(res.events)} events, "
+            f"harsh_lighting {p.harsh_lighting}, low_motion {p.low_motion}"
+        )
+    return 0
