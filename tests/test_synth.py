@@ -1,0 +1,118 @@
+"""End-to-end tests of fresh.synth: layout, labels, lighting and motion conditions."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+_fresh = pytest.importorskip("fresh._fresh")
+if not hasattr(_fresh, "SynthTarget"):  # bindings not wired into this build yet
+    pytest.skip("fresh._fresh has no synth bindings", allow_module_level=True)
+
+from fresh import dataset, synth  # noqa: E402
+
+FRAMES = 20
+
+
+@pytest.fixture(scope="module")
+def satty1() -> synth.SynthResult:
+    spec = synth.plan_test("satty", 1, "far", frames=FRAMES, substeps=1, seed=3)
+    return synth.run_sequence(spec, progress=False)
+
+
+def test_sequence_round_trips_and_passes_the_checker(satty1, tmp_path):
+    path = synth.write_result(satty1, tmp_path)
+    assert path.name == "satty-1-far"
+    report = dataset.check(path)
+    assert report.ok, report.problems
+    seq = dataset.open_sequence(path)
+    assert len(seq) == FRAMES
+    labels = seq.labels
+    assert labels.num_landmarks == 18
+    assert labels == satty1.labels
+    np.testing.assert_allclose(labels.K, synth.K_FRESH)
+    assert seq.rgb(0).shape == (720, 800, 3)
+    assert seq.event(0).shape[:2] == (720, 800)
+    names, t_us = dataset.read_timestamps(seq.timestamps_path)
+    assert names[0] == "00000_rgb.png"
+    np.testing.assert_array_equal(t_us, satty1.timestamps_us)
+    assert np.all(np.diff(t_us) == synth.FRAME_PERIOD_US)
+    periods = dataset.read_periods(path / "periods.json")
+    assert periods == satty1.periods
+    lines = (path / "events" / "events.txt").read_text().splitlines()
+    assert len(lines) == len(satty1.events)
+    t, x, y, p = (int(v) for v in lines[0].split(","))
+    e = satty1.events[0]
+    assert (t, x, y, p) == (e["t"], e["x"], e["y"], e["p"])
+
+
+def test_glare_frame_saturates_while_events_outline_the_body(satty1):
+    sat = satty1.saturated_fraction
+    n = int(np.argmax(sat))
+    assert sat[n] > 0.2, sat
+    assert satty1.periods.mask("harsh_lighting", FRAMES)[n]
+    rgb, mask = satty1.rgb[n], satty1.masks[n]
+    saturated = rgb.max(axis=-1) == 255
+    # The saturated pixels are on the target (the veil is dimmer than full well).
+    assert saturated[mask].sum() > 0.95 * saturated.sum()
+    # The silhouette still shows in the events of that frame.
+    ef = satty1.event_frames[n].astype(np.int16)
+    active = ef != 127
+    grown = active.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            grown |= np.roll(np.roll(active, dy, 0), dx, 1)
+    inner = mask.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            inner &= np.roll(np.roll(mask, dy, 0), dx, 1)
+    edge = mask & ~inner
+    assert edge.sum() > 100
+    assert grown[edge].mean() > 0.5, grown[edge].mean()
+
+
+def test_low_motion_frames_have_few_events(satty1):
+    low = satty1.periods.mask("low_motion", FRAMES)
+    assert low.any() and (~low).any()
+    still = satty1.angular_speed_deg_s < 3.0
+    assert still.any()
+    per_frame = np.array([(f != 127).sum() for f in satty1.event_frames])
+    moving = satty1.angular_speed_deg_s > 40
+    # What remains in a pause is the background activity (≈ 0.1 Hz · 576k px · 33 ms).
+    assert per_frame[still].mean() < 0.2 * per_frame[moving].mean(), per_frame
+
+
+def test_seeded_runs_are_byte_identical():
+    def digest(seed: int) -> str:
+        spec = synth.plan_test("cassini", 2, "close", frames=5, substeps=1, seed=seed)
+        res = synth.run_sequence(spec, progress=False)
+        h = hashlib.sha256(res.events.tobytes())
+        for im in res.rgb:
+            h.update(im.tobytes())
+        return h.hexdigest()
+
+    assert digest(1) == digest(1)
+    assert digest(1) != digest(2)
+
+
+def test_training_routine_and_targets():
+    spec = synth.plan_train("soho", "far", frames=8)
+    assert spec.frames == 8 and spec.split == "train"
+    r = spec.camera_from_model[:, :3, :3]
+    # Consecutive frames (after the warm-up step) turn 1° about y.
+    rel = r[2] @ r[1].T
+    assert np.isclose(np.degrees(np.arccos((np.trace(rel) - 1) / 2)), 1.0)
+    for name, count in synth.LANDMARK_COUNTS.items():
+        t = _fresh.SynthTarget(name)
+        assert t.landmarks_mm.shape == (count, 3)
+        assert len(t.wireframe_faces) > 0
+    with pytest.raises(ValueError):
+        synth.plan_test("hubble", 1, "far")
+
+
+def test_ranges_from_mask():
+    assert synth.ranges_from_mask([0, 1, 1, 0, 1]) == [(1, 2), (4, 4)]
+    assert synth.ranges_from_mask([]) == []
+    assert synth.ranges_from_mask([1, 1]) == [(0, 1)]
