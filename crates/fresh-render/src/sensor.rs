@@ -183,13 +183,24 @@ impl RgbCamera {
         let thresholds: Vec<f32> = (1..256)
             .map(|k| ((k as f32 - 0.5) / 255.0).powf(self.gamma))
             .collect();
+        // A table of the code at each bin's lower edge, then a short exact walk up.
+        const BINS: usize = 16384;
+        let lut: Vec<u16> = (0..=BINS)
+            .map(|b| thresholds.partition_point(|&t| t <= b as f32 / BINS as f32) as u16)
+            .collect();
         let mut out = vec![0u8; k.width * k.height * 3];
         for (c, plane) in planes.iter().enumerate() {
             for (i, &s) in plane.iter().enumerate() {
-                let code = if s.is_nan() {
-                    0
+                let code = if s >= 1.0 {
+                    255
+                } else if s > 0.0 {
+                    let mut code = lut[(s * BINS as f32) as usize] as usize;
+                    while code < 255 && thresholds[code] <= s {
+                        code += 1;
+                    }
+                    code
                 } else {
-                    thresholds.partition_point(|&t| t <= s)
+                    0
                 };
                 out[i * 3 + c] = code as u8;
             }
