@@ -385,7 +385,7 @@ def _event_frames(t, x, y, p, timestamps_us) -> npt.NDArray[np.uint8]:
             timestamps_us=timestamps_us,
             window_us=FRAME_PERIOD_US,
         )
-        return np.asarray(fr.data if hasattr(fr, "data") else fr, dtype=np.uint8)
+        return np.asarray(fr.frames, dtype=np.uint8)
     except (ImportError, AttributeError):
         return event_frames_fresh(t, x, y, p, timestamps_us)
 
