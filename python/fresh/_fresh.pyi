@@ -1,7 +1,7 @@
 """Type stubs of the native module ``fresh._fresh`` (checked by ``mypy.stubtest``)."""
 
 from collections.abc import Iterator
-from typing import Any, final
+from typing import Any, Literal, final
 
 import numpy as np
 import numpy.typing as npt
@@ -9,14 +9,32 @@ import numpy.typing as npt
 __all__ = [
     "EVENT_DTYPE",
     "TRIGGER_DTYPE",
+    "BoxGate",
     "ChunkReader",
+    "EventSimulator",
+    "SynthTarget",
     "__version__",
     "detect_format",
     "event_frames",
     "file_info",
     "fresh_events_cli",
+    "geometry_calibrate_alpha",
+    "geometry_channel_uncertainty",
+    "geometry_cmkd",
+    "geometry_cmkd_threshold",
+    "geometry_fuse",
+    "geometry_iou",
+    "geometry_kelvins_scores",
+    "geometry_quaternions_from_rotations",
+    "geometry_ransac_pnp",
+    "geometry_ransac_pnp_batch",
+    "geometry_rotation_errors_deg",
+    "geometry_solve_pnp",
+    "geometry_success_rate",
+    "geometry_translation_errors",
     "read_events",
     "save_frames",
+    "synth_expose",
     "write_events",
 ]
 __version__: str
@@ -82,3 +100,194 @@ class ChunkReader:
     def format(self) -> str: ...
     def __iter__(self) -> Iterator[tuple[npt.NDArray[Any], npt.NDArray[Any], int, int]]: ...
     def __next__(self) -> tuple[npt.NDArray[Any], npt.NDArray[Any], int, int]: ...
+
+# --- geometry (fresh.geometry wraps these) ---
+_F64 = npt.NDArray[np.float64]
+_I64 = npt.NDArray[np.int64]
+_Bool = npt.NDArray[np.bool_]
+
+# Keys: status, status_detail, rotation (3×3 or None), translation (3 or None),
+# inliers (bool N), inliers_per_channel (int64), iterations, rmse_px (float or None).
+_PnpDict = dict[str, Any]
+
+def geometry_solve_pnp(
+    points_2d: _F64, points_3d: _F64, k: _F64, distortion: _F64 | None = None, refine: bool = True
+) -> _PnpDict: ...
+def geometry_ransac_pnp(
+    points_2d: _F64,
+    points_3d: _F64,
+    k: _F64,
+    distortion: _F64 | None,
+    channels: _I64 | None,
+    point_confidence: _F64 | None,
+    threshold_px: float,
+    iterations: int,
+    adaptive: bool,
+    confidence: float,
+    min_iterations: int,
+    solver: Literal["p3p", "epnp"],
+    sample_size: int,
+    local_optimisation: bool,
+    final_refit: Literal["none", "epnp", "epnp_lm"],
+    min_inliers: int,
+    seed: int,
+    prosac: bool,
+    zero_pose_on_failure: bool,
+) -> _PnpDict: ...
+def geometry_ransac_pnp_batch(
+    points_2d: _F64,
+    points_3d: _F64,
+    k: _F64,
+    distortion: _F64 | None,
+    channels: _I64 | None,
+    threshold_px: float,
+    iterations: int,
+    adaptive: bool,
+    confidence: float,
+    min_iterations: int,
+    solver: Literal["p3p", "epnp"],
+    sample_size: int,
+    local_optimisation: bool,
+    final_refit: Literal["none", "epnp", "epnp_lm"],
+    min_inliers: int,
+    seed: int,
+    prosac: bool,
+    zero_pose_on_failure: bool,
+) -> list[_PnpDict]: ...
+def geometry_cmkd(keypoints_rgb: _F64, keypoints_event: _F64) -> float: ...
+def geometry_cmkd_threshold(bbox: _F64, alpha: float) -> float: ...
+def geometry_calibrate_alpha(keypoints: _F64, boxes: _F64) -> float: ...
+def geometry_channel_uncertainty(
+    samples: _F64, k_sigma: float, aggregation: Literal["mean", "median"], ddof: int
+) -> float: ...
+def geometry_fuse(
+    landmarks_3d: _F64,
+    keypoints_rgb: _F64,
+    keypoints_event: _F64,
+    bbox: _F64,
+    uncertainty_rgb: float | None,
+    uncertainty_event: float | None,
+    k: _F64,
+    distortion: _F64 | None,
+    alpha: float,
+    threshold_px: float,
+    iterations: int,
+    adaptive: bool,
+    confidence: float,
+    min_iterations: int,
+    solver: Literal["p3p", "epnp"],
+    sample_size: int,
+    local_optimisation: bool,
+    final_refit: Literal["none", "epnp", "epnp_lm"],
+    min_inliers: int,
+    seed: int,
+    zero_pose_on_failure: bool,
+) -> dict[str, Any]: ...  # branch, reason, cmkd_px, threshold_px, uncertainty_*_px, pnp
+def geometry_iou(boxes_a: _F64, boxes_b: _F64) -> _F64: ...
+def geometry_translation_errors(t_true: _F64, t_est: _F64, valid: _Bool | None = None) -> _F64: ...
+def geometry_rotation_errors_deg(q_true: _F64, q_est: _F64, valid: _Bool | None = None) -> _F64: ...
+def geometry_quaternions_from_rotations(rotations: _F64) -> _F64: ...
+def geometry_success_rate(errors: _F64, threshold: float, subset: _I64 | None = None) -> float: ...
+def geometry_kelvins_scores(
+    q_true: _F64,
+    t_true: _F64,
+    q_est: _F64,
+    t_est: _F64,
+    valid: _Bool | None = None,
+    spec2021: bool = False,
+) -> _F64: ...
+
+@final
+class BoxGate:
+    def __new__(cls, score_threshold: float = 0.98, iou_threshold: float = 0.6) -> BoxGate: ...
+    def update(
+        self,
+        bbox: _F64,
+        score: float,
+        fallback_bbox: _F64 | None = None,
+        fallback_score: float | None = None,
+    ) -> tuple[_F64, float, Literal["initial", "accepted", "reused", "fallback"]]: ...
+    def reset(self) -> None: ...
+    @property
+    def last_good(self) -> tuple[_F64, float] | None: ...
+
+# --- synthetic data (fresh.synth wraps these) ---
+@final
+class SynthTarget:
+    """A procedural target ("satty", "cassini", "soho"); millimetres, model frame."""
+
+    def __new__(cls, name: str) -> SynthTarget: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def vertices_mm(self) -> npt.NDArray[np.float32]: ...  # (V, 3)
+    @property
+    def triangles(self) -> npt.NDArray[np.uint32]: ...  # (T, 3)
+    @property
+    def triangle_material(self) -> npt.NDArray[np.uint16]: ...  # (T,)
+    @property
+    def materials(self) -> npt.NDArray[np.float32]: ...  # (M, 5): albedo RGB, specular, shininess
+    @property
+    def landmarks_mm(self) -> npt.NDArray[np.float64]: ...  # (N, 3): 18, 18, 26
+    @property
+    def wireframe_points_mm(self) -> npt.NDArray[np.float64]: ...  # (P, 3)
+    @property
+    def wireframe_faces(self) -> list[list[int]]: ...
+    def render(
+        self,
+        camera_from_model: npt.NDArray[np.float64],  # (4, 4) or (3, 4), t in mm
+        *,
+        K: npt.NDArray[np.float64],
+        width: int,
+        height: int,
+        sun_direction_cam: list[float],  # unit, camera frame, toward the sun
+        sun_irradiance: float = ...,  # π: a white matte face toward the sun has radiance 1
+        ambient_irradiance: float = 0.0,
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        """(radiance (H, W, 3) linear HDR, depth_mm (H, W), inf on the background)."""
+
+def synth_expose(
+    radiance: npt.NDArray[np.float32],  # (H, W, 3), C-contiguous
+    *,
+    K: npt.NDArray[np.float64],
+    sun_direction_cam: list[float],
+    exposure: float = 1.0,
+    bloom_strength: float = 0.5,
+    bloom_radius_px: int = 4,
+    glare_strength: float = 0.08,
+    glare_threshold: float = 0.9,
+    glare_radius_px: int = 40,
+    flare_strength: float = 2.0,
+    flare_max_angle_deg: float = 35.0,
+    flare_streaks: int = 3,
+    gamma: float = 2.2,
+) -> npt.NDArray[np.uint8]:
+    """The RGB camera model: (H, W, 3) uint8."""
+
+@final
+class EventSimulator:
+    """ESIM/v2e-style event simulator of a width × height sensor (seeded)."""
+
+    def __new__(
+        cls,
+        width: int,
+        height: int,
+        *,
+        threshold_pos_log: float = 0.2,
+        threshold_neg_log: float = 0.2,
+        threshold_sigma_log: float = 0.03,
+        refractory_us: int = 100,
+        log_eps: float = 0.01,
+        background_rate_hz: float = 0.1,
+        hot_pixel_fraction: float = 1e-4,
+        hot_pixel_rate_hz: float = 50.0,
+        seed: int = 0,
+    ) -> EventSimulator: ...
+    def step(
+        self, intensity: npt.NDArray[np.float32], t_us: int
+    ) -> tuple[
+        npt.NDArray[np.int64], npt.NDArray[np.uint16], npt.NDArray[np.uint16], npt.NDArray[np.uint8]
+    ]:
+        """Events of (previous t_us, t_us] as columns t, x, y, p (1 = ON); the first frame gives none."""
+    @property
+    def hot_pixels(self) -> npt.NDArray[np.uint32]: ...

@@ -145,7 +145,7 @@ def _camera(K: ArrayLike, distortion: ArrayLike | None) -> tuple[np.ndarray, np.
 def _channels(channels: ArrayLike | Sequence[str] | None, n: int) -> np.ndarray | None:
     if channels is None:
         return None
-    seq = list(channels) if not isinstance(channels, np.ndarray) else channels
+    seq: Any = list(channels) if not isinstance(channels, np.ndarray) else channels  # type: ignore[arg-type]
     if len(seq) and isinstance(seq[0], str):
         names = dict(_CHANNEL_NAMES)
         ids = []

@@ -48,7 +48,6 @@ __all__ = [
     "TARGETS",
     "SequenceSpec",
     "SynthResult",
-    "event_frames_fresh",
     "make_sequence",
     "plan_test",
     "plan_train",
@@ -83,7 +82,7 @@ EVENT_DTYPE = np.dtype(
 """Layout of fresh.events.EVENT_DTYPE (t int64 µs, x, y uint16, p uint8)."""
 
 
-def rotation_matrix(axis: Sequence[float], angle_rad: float) -> npt.NDArray[np.float64]:
+def rotation_matrix(axis: npt.ArrayLike, angle_rad: float) -> npt.NDArray[np.float64]:
     """Rotation about ``axis`` (normalised here) by ``angle_rad`` (Rodrigues)."""
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
@@ -297,7 +296,8 @@ def plan_train(
         raise FreshValueError(f"frames: expected at least 1, got {total}")
     z_mm = DISTANCES_MM[target][distance]
     # One render step per frame, plus a warm-up step (y = -1°) before each sweep.
-    poses, restarts = [], []
+    poses: list[tuple[float, float]] = []
+    restarts: list[int] = []
     for n in range(total):
         xi, yi = divmod(n, 360)
         if yi == 0:
@@ -342,52 +342,28 @@ def ranges_from_mask(mask: npt.ArrayLike) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
 
 
-def event_frames_fresh(
+def _event_frames(
     t: npt.NDArray[np.int64],
     x: npt.NDArray[np.uint16],
     y: npt.NDArray[np.uint16],
     p: npt.NDArray[np.uint8],
     timestamps_us: npt.NDArray[np.int64],
-    *,
-    window_us: int = FRAME_PERIOD_US,
-    contrast: int = 127,
 ) -> npt.NDArray[np.uint8]:
-    """FRESH event frames (grey 127, ``clip(127 + contrast·(on − off))``) over windows
-    ``[tau_n − window_us, tau_n)``.
+    """FRESH event frames over the windows ``[tau_n - window, tau_n)`` of the RGB frames."""
+    from fresh import events as fe
 
-    Stand-in to be replaced by ``fresh.events.frames(..., mode="fresh")`` (same
-    definition) once the native events module builds with the synth bindings.
-    """
-    out = np.full((len(timestamps_us), HEIGHT, WIDTH), 127, dtype=np.uint8)
-    lo = np.searchsorted(t, np.asarray(timestamps_us) - window_us, side="left")
-    hi = np.searchsorted(t, np.asarray(timestamps_us), side="left")
-    for n, (a, b) in enumerate(zip(lo, hi, strict=True)):
-        if b <= a:
-            continue
-        idx = y[a:b].astype(np.int64) * WIDTH + x[a:b]
-        sign = np.where(p[a:b] > 0, 1, -1)
-        net = np.bincount(idx, weights=sign, minlength=WIDTH * HEIGHT).reshape(HEIGHT, WIDTH)
-        out[n] = np.clip(127 + contrast * net, 0, 255).astype(np.uint8)
-    return out
-
-
-def _event_frames(t, x, y, p, timestamps_us) -> npt.NDArray[np.uint8]:
-    try:
-        from fresh import events as fe  # needs the native events module
-
-        ev = np.zeros(len(t), dtype=fe.EVENT_DTYPE)
-        ev["t"], ev["x"], ev["y"], ev["p"] = t, x, y, p
-        fr = fe.frames(
-            ev,
-            width=WIDTH,
-            height=HEIGHT,
-            mode="fresh",
-            timestamps_us=timestamps_us,
-            window_us=FRAME_PERIOD_US,
-        )
-        return np.asarray(fr.frames, dtype=np.uint8)
-    except (ImportError, AttributeError):
-        return event_frames_fresh(t, x, y, p, timestamps_us)
+    fr = fe.frames(
+        t=t,
+        x=x,
+        y=y,
+        p=p,
+        width=WIDTH,
+        height=HEIGHT,
+        mode="fresh",
+        timestamps_us=timestamps_us,
+        window_us=FRAME_PERIOD_US,
+    )
+    return np.asarray(fr.frames, dtype=np.uint8)
 
 
 @dataclass
@@ -481,8 +457,8 @@ def run_sequence(
         if j in restart_set:
             sim = _fresh.EventSimulator(WIDTH, HEIGHT, **{**opts, "seed": spec.seed + j})
         cols.append(sim.step(lum * np.float32(spec.exposure), step_t[j]))
-        n = frame_of_step.get(j)
-        if n is None:
+        frame_n = frame_of_step.get(j)
+        if frame_n is None:
             continue
         if spec.camera_effects:
             rgb = _fresh.synth_expose(
@@ -505,11 +481,11 @@ def run_sequence(
         mask = np.isfinite(depth)
         res.rgb.append(rgb)
         res.masks.append(mask)
-        ts[n] = step_t[j]
+        ts[frame_n] = step_t[j]
         covered = int(mask.sum())
-        sat[n] = float((rgb[mask].max(axis=-1) == 255).sum()) / covered if covered else 0.0
+        sat[frame_n] = float((rgb[mask].max(axis=-1) == 255).sum()) / covered if covered else 0.0
         s = np.asarray(sun)
-        sun_ang[n] = math.degrees(math.acos(float(np.clip(s[2] / np.linalg.norm(s), -1, 1))))
+        sun_ang[frame_n] = math.degrees(math.acos(float(np.clip(s[2] / np.linalg.norm(s), -1, 1))))
     t = np.concatenate([c[0] for c in cols]) if cols else np.zeros(0, np.int64)
     ev = np.zeros(len(t), dtype=EVENT_DTYPE)
     if len(t):
@@ -539,8 +515,8 @@ def run_sequence(
         wireframe_points=np.asarray(tgt.wireframe_points_mm, dtype=np.float64),
         wireframe_faces=[np.asarray(f, dtype=np.int64) for f in tgt.wireframe_faces],
         K=K_FRESH.copy(),
-        filenames_rgb=[f"{n:05d}_rgb.png" for n in range(spec.frames)],
-        filenames_event=[f"{n:05d}_event.png" for n in range(spec.frames)],
+        filenames_rgb=[f"{frame_n:05d}_rgb.png" for frame_n in range(spec.frames)],
+        filenames_event=[f"{frame_n:05d}_event.png" for frame_n in range(spec.frames)],
         camera_from_model=poses,
         keypoints=kp,
         bbox=bbox_from_keypoints(kp),
@@ -567,7 +543,7 @@ def _subset(labels: Labels, idx: Sequence[int]) -> Labels:
         filenames_event=[labels.filenames_event[k] for k in i],
         camera_from_model=labels.camera_from_model[i],
         keypoints=labels.keypoints[i],
-        bbox=np.asarray(labels.bbox)[i],
+        bbox=np.asarray(labels.bbox, dtype=np.int64)[i],
     )
 
 

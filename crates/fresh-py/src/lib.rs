@@ -7,6 +7,7 @@
 mod errors;
 mod events;
 mod geometry;
+mod synth;
 
 use pyo3::prelude::*;
 
@@ -15,5 +16,6 @@ fn _fresh(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     events::register(m)?;
     geometry::register(m)?;
+    synth::register(m)?;
     Ok(())
 }

@@ -1,10 +1,6 @@
 //! Bindings of `fresh-render`: procedural targets, the rasteriser, the RGB camera
 //! model and the event simulator (documented in `python/fresh/_fresh_synth.pyi`).
 //!
-//! Wiring (pending until `fresh-events` builds again in every worktree): add
-//! `fresh-render.workspace = true` to this crate's dependencies, `mod synth;` to
-//! `lib.rs`, and `synth::register(m)?;` to the module function.
-//!
 //! Python names: `SynthTarget(name)` (`.name`, `.vertices_mm`, `.triangles`,
 //! `.triangle_material`, `.materials`, `.landmarks_mm`, `.wireframe_points_mm`,
 //! `.wireframe_faces`, `.render(...)`), `synth_expose(...)`, `EventSimulator(...)`
