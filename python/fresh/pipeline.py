@@ -202,6 +202,8 @@ class FrameRecord:
     event_score_raw: float | None = None
     rgb_bbox: list[float] | None = None
     rgb_score: float | None = None
+    keypoints_rgb: list[float] | None = None
+    keypoints_event: list[float] | None = None
     t_us: int | None = None
     times_s: dict[str, float] = field(default_factory=dict)
 
@@ -343,6 +345,8 @@ class Pipeline:
             "event_score_raw": float(det_e.score),
             "rgb_bbox": None if det_r is None else _l(det_r.box),
             "rgb_score": None if det_r is None else float(det_r.score),
+            "keypoints_rgb": _l(kp_r),
+            "keypoints_event": _l(kp_e),
             "t_us": frame.t_us,
         }
         out: dict[str, FrameRecord] = {}

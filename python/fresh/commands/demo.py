@@ -1,0 +1,54 @@
+"""``fresh demo``: synthetic data, the four methods with the shipped models, Table 2,
+figures and an overlay video, offline."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "demo"
+HELP = "make a small synthetic test set, run the four methods with the shipped models, report"
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("fresh-demo"), help="report folder")
+    parser.add_argument("--frames", type=int, default=48, help="frames per sequence")
+    parser.add_argument(
+        "--preset",
+        default="fast",
+        choices=["fast", "paper", "opencv"],
+        help="RANSAC preset (paper: 10,000 EPnP iterations, slow; fast: P3P + LO, adaptive)",
+    )
+    parser.add_argument("--models", type=Path, help="models folder instead of the shipped ones")
+    parser.add_argument("--no-video", action="store_true", help="skip the overlay video")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fresh.demo import run_demo
+    from fresh.evaluation import table2_rows
+
+    res = run_demo(
+        args.out,
+        frames=args.frames,
+        preset=args.preset,
+        progress=not args.quiet,
+        video=not args.no_video,
+        models_dir=args.models,
+    )
+    paths = res["paths"]
+    print()
+    print(paths["table2.md"].read_text())
+    methods = [m for m in ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")]
+    header, rows = table2_rows(res["results"], methods)
+    print("PnP failures per method (all demo sequences):")
+    for m in methods:
+        n = sum(r.methods[m].failures for r in res["results"] if m in r.methods)
+        print(f"  {m:22s} {n}")
+    s = res["seconds"]
+    print(
+        f"\nfresh demo: data {s['data']:.0f} s, pipeline {s['pipeline']:.0f} s, total {s['total']:.0f} s;"
+        f" report in {args.out / 'report'}"
+    )
+    return 0

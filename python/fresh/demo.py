@@ -1,0 +1,96 @@
+"""``fresh demo``: the whole method offline, on synthetic data made on the spot.
+
+1. Makes (and caches) a small synthetic test set of the shipped target: trajectory 1
+   (glare, then a deceleration and pause) and trajectory 2 (glare during the pause), at
+   the close distance, with ``periods.json`` for the harsh-lighting and low-motion
+   frames.
+2. Runs the four synthetic-only methods with the shipped models.
+3. Prints Table 2 and the PnP failure counts, and writes the tables, one error figure
+   per sequence and an overlay video of RANSAC-fusion.
+
+The cache lives in ``$FRESH_CACHE`` (default ``~/.cache/fresh``); the data are seeded, so
+a cached set is the set that would be made again.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DEMO_SEQUENCES", "cache_dir", "make_demo_data", "run_demo"]
+
+DEMO_TARGET = "satty"
+DEMO_SEQUENCES = ((1, "close"), (2, "close"))
+
+
+def cache_dir() -> Path:
+    """Where the demo keeps its synthetic data."""
+    return Path(os.environ.get("FRESH_CACHE", Path.home() / ".cache" / "fresh"))
+
+
+def make_demo_data(
+    root: Path, *, frames: int = 48, seed: int = 0, progress: bool = True
+) -> list[Path]:
+    """The demo's sequences under ``root`` (made once, then reused)."""
+    from fresh import synth
+
+    out = []
+    for trajectory, distance in DEMO_SEQUENCES:
+        spec = synth.plan_test(DEMO_TARGET, trajectory, distance, frames=frames, seed=seed)
+        path = root / f"{DEMO_TARGET}-{trajectory}-{distance}"
+        done = path / ".complete"
+        if not done.is_file():
+            synth.make_sequence(root, spec, progress=progress)
+            done.write_text(f"frames={frames} seed={seed}\n")
+        out.append(path)
+    return out
+
+
+def run_demo(
+    out: Path,
+    *,
+    frames: int = 48,
+    preset: str = "fast",
+    progress: bool = True,
+    video: bool = True,
+    models_dir: Path | None = None,
+) -> dict[str, Any]:
+    """Runs the demo; returns the report paths and timings."""
+    from fresh.evaluation import evaluate_run, load_run, write_report
+    from fresh.overlays import write_overlays
+    from fresh.pipeline import PipelineModels, PipelineOptions
+    from fresh.runner import run_sequence
+
+    t0 = time.perf_counter()
+    data_root = cache_dir() / "demo" / f"{DEMO_TARGET}-{frames}"
+    sequences = make_demo_data(data_root, frames=frames, progress=progress)
+    t_data = time.perf_counter() - t0
+    models = (
+        PipelineModels.from_dir(models_dir, DEMO_TARGET)
+        if models_dir
+        else PipelineModels.default(DEMO_TARGET)
+    )
+    options = PipelineOptions(preset=preset)
+    results = []
+    runs = []
+    for seq in sequences:
+        run_dir = out / "runs" / seq.name
+        run_sequence(
+            seq, run_dir, models=models, target=DEMO_TARGET, options=options, progress=progress
+        )
+        manifest, records = load_run(run_dir)
+        results.append(evaluate_run(manifest, records))
+        runs.append((seq, records))
+    t_run = time.perf_counter() - t0 - t_data
+    paths = write_report(results, out / "report")
+    if video:
+        for seq, records in runs:
+            p = write_overlays(seq, records, out / "report" / "overlays" / seq.name)
+            paths.update({f"overlay:{seq.name}:{k}": v for k, v in p.items()})
+    return {
+        "paths": paths,
+        "results": results,
+        "seconds": {"data": t_data, "pipeline": t_run, "total": time.perf_counter() - t0},
+    }
