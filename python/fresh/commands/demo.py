@@ -27,8 +27,6 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fresh.demo import run_demo
-    from fresh.evaluation import table2_rows
-
     res = run_demo(
         args.out,
         frames=args.frames,
@@ -40,8 +38,7 @@ def run(args: argparse.Namespace) -> int:
     paths = res["paths"]
     print()
     print(paths["table2.md"].read_text())
-    methods = [m for m in ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")]
-    header, rows = table2_rows(res["results"], methods)
+    methods = ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")
     print("PnP failures per method (all demo sequences):")
     for m in methods:
         n = sum(r.methods[m].failures for r in res["results"] if m in r.methods)
