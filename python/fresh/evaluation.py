@@ -5,9 +5,9 @@ A run directory (written by ``fresh run``) holds ``predictions.jsonl`` (one
 :class:`fresh.pipeline.FrameRecord` per line) and ``manifest.json`` (the sequence path,
 methods, options, models, versions). Ground truth comes from the sequence's labels.
 
-Failures follow the paper: a frame whose RANSAC failed (fewer than 4 inliers) is scored
-with OpenCV's default zero pose (identity rotation, zero translation), so it is never a
-success, and it is marked with a red cross in the plots.
+Failures follow the paper: a frame whose RANSAC failed (fewer than 4 inliers) never
+counts as a success; its plotted errors are those of OpenCV's default zero pose
+(identity rotation, zero translation), marked with a red cross.
 """
 
 from __future__ import annotations
@@ -157,15 +157,18 @@ def evaluate_run(
         kel, _ = geometry.kelvins_score(q_true, t_true, q_est, t_est)
         kel21, _ = geometry.kelvins_score(q_true, t_true, q_est, t_est, spec2021=True)
         has_psi = bool(psi.any())
+        # A failure never counts as a success, whatever its zero pose happens to score.
+        om_s = np.where(ok, omega, np.inf)
+        th_s = np.where(ok, theta, np.inf)
         methods[method] = MethodResult(
             method=method,
             omega=omega,
             theta_deg=theta,
             failed=~ok,
-            Omega=geometry.success_rate(omega, rho),
-            Theta=geometry.success_rate(theta, sigma_deg),
-            Omega_psi=geometry.success_rate(omega, rho, psi) if has_psi else None,
-            Theta_psi=geometry.success_rate(theta, sigma_deg, psi) if has_psi else None,
+            Omega=geometry.success_rate(om_s, rho),
+            Theta=geometry.success_rate(th_s, sigma_deg),
+            Omega_psi=geometry.success_rate(om_s, rho, psi) if has_psi else None,
+            Theta_psi=geometry.success_rate(th_s, sigma_deg, psi) if has_psi else None,
             kelvins=kel,
             kelvins_spec2021=kel21,
             u_rgb=np.array([np.nan if r.get("u_rgb") is None else r["u_rgb"] for r in recs]),

@@ -27,6 +27,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fresh.demo import run_demo
+
     res = run_demo(
         args.out,
         frames=args.frames,
