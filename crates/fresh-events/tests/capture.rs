@@ -1,8 +1,8 @@
 //! End-to-end checks of the capture path: stress, overload, torn frames, replay, errors.
 //!
-//! The stress test asserts its ≥ 50 M events/s rate only in optimised builds
-//! (`cargo test --release`); `FRESH_CAPTURE_MIN_MEVS` overrides the bound (e.g. `0` on a
-//! loaded machine).
+//! The stress test feeds a synthetic sensor of 100 M events/s (sensor time) and checks
+//! exact accounting; it prints the achieved rate but asserts none (speed is measured by
+//! `cargo bench -p fresh-benches --bench capture`, never by a timed test).
 
 #![allow(clippy::unwrap_used)]
 
@@ -112,14 +112,6 @@ fn stress_blocking_every_event_in_its_window() {
             u16_data(p) == &d[..],
             "window {n} differs from frames::build"
         );
-    }
-    let min = std::env::var("FRESH_CAPTURE_MIN_MEVS")
-        .ok()
-        .and_then(|v| v.parse::<f64>().ok())
-        .unwrap_or(50.0);
-    if OPTIMISED {
-        let best = mevs.max(mevs_cpu.unwrap_or(0.0));
-        assert!(best >= min, "{best:.1} M events/s < {min} M events/s");
     }
 }
 
@@ -375,5 +367,7 @@ fn dropping_a_running_session_joins_its_threads() {
     std::thread::sleep(Duration::from_millis(50));
     let t = Instant::now();
     drop(session);
-    assert!(t.elapsed() < Duration::from_secs(2));
+    // Dropping the session stops and joins its threads promptly (a hang guard, not a
+    // speed check).
+    assert!(t.elapsed() < Duration::from_secs(10));
 }

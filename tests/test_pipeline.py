@@ -1,0 +1,115 @@
+"""End to end: a tiny synthetic sequence through the shipped models and all four methods,
+then the evaluation, tables, figures and overlays."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fresh import synth
+from fresh.cli import main
+from fresh.evaluation import evaluate_run, load_run, write_report
+from fresh.exceptions import FreshValueError
+from fresh.overlays import write_overlays
+from fresh.pipeline import METHODS, FrameInputs, Pipeline, PipelineModels, PipelineOptions
+from fresh.runner import run_sequence
+
+FRAMES = 6
+
+
+@pytest.fixture(scope="module")
+def tiny_sequence(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("synth")
+    spec = synth.plan_test("satty", 2, "close", frames=FRAMES, seed=5)
+    synth.make_sequence(root, spec, progress=False)
+    return root / "satty-2-close"
+
+
+@pytest.fixture(scope="module")
+def models() -> PipelineModels:
+    return PipelineModels.default("satty", threads=1)
+
+
+def test_every_method_gives_a_record_per_frame(
+    tiny_sequence: Path, models: PipelineModels, tmp_path: Path
+) -> None:
+    run = run_sequence(
+        tiny_sequence,
+        tmp_path / "run",
+        models=models,
+        options=PipelineOptions(preset="fast", mc_samples=8),
+        progress=False,
+    )
+    manifest, records = load_run(run)
+    assert manifest["target"] == "satty" and manifest["frames"] == FRAMES
+    assert manifest["options"]["alpha"] == 0.2 and manifest["options"]["k_sigma"] == 3.0
+    for method in METHODS:
+        frames = sorted(r["frame"] for r in records if r["method"] == method)
+        assert frames == list(range(FRAMES))
+    for r in records:
+        assert r["status"] in ("success", "too_few_inliers", "degenerate")
+        assert r["success"] == (r["status"] == "success")
+        if r["success"]:
+            assert np.isfinite(r["translation"]).all() and len(r["rotation"]) == 9
+        else:
+            assert r["translation"] is None
+        assert len(r["bbox"]) == 4 and r["box_source"] in (
+            "initial",
+            "accepted",
+            "reused",
+            "fallback",
+        )
+        assert set(r["times_s"]) >= {"detection", "landmarks", "mc_sampling", "fusion"}
+        if r["method"] == "ransac-fusion":
+            assert r["branch"] in ("both", "rgb", "event") and r["reason"]
+            assert r["u_rgb"] is not None and r["u_event"] is not None
+    result = evaluate_run(manifest, records)
+    assert set(result.methods) == set(METHODS)
+    paths = write_report([result], tmp_path / "report")
+    assert paths["table2.md"].read_text().count("satty-2-close") >= 2
+    assert paths["figure:satty-2-close"].is_file()
+    ov = write_overlays(tiny_sequence, records, tmp_path / "overlays")
+    assert len(list((tmp_path / "overlays").glob("*.png"))) == FRAMES
+    assert "video" not in ov or ov["video"].stat().st_size > 0
+    assert main(["eval", str(run), "--out", str(tmp_path / "r")]) == 0
+
+
+def test_the_cli_runs_one_method(tiny_sequence: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    code = main(
+        [
+            "run",
+            str(tiny_sequence),
+            "--out",
+            str(out),
+            "--method",
+            "event-only",
+            "--quiet",
+            "--max-frames",
+            "2",
+        ]
+    )
+    assert code == 0
+    lines = [json.loads(x) for x in (out / "predictions.jsonl").read_text().splitlines()]
+    assert [x["method"] for x in lines] == ["event-only", "event-only"]
+
+
+def test_pipeline_checks_its_inputs(models: PipelineModels) -> None:
+    K = np.array([[1289.07, 0, 400], [0, 1289.07, 360], [0, 0, 1]])
+    with pytest.raises(FreshValueError, match="landmarks"):
+        Pipeline(models, np.zeros((5, 3)), K)
+    with pytest.raises(FreshValueError, match="unknown methods"):
+        Pipeline(models, np.zeros((18, 3)), K, methods=["bogus"])
+    p = Pipeline(models, synth_landmarks(), K, methods=["event-only"])
+    black = FrameInputs(np.zeros((720, 800, 3), np.uint8), np.full((720, 800), 127, np.uint8))
+    rec = p.process(black)["event-only"]
+    assert rec.status in ("success", "too_few_inliers", "degenerate")
+
+
+def synth_landmarks() -> np.ndarray:
+    from fresh import _fresh
+
+    return np.asarray(_fresh.SynthTarget("satty").landmarks_mm)
