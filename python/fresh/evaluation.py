@@ -335,7 +335,7 @@ def plot_sequence(result: SequenceResult, out: Path, methods: Sequence[str]) -> 
             ax.plot(frames, y, lw=1.0, color=colors.get(m), label=METHOD_TITLES.get(m, m))
             ax.plot(frames[mr.failed], y[mr.failed], "x", color="red", ms=4)
         ax.set_ylabel(label)
-        ax.set_yscale("log")
+        ax.set_yscale("symlog", linthresh=1.0)
         ax.grid(alpha=0.3)
         fused = result.methods.get("ransac-fusion")
         if fused is not None and np.isfinite(fused.u_rgb).any():
