@@ -1,0 +1,907 @@
+"""Detectors and landmark regressors as ONNX models (ONNX Runtime, no PyTorch).
+
+The contract (``docs/models.md`` has the full schema):
+
+- a **detector** takes an image (N×3×H×W float, or N×H×W×3 with ``layout="NHWC"``, values
+  in ``input_range``) and returns ``boxes`` (N×K×4, [x1, y1, x2, y2] in the network
+  input's pixels) and ``scores`` (N×K);
+- a **landmark regressor** takes a square crop (N×3×S×S) and returns ``heatmaps``
+  (N×Z×S/stride×S/stride), one per landmark.
+
+The facts a caller needs (kind, channel, target, number of landmarks, input size,
+heatmap stride, input range, pad value, MC dropout, recipe, seed) are stored as
+``fresh.*`` keys of the ONNX file's ``metadata_props``, or in a sidecar JSON file
+(``model.onnx.json`` or ``model.json``) for a model without them. Loading checks the
+graph's inputs and outputs against the metadata and raises :class:`ModelContractError`
+naming the mismatch.
+
+Pre- and post-processing follow the authors' pipeline: the box is made square (side
+max(w, h)) and scaled ×1.2 about its centre; the crop is cut and resized with one affine
+transform (:func:`crop_transform`), padding event crops with grey 127 and RGB with 0;
+event frames are folded (IgnorePolarity: \\|v − 127\\| + 127) and repeated to 3
+channels; heatmaps are decoded by argmax plus a quarter-pixel shift toward the higher
+neighbour (:func:`decode_heatmaps`) and mapped back through the exact inverse transform.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import numpy as np
+import numpy.typing as npt
+
+from fresh.exceptions import FreshValueError
+
+__all__ = [
+    "DEFAULT_MODELS_DIR",
+    "METADATA_PREFIX",
+    "SCHEMA_VERSION",
+    "Detection",
+    "Detector",
+    "LandmarkRegressor",
+    "Landmarks",
+    "MCLandmarks",
+    "ModelContractError",
+    "ModelInfo",
+    "available_providers",
+    "crop_transform",
+    "decode_heatmaps",
+    "fold_polarity",
+    "invert_affine",
+    "letterbox_transform",
+    "list_default",
+    "load_default",
+    "make_session",
+    "mc_uncertainty",
+    "prepare_crop",
+    "read_info",
+    "square_box",
+    "transform_points",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+U8 = npt.NDArray[np.uint8]
+Kind = Literal["detector", "landmarks"]
+Channel = Literal["rgb", "event"]
+Refine = Literal["quarter", "quadratic", "none"]
+
+#: Prefix of fresh's keys in the ONNX ``metadata_props``.
+METADATA_PREFIX = "fresh."
+#: Version of the metadata schema written by fresh.
+SCHEMA_VERSION = 1
+#: Where the shipped default models live (``index.json`` lists them).
+DEFAULT_MODELS_DIR = Path(__file__).resolve().parent / "default_models"
+#: Grey level of an event frame without events.
+EVENT_BACKGROUND = 127
+
+
+class ModelContractError(FreshValueError):
+    """A model file does not follow the contract: missing or inconsistent metadata, or a
+    graph whose inputs/outputs do not match it. The message names the file and the
+    mismatch."""
+
+
+# --------------------------------------------------------------------------- metadata
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """The facts of one model (its metadata).
+
+    Attributes
+    ----------
+    kind : {"detector", "landmarks"}
+    channel : {"rgb", "event"}
+        The image the model reads.
+    target : str
+        Target (object) name, e.g. ``"satty"``.
+    input_size : (int, int)
+        Network input (height, width), pixels; a landmark crop is square.
+    num_landmarks : int
+        Z, the number of heatmaps (landmark models; 0 for detectors).
+    heatmap_stride : int
+        Crop pixels per heatmap cell (landmark models; the paper: 4).
+    input_range : (float, float)
+        Values that pixel levels 0 and 255 map to (default [0, 1], no normalisation).
+    pad_value : int
+        Grey level (0–255) of the padding outside the image: 127 for events, 0 for RGB.
+    layout : {"NCHW", "NHWC"}
+        Input layout.
+    mc_dropout : bool
+        Whether the graph carries an explicit random dropout mask (MC samples differ).
+    mc_samples : int
+        Q, the number of MC samples run as one batch (the paper: 32).
+    box_scale : float
+        Square box scale about its centre before cropping (the authors: 1.2).
+    recipe : str
+        Training recipe that produced the weights (free text, e.g. ``"fresh-train-1"``).
+    seed : int or None
+        Training seed.
+    landmark_names : tuple of str
+        Optional names of the landmarks.
+    accuracy : dict
+        Measured accuracy (written by ``scripts/eval_models.py``), free form.
+    extra : dict
+        Other ``fresh.*`` keys, kept as strings.
+    path : Path or None
+        The file the model was read from (not part of the metadata).
+    """
+
+    kind: Kind
+    channel: Channel
+    target: str
+    input_size: tuple[int, int]
+    num_landmarks: int = 0
+    heatmap_stride: int = 4
+    input_range: tuple[float, float] = (0.0, 1.0)
+    pad_value: int = -1  # -1: the channel's default (127 event, 0 RGB)
+    layout: Literal["NCHW", "NHWC"] = "NCHW"
+    mc_dropout: bool = False
+    mc_samples: int = 32
+    box_scale: float = 1.2
+    recipe: str = ""
+    seed: int | None = None
+    landmark_names: tuple[str, ...] = ()
+    accuracy: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, str] = field(default_factory=dict)
+    path: Path | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.pad_value == -1:
+            pad = EVENT_BACKGROUND if self.channel == "event" else 0
+            object.__setattr__(self, "pad_value", pad)
+
+    @property
+    def heatmap_size(self) -> tuple[int, int]:
+        """(height, width) of the heatmaps of a landmark model."""
+        return (
+            self.input_size[0] // self.heatmap_stride,
+            self.input_size[1] // self.heatmap_stride,
+        )
+
+    def to_metadata(self) -> dict[str, str]:
+        """The ``fresh.*`` key/value strings to store in an ONNX file."""
+        d = asdict(self)
+        d.pop("path")
+        extra = d.pop("extra")
+        out: dict[str, str] = {f"{METADATA_PREFIX}schema": str(SCHEMA_VERSION)}
+        for k, v in d.items():
+            if v is None or (k == "landmark_names" and not v) or (k == "accuracy" and not v):
+                continue
+            if isinstance(v, bool):
+                s = "true" if v else "false"
+            elif isinstance(v, (list, tuple, dict)):
+                s = json.dumps(list(v) if isinstance(v, tuple) else v)
+            else:
+                s = str(v)
+            out[METADATA_PREFIX + k] = s
+        for k, v in extra.items():
+            out[METADATA_PREFIX + k] = str(v)
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        """The metadata as a sidecar JSON object (keys without the prefix)."""
+        d = asdict(self)
+        d.pop("path")
+        d.update(d.pop("extra"))
+        return d
+
+    @classmethod
+    def from_mapping(
+        cls, values: Mapping[str, Any], *, source: str = "<metadata>", path: Path | None = None
+    ) -> ModelInfo:
+        """Parses metadata (string values from ONNX, or JSON values from a sidecar)."""
+        v = {
+            (k[len(METADATA_PREFIX) :] if k.startswith(METADATA_PREFIX) else k): x
+            for k, x in values.items()
+        }
+        v.pop("schema", None)
+
+        def need(key: str) -> Any:
+            if key not in v:
+                raise ModelContractError(
+                    f"{source}: metadata key {METADATA_PREFIX}{key} is missing"
+                )
+            return v.pop(key)
+
+        def as_json(x: Any) -> Any:
+            return json.loads(x) if isinstance(x, str) else x
+
+        def as_bool(x: Any) -> bool:
+            if isinstance(x, bool):
+                return x
+            s = str(x).strip().lower()
+            if s in ("true", "1", "yes"):
+                return True
+            if s in ("false", "0", "no"):
+                return False
+            raise ValueError(f"not a boolean: {x!r}")
+
+        try:
+            kind = str(need("kind"))
+            if kind not in ("detector", "landmarks"):
+                raise ValueError(f"kind must be 'detector' or 'landmarks', got {kind!r}")
+            channel = str(need("channel"))
+            if channel not in ("rgb", "event"):
+                raise ValueError(f"channel must be 'rgb' or 'event', got {channel!r}")
+            size = as_json(need("input_size"))
+            size = (
+                (int(size), int(size))
+                if isinstance(size, (int, float))
+                else tuple(int(s) for s in size)
+            )
+            if len(size) != 2 or min(size) <= 0:
+                raise ValueError(f"input_size must be [height, width] > 0, got {size!r}")
+            kw: dict[str, Any] = {"kind": kind, "channel": channel, "input_size": size}
+            kw["target"] = str(need("target"))
+            if kind == "landmarks":
+                kw["num_landmarks"] = int(need("num_landmarks"))
+                kw["heatmap_stride"] = int(v.pop("heatmap_stride", 4))
+                if kw["num_landmarks"] <= 0 or kw["heatmap_stride"] <= 0:
+                    raise ValueError("num_landmarks and heatmap_stride must be > 0")
+                if size[0] != size[1]:
+                    raise ValueError(f"a landmark model's input must be square, got {size}")
+            else:
+                v.pop("num_landmarks", None)
+                v.pop("heatmap_stride", None)
+            if "input_range" in v:
+                lo, hi = (float(x) for x in as_json(v.pop("input_range")))
+                kw["input_range"] = (lo, hi)
+            if "pad_value" in v:
+                kw["pad_value"] = int(v.pop("pad_value"))
+                if not 0 <= kw["pad_value"] <= 255:
+                    raise ValueError(f"pad_value must be in 0..255, got {kw['pad_value']}")
+            if "layout" in v:
+                kw["layout"] = str(v.pop("layout")).upper()
+                if kw["layout"] not in ("NCHW", "NHWC"):
+                    raise ValueError(f"layout must be NCHW or NHWC, got {kw['layout']!r}")
+            if "mc_dropout" in v:
+                kw["mc_dropout"] = as_bool(v.pop("mc_dropout"))
+            if "mc_samples" in v:
+                kw["mc_samples"] = int(v.pop("mc_samples"))
+            if "box_scale" in v:
+                kw["box_scale"] = float(v.pop("box_scale"))
+            if "recipe" in v:
+                kw["recipe"] = str(v.pop("recipe"))
+            if "seed" in v:
+                s = v.pop("seed")
+                kw["seed"] = None if s in (None, "", "None") else int(s)
+            if "landmark_names" in v:
+                kw["landmark_names"] = tuple(str(x) for x in as_json(v.pop("landmark_names")))
+            if "accuracy" in v:
+                kw["accuracy"] = dict(as_json(v.pop("accuracy")))
+        except (ValueError, TypeError) as e:
+            raise ModelContractError(f"{source}: bad metadata: {e}") from None
+        kw["extra"] = {k: (x if isinstance(x, str) else json.dumps(x)) for k, x in v.items()}
+        return cls(path=path, **kw)
+
+
+def _sidecar(path: Path) -> Path | None:
+    for p in (path.with_name(path.name + ".json"), path.with_suffix(".json")):
+        if p.is_file():
+            return p
+    return None
+
+
+def read_info(
+    path: PathLike,
+    *,
+    metadata: Mapping[str, Any] | PathLike | None = None,
+    session: Any = None,
+) -> ModelInfo:
+    """The metadata of the ONNX file ``path``.
+
+    Order: ``metadata`` if given (a mapping, or a JSON file); else the file's ``fresh.*``
+    metadata_props; else a sidecar ``<path>.json`` / ``<stem>.json``. Raises
+    :class:`ModelContractError` when none has the required keys. ``session``: an
+    ONNX Runtime session of ``path`` already open (saves loading the file twice).
+    """
+    import onnxruntime as ort
+
+    p = Path(path)
+    if not p.is_file():
+        raise FreshValueError(f"{p}: no such model file")
+    if metadata is not None:
+        if isinstance(metadata, Mapping):
+            return ModelInfo.from_mapping(metadata, source=f"{p} (metadata argument)", path=p)
+        given = Path(metadata)
+        return ModelInfo.from_mapping(_read_json(given), source=str(given), path=p)
+    props = _onnx_metadata(p, ort) if session is None else _session_metadata(session)
+    if any(k.startswith(METADATA_PREFIX) for k in props):
+        return ModelInfo.from_mapping(
+            {k: x for k, x in props.items() if k.startswith(METADATA_PREFIX)}, source=str(p), path=p
+        )
+    side = _sidecar(p)
+    if side is not None:
+        return ModelInfo.from_mapping(_read_json(side), source=str(side), path=p)
+    raise ModelContractError(
+        f"{p}: missing metadata: the file has no {METADATA_PREFIX}* metadata_props and no "
+        f"sidecar {p.name}.json; describe the model with one (see docs/models.md)"
+    )
+
+
+def _read_json(p: Path) -> dict[str, Any]:
+    try:
+        obj = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise ModelContractError(f"{p}: cannot read the sidecar metadata: {e}") from None
+    if not isinstance(obj, dict):
+        raise ModelContractError(f"{p}: the sidecar metadata must be a JSON object")
+    return obj
+
+
+def _onnx_metadata(p: Path, ort: Any) -> dict[str, str]:
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    try:
+        sess = ort.InferenceSession(str(p), sess_options=opts, providers=["CPUExecutionProvider"])
+    except Exception as e:  # ORT raises its own exception types
+        raise ModelContractError(f"{p}: ONNX Runtime cannot load the model: {e}") from None
+    return _session_metadata(sess)
+
+
+def _session_metadata(sess: Any) -> dict[str, str]:
+    return dict(sess.get_modelmeta().custom_metadata_map)
+
+
+# --------------------------------------------------------------------------- sessions
+
+
+def available_providers() -> list[str]:
+    """ONNX Runtime's execution providers installed here."""
+    import onnxruntime as ort
+
+    return list(ort.get_available_providers())
+
+
+def make_session(
+    path: PathLike, *, threads: int | None = None, providers: Sequence[str] | None = None
+) -> Any:
+    """An ``onnxruntime.InferenceSession`` for ``path``.
+
+    ``providers`` defaults to CUDA when the CUDA provider is installed, then the CPU;
+    ``threads`` sets the intra-op thread count (``None``: ONNX Runtime's default).
+    """
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    if threads is not None:
+        if threads < 1:
+            raise FreshValueError(f"threads must be >= 1, got {threads}")
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+    if providers is None:
+        have = ort.get_available_providers()
+        providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in have]
+    try:
+        return ort.InferenceSession(str(path), sess_options=opts, providers=list(providers))
+    except Exception as e:
+        raise ModelContractError(f"{path}: ONNX Runtime cannot load the model: {e}") from None
+
+
+def _dims(shape: Sequence[Any]) -> list[int | None]:
+    return [d if isinstance(d, int) and d > 0 else None for d in shape]
+
+
+def _check_dim(src: str, what: str, got: int | None, want: int) -> None:
+    if got is not None and got != want:
+        raise ModelContractError(f"{src}: {what} is {got} in the graph but {want} in the metadata")
+
+
+def _check_graph(info: ModelInfo, sess: Any, src: str) -> tuple[str, list[str]]:
+    """Checks the graph's inputs/outputs against ``info``; returns (input, outputs)."""
+    ins = sess.get_inputs()
+    if len(ins) != 1:
+        raise ModelContractError(f"{src}: expected one input, the graph has {len(ins)}")
+    inp = ins[0]
+    if "float" not in str(inp.type):
+        raise ModelContractError(
+            f"{src}: input {inp.name!r} has type {inp.type}, expected a float tensor"
+        )
+    shape = _dims(inp.shape)
+    if len(shape) != 4:
+        raise ModelContractError(
+            f"{src}: input {inp.name!r} has rank {len(shape)} (shape {inp.shape}), expected rank 4 "
+            f"({info.layout})"
+        )
+    h, w = info.input_size
+    if info.layout == "NCHW":
+        _check_dim(src, "input channels (dim 1)", shape[1], 3)
+        _check_dim(src, "input height (dim 2)", shape[2], h)
+        _check_dim(src, "input width (dim 3)", shape[3], w)
+    else:
+        _check_dim(src, "input height (dim 1)", shape[1], h)
+        _check_dim(src, "input width (dim 2)", shape[2], w)
+        _check_dim(src, "input channels (dim 3)", shape[3], 3)
+    outs = {o.name: o for o in sess.get_outputs()}
+    if info.kind == "landmarks":
+        o = outs.get("heatmaps") or (next(iter(outs.values())) if len(outs) == 1 else None)
+        if o is None:
+            raise ModelContractError(
+                f"{src}: a landmark model needs an output named 'heatmaps' (or a single output), "
+                f"the graph has {sorted(outs)}"
+            )
+        s = _dims(o.shape)
+        if len(s) != 4:
+            raise ModelContractError(
+                f"{src}: output {o.name!r} has rank {len(s)} (shape {o.shape}), expected N×Z×h×w"
+            )
+        hh, hw = info.heatmap_size
+        _check_dim(src, f"number of landmarks (output {o.name!r} dim 1)", s[1], info.num_landmarks)
+        _check_dim(src, f"heatmap height (output {o.name!r} dim 2, input/stride)", s[2], hh)
+        _check_dim(src, f"heatmap width (output {o.name!r} dim 3, input/stride)", s[3], hw)
+        return inp.name, [o.name]
+    for name, rank, last in (("boxes", 3, 4), ("scores", 2, None)):
+        if name not in outs:
+            raise ModelContractError(
+                f"{src}: a detector needs outputs 'boxes' (N×K×4) and 'scores' (N×K); the graph "
+                f"has {sorted(outs)}"
+            )
+        s = _dims(outs[name].shape)
+        if len(s) != rank:
+            raise ModelContractError(
+                f"{src}: output {name!r} has rank {len(s)} (shape {outs[name].shape}), expected {rank}"
+            )
+        if last is not None:
+            _check_dim(src, f"output {name!r} last dim", s[-1], last)
+    return inp.name, ["boxes", "scores"]
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def square_box(box: npt.ArrayLike, scale: float = 1.2) -> F64:
+    """The square [x1, y1, x2, y2] of side max(w, h)·``scale`` about ``box``'s centre."""
+    b = np.asarray(box, dtype=np.float64).reshape(-1)
+    if b.shape != (4,) or not np.all(np.isfinite(b)):
+        raise FreshValueError(f"box: expected 4 finite numbers [x1, y1, x2, y2], got {box!r}")
+    cx, cy = (b[0] + b[2]) / 2, (b[1] + b[3]) / 2
+    side = max(b[2] - b[0], b[3] - b[1]) * scale
+    if not side > 0:
+        raise FreshValueError(f"box: empty box {b.tolist()}")
+    return np.array([cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2])
+
+
+def crop_transform(box: npt.ArrayLike, size: int, scale: float = 1.2) -> F64:
+    """The 2×3 affine from full-image pixels to the ``size``² crop of ``box``.
+
+    The crop covers the square of side max(w, h)·``scale`` about the box's centre; its
+    left/top edge maps to 0 and its side to ``size`` (x' = (x − x0)·size/side).
+    Coordinates follow OpenCV's convention (pixel centres at integers), so the same
+    matrix drives :func:`cv2.warpAffine` and the keypoints.
+    """
+    sq = square_box(box, scale)
+    k = size / (sq[2] - sq[0])
+    return np.array([[k, 0.0, -sq[0] * k], [0.0, k, -sq[1] * k]])
+
+
+def letterbox_transform(image_size: tuple[int, int], input_size: tuple[int, int]) -> F64:
+    """The 2×3 affine that fits a (width, height) image into an (height, width) input,
+    keeping the aspect ratio, centred (the detector's resize)."""
+    w, h = image_size
+    ih, iw = input_size
+    k = min(iw / w, ih / h)
+    return np.array([[k, 0.0, (iw - w * k) / 2], [0.0, k, (ih - h * k) / 2]])
+
+
+def invert_affine(A: npt.ArrayLike) -> F64:
+    """The exact inverse of a 2×3 affine (x = A⁻¹ x')."""
+    a = np.asarray(A, dtype=np.float64)
+    m = a[:, :2]
+    inv = np.linalg.inv(m)
+    return np.concatenate([inv, -(inv @ a[:, 2:])], axis=1)
+
+
+def transform_points(A: npt.ArrayLike, points: npt.ArrayLike) -> F64:
+    """Applies the 2×3 affine ``A`` to (…, 2) points."""
+    a = np.asarray(A, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    out: F64 = p @ a[:, :2].T + a[:, 2]
+    return out
+
+
+def fold_polarity(event: npt.ArrayLike) -> U8:
+    """IgnorePolarity: |v − 127| + 127, clamped to [127, 255]; greyscale H×W (an
+    H×W×3 frame is read from its first channel)."""
+    e = np.asarray(event)
+    if e.ndim == 3:
+        e = e[..., 0]
+    if e.ndim != 2:
+        raise FreshValueError(f"event frame: expected H×W or H×W×3, got shape {e.shape}")
+    v = np.abs(e.astype(np.int16) - EVENT_BACKGROUND) + EVENT_BACKGROUND
+    return np.clip(v, EVENT_BACKGROUND, 255).astype(np.uint8)
+
+
+def _to_rgb_u8(image: npt.ArrayLike, channel: Channel) -> U8:
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise FreshValueError(f"image: expected uint8 pixels, got {img.dtype}")
+    if channel == "event":
+        g = fold_polarity(img)
+        return np.repeat(g[..., None], 3, axis=2)
+    if img.ndim == 2:
+        return np.repeat(img[..., None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise FreshValueError(f"RGB image: expected H×W×3, got shape {img.shape}")
+    return img
+
+
+def _warp(img: U8, A: F64, size: tuple[int, int], pad: int) -> U8:
+    import cv2
+
+    h, w = size
+    out = cv2.warpAffine(
+        img,
+        A,
+        (w, h),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(pad, pad, pad),
+    )
+    return np.asarray(out, dtype=np.uint8)
+
+
+def _to_input(crops: U8, info: ModelInfo) -> F32:
+    """N×H×W×3 uint8 → the network's float input."""
+    lo, hi = info.input_range
+    x = crops.astype(np.float32) * np.float32((hi - lo) / 255.0) + np.float32(lo)
+    if info.layout == "NCHW":
+        x = x.transpose(0, 3, 1, 2)
+    return np.ascontiguousarray(x)
+
+
+def prepare_crop(
+    image: npt.ArrayLike,
+    box: npt.ArrayLike,
+    *,
+    size: int,
+    channel: Channel,
+    scale: float = 1.2,
+    pad_value: int | None = None,
+) -> tuple[U8, F64]:
+    """The authors' crop: (size×size×3 uint8, the 2×3 affine full image → crop)."""
+    A = crop_transform(box, size, scale)
+    pad = (EVENT_BACKGROUND if channel == "event" else 0) if pad_value is None else pad_value
+    return _warp(_to_rgb_u8(image, channel), A, (size, size), pad), A
+
+
+# --------------------------------------------------------------------------- decoding
+
+
+def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tuple[F64, F64]:
+    """Heatmap peaks: ((…, Z, 2) x, y in heatmap cells, (…, Z) peak values).
+
+    ``refine="quarter"`` (the authors): argmax plus 0.25 cell toward the higher
+    neighbour, along x and y separately; ``"quadratic"``: the vertex of the parabola
+    through the peak and its two neighbours (sub-pixel, at most ±0.5); ``"none"``: the
+    argmax.
+    """
+    hm = np.asarray(heatmaps, dtype=np.float64)
+    if hm.ndim < 3:
+        raise FreshValueError(f"heatmaps: expected (…, Z, h, w), got shape {hm.shape}")
+    *lead, h, w = hm.shape
+    flat = hm.reshape(-1, h * w)
+    idx = np.argmax(flat, axis=1)
+    conf = flat[np.arange(flat.shape[0]), idx]
+    ys, xs = np.divmod(idx, w)
+    xy = np.stack([xs, ys], axis=1).astype(np.float64)
+    if refine != "none":
+        if refine not in ("quarter", "quadratic"):
+            raise FreshValueError(f"refine: expected quarter, quadratic or none, got {refine!r}")
+        maps = hm.reshape(-1, h, w)
+        r = np.arange(flat.shape[0])
+        for axis, n in ((0, w), (1, h)):
+            c = xy[:, axis].astype(np.int64)
+            ok = (c > 0) & (c < n - 1)
+            lo_i, hi_i = np.clip(c - 1, 0, n - 1), np.clip(c + 1, 0, n - 1)
+            if axis == 0:
+                lo, hi = maps[r, ys, lo_i], maps[r, ys, hi_i]
+            else:
+                lo, hi = maps[r, lo_i, xs], maps[r, hi_i, xs]
+            if refine == "quarter":
+                d = 0.25 * np.sign(hi - lo)
+            else:
+                denom = lo - 2 * conf + hi
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    d = np.where(denom < 0, 0.5 * (lo - hi) / denom, 0.0)
+                d = np.clip(d, -0.5, 0.5)
+            xy[:, axis] += np.where(ok, d, 0.0)
+    return xy.reshape(*lead, 2), conf.reshape(lead)
+
+
+def mc_uncertainty(samples_xy: npt.ArrayLike, factor: float = 3.0) -> float:
+    """U of the paper from (Q, Z, 2) MC keypoints: factor·std over Q, averaged over x and
+    y, median over landmarks (the paper: factor 3; the authors' code: 2)."""
+    s = np.asarray(samples_xy, dtype=np.float64)
+    if s.ndim != 3 or s.shape[-1] != 2:
+        raise FreshValueError(f"samples: expected (Q, Z, 2), got shape {s.shape}")
+    u = factor * s.std(axis=0).mean(axis=-1)
+    return float(np.median(u))
+
+
+# --------------------------------------------------------------------------- models
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A detector's output on one image: boxes sorted by score, full-image pixels."""
+
+    boxes: F64  # (K, 4) [x1, y1, x2, y2]
+    scores: F64  # (K,)
+
+    @property
+    def box(self) -> F64 | None:
+        """The best box, or ``None`` when there is none."""
+        return self.boxes[0] if len(self.boxes) else None
+
+    @property
+    def score(self) -> float:
+        """The best score (0 when there is no box)."""
+        return float(self.scores[0]) if len(self.scores) else 0.0
+
+
+@dataclass(frozen=True)
+class Landmarks:
+    """Keypoints of one crop.
+
+    Attributes
+    ----------
+    keypoints : (Z, 2) float64
+        Full-image pixels.
+    confidence : (Z,) float64
+        Heatmap peak value per landmark.
+    crop_from_image : (2, 3) float64
+        The crop transform used.
+    """
+
+    keypoints: F64
+    confidence: F64
+    crop_from_image: F64
+
+
+@dataclass(frozen=True)
+class MCLandmarks:
+    """Q MC-dropout samples of one crop: ``samples`` (Q, Z, 2) full-image pixels,
+    ``confidence`` (Q, Z), their ``mean`` and ``std`` (Z, 2)."""
+
+    samples: F64
+    confidence: F64
+    crop_from_image: F64
+
+    @property
+    def mean(self) -> F64:
+        out: F64 = self.samples.mean(axis=0)
+        return out
+
+    @property
+    def std(self) -> F64:
+        out: F64 = self.samples.std(axis=0)
+        return out
+
+    def uncertainty(self, factor: float = 3.0) -> float:
+        """See :func:`mc_uncertainty`."""
+        return mc_uncertainty(self.samples, factor)
+
+
+class _Model:
+    kind: Kind
+
+    def __init__(
+        self,
+        path: PathLike,
+        *,
+        metadata: Mapping[str, Any] | PathLike | None = None,
+        threads: int | None = None,
+        providers: Sequence[str] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FreshValueError(f"{self.path}: no such model file")
+        self.session = make_session(self.path, threads=threads, providers=providers)
+        info = read_info(self.path, metadata=metadata, session=self.session)
+        if info.kind != self.kind:
+            raise ModelContractError(
+                f"{self.path}: metadata kind is {info.kind!r}, expected {self.kind!r} for "
+                f"{type(self).__name__}"
+            )
+        self.info = info
+        self.input_name, self.output_names = _check_graph(info, self.session, str(self.path))
+        shape = self.session.get_inputs()[0].shape
+        self.static_batch: int | None = shape[0] if isinstance(shape[0], int) else None
+
+    def __repr__(self) -> str:
+        i = self.info
+        return (
+            f"{type(self).__name__}({str(self.path)!r}, target={i.target!r}, channel={i.channel!r})"
+        )
+
+    def _run(self, x: F32) -> list[Any]:
+        """Runs the graph, splitting ``x`` into the static batch size if the graph has one."""
+        b = self.static_batch
+        if b is None or b == x.shape[0]:
+            return list(self.session.run(self.output_names, {self.input_name: x}))
+        if x.shape[0] % b:
+            raise FreshValueError(
+                f"{self.path}: batch {x.shape[0]} is not a multiple of the model's {b}"
+            )
+        parts = [
+            self.session.run(self.output_names, {self.input_name: x[i : i + b]})
+            for i in range(0, x.shape[0], b)
+        ]
+        return [np.concatenate([p[j] for p in parts]) for j in range(len(self.output_names))]
+
+
+class Detector(_Model):
+    """A detector ONNX model (see the module docs for the contract).
+
+    Parameters
+    ----------
+    path : path-like
+        The ONNX file.
+    metadata : mapping or path-like, optional
+        Metadata to use instead of the file's (a mapping, or a sidecar JSON file).
+    threads : int, optional
+        ONNX Runtime intra-op threads.
+    providers : list of str, optional
+        Execution providers (default: CUDA when installed, then CPU).
+    """
+
+    kind: Kind = "detector"
+
+    def input_transform(self, image_size: tuple[int, int]) -> F64:
+        """The 2×3 affine from a (width, height) image to the network input."""
+        return letterbox_transform(image_size, self.info.input_size)
+
+    def preprocess(self, image: npt.ArrayLike) -> tuple[F32, F64]:
+        """(1×… network input, the 2×3 affine image → input)."""
+        img = _to_rgb_u8(image, self.info.channel)
+        A = self.input_transform((img.shape[1], img.shape[0]))
+        x = _warp(img, A, self.info.input_size, self.info.pad_value)
+        return _to_input(x[None], self.info), A
+
+    def detect(self, image: npt.ArrayLike) -> Detection:
+        """Boxes and scores on one H×W×3 RGB (or H×W event) uint8 image, best first."""
+        x, A = self.preprocess(image)
+        boxes, scores = self._run(x)
+        b = np.asarray(boxes, dtype=np.float64)[0].reshape(-1, 4)
+        s = np.asarray(scores, dtype=np.float64)[0].reshape(-1)
+        inv = invert_affine(A)
+        full = transform_points(inv, b.reshape(-1, 2, 2)).reshape(-1, 4)
+        order = np.argsort(-s, kind="stable")
+        return Detection(full[order], s[order])
+
+
+class LandmarkRegressor(_Model):
+    """A landmark-heatmap ONNX model (see the module docs for the contract).
+
+    Parameters as for :class:`Detector`. ``refine`` chooses the heatmap decoding
+    (:func:`decode_heatmaps`).
+    """
+
+    kind: Kind = "landmarks"
+
+    def __init__(
+        self,
+        path: PathLike,
+        *,
+        metadata: Mapping[str, Any] | PathLike | None = None,
+        threads: int | None = None,
+        providers: Sequence[str] | None = None,
+        refine: Refine = "quarter",
+    ) -> None:
+        super().__init__(path, metadata=metadata, threads=threads, providers=providers)
+        self.refine: Refine = refine
+
+    @property
+    def crop_size(self) -> int:
+        return self.info.input_size[0]
+
+    def preprocess(self, image: npt.ArrayLike, box: npt.ArrayLike) -> tuple[U8, F64]:
+        """(size×size×3 uint8 crop, the 2×3 affine image → crop)."""
+        i = self.info
+        return prepare_crop(
+            image,
+            box,
+            size=self.crop_size,
+            channel=i.channel,
+            scale=i.box_scale,
+            pad_value=i.pad_value,
+        )
+
+    def heatmaps(self, crops: U8) -> F32:
+        """Raw heatmaps (N, Z, h, w) of N×S×S×3 uint8 crops."""
+        out = self._run(_to_input(crops, self.info))[0]
+        return np.asarray(out, dtype=np.float32)
+
+    def _decode(self, hm: F32, A: F64) -> tuple[F64, F64]:
+        xy, conf = decode_heatmaps(hm, self.refine)
+        crop_xy = xy * self.info.heatmap_stride
+        return transform_points(invert_affine(A), crop_xy), conf
+
+    def predict(self, image: npt.ArrayLike, box: npt.ArrayLike) -> Landmarks:
+        """Keypoints (full-image pixels) of the object in ``box`` ([x1, y1, x2, y2])."""
+        crop, A = self.preprocess(image, box)
+        kp, conf = self._decode(self.heatmaps(crop[None]), A)
+        return Landmarks(kp[0], conf[0], A)
+
+    def predict_mc(
+        self, image: npt.ArrayLike, box: npt.ArrayLike, samples: int | None = None
+    ) -> MCLandmarks:
+        """Q MC-dropout samples (Q = ``samples`` or the metadata's ``mc_samples``), run as
+        one batch. Raises :class:`ModelContractError` for a model without MC dropout."""
+        if not self.info.mc_dropout:
+            raise ModelContractError(
+                f"{self.path}: the metadata says this model carries no MC dropout "
+                f"({METADATA_PREFIX}mc_dropout is false); load the MC variant"
+            )
+        q = self.info.mc_samples if samples is None else samples
+        if q < 2:
+            raise FreshValueError(f"samples must be >= 2, got {q}")
+        crop, A = self.preprocess(image, box)
+        batch = np.repeat(crop[None], q, axis=0)
+        kp, conf = self._decode(self.heatmaps(batch), A)
+        return MCLandmarks(kp, conf, A)
+
+
+# --------------------------------------------------------------------------- defaults
+
+
+def _default_index(directory: Path | None = None) -> list[ModelInfo]:
+    d = DEFAULT_MODELS_DIR if directory is None else directory
+    index = d / "index.json"
+    if not index.is_file():
+        return []
+    obj = _read_json(index)
+    out = []
+    for entry in obj.get("models", []):
+        p = d / entry["file"]
+        out.append(ModelInfo.from_mapping(entry["metadata"], source=str(index), path=p))
+    return out
+
+
+def list_default() -> list[ModelInfo]:
+    """The models shipped with fresh (their metadata, with ``path`` set)."""
+    return _default_index()
+
+
+def load_default(
+    target: str,
+    channel: Channel,
+    kind: Kind,
+    mc: bool = False,
+    *,
+    threads: int | None = None,
+    providers: Sequence[str] | None = None,
+) -> Detector | LandmarkRegressor:
+    """A shipped model: ``kind`` "detector" or "landmarks" for ``target`` and ``channel``;
+    ``mc=True`` picks the landmark model with the MC-dropout mask."""
+    found = [
+        m
+        for m in list_default()
+        if m.target == target
+        and m.channel == channel
+        and m.kind == kind
+        and (kind == "detector" or m.mc_dropout == mc)
+    ]
+    if not found:
+        have = ", ".join(
+            f"{m.target}/{m.channel}/{m.kind}{'/mc' if m.mc_dropout else ''}"
+            for m in list_default()
+        )
+        raise FreshValueError(
+            f"no shipped {kind} model for target {target!r}, channel {channel!r}"
+            f"{' with MC dropout' if mc else ''}; shipped: {have or 'none'}"
+        )
+    path = found[0].path
+    assert path is not None
+    if kind == "detector":
+        return Detector(path, threads=threads, providers=providers)
+    return LandmarkRegressor(path, threads=threads, providers=providers)
