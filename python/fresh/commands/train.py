@@ -1,0 +1,131 @@
+"""``fresh train``: train fresh's detectors and landmark regressors (needs ``fresh[train]``).
+
+``fresh train landmarks --data DIR... --val DIR... --target satty --channel rgb --out DIR
+[--stages 128:2.5:3000,256:2:2000] [--batch 16] [--seed 0] [--device auto] [--threads 1]
+[--resume] [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh
+train detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
+export CKPT OUT.onnx [--mc]`` writes the ONNX model with its metadata (``--mc``: the
+explicit-mask MC-dropout variant of the same weights). Training reads only FRESH-layout
+folders with ``train.json`` (``fresh synth`` training sets); validation reads ``test.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from fresh.exceptions import FreshError
+
+NAME = "train"
+HELP = "train a detector or landmark regressor on fresh synth data, or export one to ONNX"
+
+_DEFAULT_STAGES = {"landmarks": "128:2.5:3000,256:2:2000", "detector": "256:0:4000"}
+
+
+def _need_torch() -> None:
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise FreshError(
+            "fresh train needs PyTorch: install the training extra, pip install 'fresh[train]'"
+        ) from None
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Adds ``landmarks``, ``detector`` and ``export``."""
+    sub = parser.add_subparsers(dest="train_command", metavar="ACTION", required=True)
+    for kind in ("landmarks", "detector"):
+        p = sub.add_parser(kind, help=f"train a {kind} model", description=f"Train a {kind} model.")
+        p.add_argument(
+            "--data",
+            type=Path,
+            nargs="+",
+            required=True,
+            help="training sequence folders (or folders of them)",
+        )
+        p.add_argument(
+            "--val", type=Path, nargs="*", default=[], help="held-out sequence folders (test.json)"
+        )
+        p.add_argument(
+            "--target", required=True, help="target name written into the model (e.g. satty)"
+        )
+        p.add_argument("--channel", choices=["rgb", "event"], required=True)
+        p.add_argument(
+            "--out", type=Path, required=True, help="run folder: checkpoints, log, curves"
+        )
+        p.add_argument(
+            "--stages",
+            default=_DEFAULT_STAGES[kind],
+            help="curriculum size:sigma:steps[:lr],... (default %(default)s)",
+        )
+        p.add_argument("--batch", type=int, default=16)
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument(
+            "--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1, ..."
+        )
+        p.add_argument("--threads", type=int, default=1, help="PyTorch CPU threads (default 1)")
+        p.add_argument("--dropout", type=float, default=0.1 if kind == "landmarks" else 0.0)
+        p.add_argument(
+            "--dropout-where",
+            choices=["encoder", "stem"],
+            default="encoder",
+            help="the paper: after every encoder activation; the authors' code: stem only",
+        )
+        p.add_argument("--widths", default=None, help="five channel widths, e.g. 12,24,32,48,64")
+        p.add_argument("--val-every", type=int, default=250)
+        p.add_argument("--ckpt-every", type=int, default=200)
+        p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+        p.add_argument(
+            "--max-minutes",
+            type=float,
+            default=None,
+            help="stop (with a checkpoint) after this long",
+        )
+        p.set_defaults(func=_run_train, kind=kind)
+    e = sub.add_parser("export", help="export a checkpoint to ONNX with fresh's metadata")
+    e.add_argument("checkpoint", type=Path)
+    e.add_argument("output", type=Path)
+    e.add_argument(
+        "--mc", action="store_true", help="the MC-dropout variant (explicit random mask)"
+    )
+    e.add_argument("--size", type=int, default=None, help="input size (default: the last stage's)")
+    e.set_defaults(func=_run_export)
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    _need_torch()
+    from fresh.train.trainer import TrainConfig, parse_stages, train
+
+    widths = [int(w) for w in args.widths.split(",")] if args.widths else None
+    cfg = TrainConfig(
+        kind=args.kind,
+        channel=args.channel,
+        target=args.target,
+        data=[str(p) for p in args.data],
+        val=[str(p) for p in args.val],
+        out=str(args.out),
+        stages=parse_stages(args.stages),
+        batch=args.batch,
+        seed=args.seed,
+        device=args.device,
+        threads=args.threads,
+        dropout=args.dropout,
+        dropout_where=args.dropout_where,
+        val_every=args.val_every,
+        ckpt_every=args.ckpt_every,
+        **({"widths": widths} if widths else {}),
+    )
+    if widths is None and args.kind == "detector":
+        cfg.widths = [8, 16, 24, 32, 48]
+    last = train(cfg, resume=args.resume, max_minutes=args.max_minutes)
+    print(f"checkpoint: {last}")
+    return 0
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    _need_torch()
+    from fresh.train.export import export_checkpoint
+
+    info = export_checkpoint(args.checkpoint, args.output, mc=args.mc, size=args.size)
+    print(f"{args.output}: {info.kind} {info.channel} {info.target} input {info.input_size}")
+    return 0

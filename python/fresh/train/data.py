@@ -1,0 +1,235 @@
+"""Training samples from FRESH-layout sequence folders (``fresh synth`` training sets).
+
+Every sample is cut with ONE affine: the random rotation/translation/scale about the
+object and the crop (or the detector's letterbox) are composed before a single
+``cv2.warpAffine``; the keypoints go through the same matrix, so labels and pixels
+cannot drift apart. Images are read through :class:`fresh.dataset.Sequence`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from fresh.dataset import Sequence
+from fresh.exceptions import DatasetError
+from fresh.models import EVENT_BACKGROUND, crop_transform, letterbox_transform, transform_points
+from fresh.train.augment import AugmentConfig, augment_event, augment_rgb
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+U8 = npt.NDArray[np.uint8]
+
+
+def find_sequences(paths: list[Path], split: str) -> list[Sequence]:
+    """The sequence folders under ``paths`` (each a sequence, or a folder of them) that
+    have ``<split>.json``."""
+    out: list[Sequence] = []
+    for p in paths:
+        p = Path(p)
+        if (p / f"{split}.json").is_file():
+            out.append(Sequence(p, split=split))
+        elif p.is_dir():
+            out += [
+                Sequence(q, split=split)
+                for q in sorted(p.iterdir())
+                if (q / f"{split}.json").is_file()
+            ]
+    if not out:
+        raise DatasetError(f"no sequence with {split}.json under {', '.join(map(str, paths))}")
+    return out
+
+
+def _h(A: F64) -> F64:
+    return np.vstack([A, [0.0, 0.0, 1.0]])
+
+
+def random_similarity(
+    rng: np.random.Generator,
+    centre: npt.ArrayLike,
+    rot_deg: float,
+    shift: npt.ArrayLike,
+    scale: float,
+) -> F64:
+    """A 2×3 rotation by ``rot_deg`` and ``scale`` about ``centre``, then ``shift``."""
+    del rng
+    c = np.asarray(centre, dtype=np.float64)
+    a = math.radians(rot_deg)
+    R = scale * np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    t = c - R @ c + np.asarray(shift, dtype=np.float64)
+    return np.concatenate([R, t[:, None]], axis=1)
+
+
+def gaussian_heatmaps(points: F64, size: int, sigma: float) -> F32:
+    """(Z, size, size) Gaussians of std ``sigma`` cells at ``points`` (heatmap cells)."""
+    g = np.arange(size, dtype=np.float32)
+    dx = g[None, :] - points[:, 0:1].astype(np.float32)
+    dy = g[None, :] - points[:, 1:2].astype(np.float32)
+    ex = np.exp(-(dx**2) / (2 * sigma**2))
+    ey = np.exp(-(dy**2) / (2 * sigma**2))
+    out: F32 = ey[:, :, None] * ex[:, None, :]
+    return out
+
+
+@dataclass
+class _Frame:
+    seq: int
+    index: int
+
+
+class _Base:
+    def __init__(self, sequences: list[Sequence], channel: str, augment: bool, seed: int) -> None:
+        if channel not in ("rgb", "event"):
+            raise ValueError(f"channel must be rgb or event, got {channel!r}")
+        self.sequences = sequences
+        self.channel = channel
+        self.augment = augment
+        self.cfg = AugmentConfig()
+        self.frames = [_Frame(s, i) for s, seq in enumerate(sequences) for i in range(len(seq))]
+        self.seed = seed
+        self.epoch = 0
+        self.num_landmarks = sequences[0].labels.num_landmarks
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def _rng(self, i: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, self.epoch, i])
+
+    def _image(self, f: _Frame) -> U8:
+        seq = self.sequences[f.seq]
+        return seq.rgb(f.index) if self.channel == "rgb" else seq.event(f.index)
+
+    def _finish(self, crop: U8, rng: np.random.Generator) -> F32:
+        if self.channel == "event":
+            if self.augment:
+                crop = augment_event(crop, rng, self.cfg)
+            else:
+                from fresh.models import fold_polarity
+
+                crop = np.repeat(fold_polarity(crop)[..., None], 3, axis=2)
+        elif self.augment:
+            crop = augment_rgb(crop, rng, self.cfg)
+        out: F32 = np.ascontiguousarray(crop.transpose(2, 0, 1), dtype=np.float32) / np.float32(
+            255.0
+        )
+        return out
+
+    def _warp(self, img: U8, A: F64, size: tuple[int, int]) -> U8:
+        pad = EVENT_BACKGROUND if self.channel == "event" else 0
+        border = pad if img.ndim == 2 else (pad, pad, pad)
+        return np.asarray(
+            cv2.warpAffine(
+                img,
+                A,
+                (size[1], size[0]),
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=border,
+            ),
+            dtype=np.uint8,
+        )
+
+
+class LandmarkSamples(_Base):
+    """(crop 3×S×S float in [0, 1], heatmaps Z×S/4×S/4, keypoints Z×2 in crop pixels).
+
+    The box is the label's; with augmentation the crop is also rotated (any angle),
+    shifted by up to ``translation_frac`` of the box side and scaled, as a detector's
+    box would be off.
+    """
+
+    def __init__(
+        self,
+        sequences: list[Sequence],
+        channel: str,
+        *,
+        size: int = 128,
+        sigma: float = 2.0,
+        stride: int = 4,
+        augment: bool = True,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(sequences, channel, augment, seed)
+        self.size = size
+        self.sigma = sigma
+        self.stride = stride
+
+    def __getitem__(self, i: int) -> tuple[F32, F32, F32]:
+        f = self.frames[i]
+        lab = self.sequences[f.seq].labels
+        kp = lab.keypoints[f.index]
+        box = lab.bbox[f.index].astype(np.float64)
+        rng = self._rng(i)
+        A = crop_transform(box, self.size)
+        if self.augment:
+            c = self.cfg
+            S = random_similarity(
+                rng,
+                (self.size / 2, self.size / 2),
+                rng.uniform(-c.rotation_deg, c.rotation_deg),
+                rng.uniform(-c.translation_frac, c.translation_frac, 2) * self.size,
+                rng.uniform(*c.scale_range),
+            )
+            A = (_h(S) @ _h(A))[:2]
+        crop = self._warp(self._image(f), A, (self.size, self.size))
+        kp_crop = transform_points(A, kp)
+        hm = gaussian_heatmaps(kp_crop / self.stride, self.size // self.stride, self.sigma)
+        return self._finish(crop, rng), hm, kp_crop.astype(np.float32)
+
+
+class DetectorSamples(_Base):
+    """(image 3×H×W float, centre heatmap 1×H/4×W/4, size 2 (w, h input px), centre 2
+    (input px)) of the full frame letterboxed to ``size`` (rotated, shifted, scaled with
+    augmentation; the box is re-derived from the moved keypoints)."""
+
+    def __init__(
+        self,
+        sequences: list[Sequence],
+        channel: str,
+        *,
+        size: int = 256,
+        stride: int = 4,
+        augment: bool = True,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(sequences, channel, augment, seed)
+        self.size = size
+        self.stride = stride
+
+    def __getitem__(self, i: int) -> tuple[F32, F32, F32, F32]:
+        f = self.frames[i]
+        seq = self.sequences[f.seq]
+        lab = seq.labels
+        img = self._image(f)
+        h, w = img.shape[:2]
+        A = letterbox_transform((w, h), (self.size, self.size))
+        rng = self._rng(i)
+        kp = lab.keypoints[f.index]
+        if self.augment:
+            c = self.cfg
+            kc = transform_points(A, kp).mean(axis=0)
+            S = random_similarity(
+                rng,
+                kc,
+                rng.uniform(-c.rotation_deg, c.rotation_deg),
+                rng.uniform(-c.translation_frac, c.translation_frac, 2) * self.size,
+                rng.uniform(0.7, 1.3),
+            )
+            A = (_h(S) @ _h(A))[:2]
+        x = self._warp(img, A, (self.size, self.size))
+        k = transform_points(A, kp)
+        lo, hi = k.min(0), k.max(0)
+        pad = 0.1 * (hi - lo)  # the dataset's 10 % rule
+        lo, hi = lo - pad, hi + pad
+        centre = ((lo + hi) / 2).astype(np.float32)
+        wh = (hi - lo).astype(np.float32)
+        n = self.size // self.stride
+        sigma = max(1.0, float(min(wh)) / self.stride / 6)
+        hm = gaussian_heatmaps((centre / self.stride)[None].astype(np.float64), n, sigma)
+        return self._finish(x, rng), hm, wh, centre

@@ -1,0 +1,376 @@
+"""The training loop: curriculum stages, checkpoints with resume, validation curves.
+
+One command trains one model (``fresh train landmarks`` / ``fresh train detector``);
+the same command runs on a GPU (``--device auto`` picks CUDA when present). A run
+writes into its output folder::
+
+    last.pt            the latest checkpoint (resumed from with --resume)
+    stage<k>.pt        the checkpoint at the end of curriculum stage k
+    log.jsonl          one JSON object per logged step and per validation
+    curves.csv         step, stage, size, loss, validation metrics
+    curves.png         the validation curves (matplotlib)
+    config.json        the run's configuration
+
+Reproducible from its seed: Python, NumPy and PyTorch are seeded, the batches are drawn
+by a seeded generator and each sample's augmentation is drawn from (seed, epoch, index).
+On a CPU the run is bit-reproducible only with the same thread count.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from fresh.models import (
+    crop_transform,
+    decode_heatmaps,
+    invert_affine,
+    letterbox_transform,
+    transform_points,
+)
+from fresh.train.data import DetectorSamples, LandmarkSamples, find_sequences
+from fresh.train.nets import CenterNet, DetectorExport, HeatmapNet, count_parameters
+
+RECIPE = "fresh-train-1"
+
+
+@dataclass
+class Stage:
+    """One curriculum stage: crop/input ``size``, heatmap ``sigma`` (cells), ``steps``."""
+
+    size: int
+    sigma: float
+    steps: int
+    lr: float = 2e-3
+
+
+@dataclass
+class TrainConfig:
+    kind: str  # "landmarks" or "detector"
+    channel: str
+    target: str
+    data: list[str]
+    val: list[str]
+    out: str
+    stages: list[Stage]
+    batch: int = 16
+    seed: int = 0
+    device: str = "auto"
+    threads: int = 1
+    dropout: float = 0.1
+    dropout_where: str = "encoder"
+    widths: list[int] = field(default_factory=lambda: [12, 24, 32, 48, 64])
+    ckpt_every: int = 200
+    val_every: int = 250
+    val_frames: int = 60
+    log_every: int = 25
+    recipe: str = RECIPE
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> TrainConfig:
+        d = dict(d)
+        d["stages"] = [Stage(**s) for s in d["stages"]]
+        return cls(**d)
+
+
+def parse_stages(text: str) -> list[Stage]:
+    """``"128:2.5:3000,256:2:2000"`` → stages (size:sigma:steps[:lr])."""
+    out = []
+    for part in text.split(","):
+        f = part.split(":")
+        if len(f) not in (3, 4):
+            raise ValueError(f"stage {part!r}: expected size:sigma:steps[:lr]")
+        out.append(Stage(int(f[0]), float(f[1]), int(f[2]), float(f[3]) if len(f) == 4 else 2e-3))
+    return out
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)  # noqa: NPY002  (third-party code that uses the global state)
+    torch.manual_seed(seed)
+
+
+def build_model(cfg: TrainConfig, num_landmarks: int) -> torch.nn.Module:
+    w = tuple(cfg.widths)
+    assert len(w) == 5
+    if cfg.kind == "landmarks":
+        return HeatmapNet(num_landmarks, w, cfg.dropout, cfg.dropout_where)  # type: ignore[arg-type]
+    return CenterNet(w)  # type: ignore[arg-type]
+
+
+def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """CenterNet's penalty-reduced focal loss."""
+    p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
+    pos = target.ge(0.999).float()
+    neg = 1 - pos
+    pos_loss = torch.log(p) * (1 - p) ** 2 * pos
+    neg_loss = torch.log(1 - p) * p**2 * (1 - target) ** 4 * neg
+    n = pos.sum().clamp(min=1)
+    return -(pos_loss.sum() + neg_loss.sum()) / n
+
+
+def detector_loss(
+    net: CenterNet, x: torch.Tensor, hm: torch.Tensor, wh: torch.Tensor, centre: torch.Tensor
+) -> torch.Tensor:
+    out_hm, out_wh, out_off = net(x)
+    n, _, h, w = out_hm.shape
+    c = centre / net.stride
+    cell = c.round().clamp(0, w - 1).long()
+    # the peak of the target sits at the rounded cell: make it exactly 1 there
+    hm = hm.clone()
+    hm[torch.arange(n), 0, cell[:, 1], cell[:, 0]] = 1.0
+    idx = (cell[:, 1] * w + cell[:, 0]).view(n, 1, 1).expand(n, 2, 1)
+    pwh = out_wh.reshape(n, 2, h * w).gather(2, idx).view(n, 2)
+    poff = out_off.reshape(n, 2, h * w).gather(2, idx).view(n, 2)
+    l_wh = F.l1_loss(pwh, wh / net.size_unit)
+    l_off = F.l1_loss(poff, c - cell.float())
+    return focal_loss(out_hm, hm) + 1.0 * l_wh + 1.0 * l_off
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
+    x2, y2 = min(a[2], b[2]), min(a[3], b[3])
+    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
+    ua = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / ua) if ua > 0 else 0.0
+
+
+@torch.no_grad()
+def validate(
+    model: torch.nn.Module, cfg: TrainConfig, val_seqs: list[Any], size: int, device: torch.device
+) -> dict[str, float]:
+    """Landmarks: median / mean error in full-image pixels with the label box (no
+    augmentation); detector: mean IoU and the fraction of frames with IoU > 0.5."""
+    model.eval()
+    rng = np.random.default_rng(12345)
+    frames = [(s, i) for s in range(len(val_seqs)) for i in range(len(val_seqs[s]))]
+    pick = rng.choice(len(frames), min(cfg.val_frames, len(frames)), replace=False)
+    errs: list[float] = []
+    ious: list[float] = []
+    for j in pick:
+        s, i = frames[int(j)]
+        seq = val_seqs[s]
+        lab = seq.labels
+        img = seq.rgb(i) if cfg.channel == "rgb" else seq.event(i)
+        if cfg.kind == "landmarks":
+            ds = LandmarkSamples([seq], cfg.channel, size=size, augment=False)
+            x, _, _ = ds[i]
+            hm = model(torch.from_numpy(x)[None].to(device)).float().cpu().numpy()
+            xy, _ = decode_heatmaps(hm[0])
+            A = crop_transform(lab.bbox[i].astype(np.float64), size)
+            kp = transform_points(invert_affine(A), xy * HeatmapNet.stride)
+            errs += list(np.linalg.norm(kp - lab.keypoints[i], axis=1))
+        else:
+            ds2 = DetectorSamples([seq], cfg.channel, size=size, augment=False)
+            x, _, _, _ = ds2[i]
+            boxes, _ = DetectorExport(model)(torch.from_numpy(x)[None].to(device))  # type: ignore[arg-type]
+            A = letterbox_transform((img.shape[1], img.shape[0]), (size, size))
+            b = transform_points(invert_affine(A), boxes[0, 0].cpu().numpy().reshape(2, 2)).reshape(
+                4
+            )
+            ious.append(iou(b, lab.bbox[i].astype(np.float64)))
+    model.train()
+    if cfg.kind == "landmarks":
+        e = np.asarray(errs)
+        return {
+            "val_median_px": float(np.median(e)),
+            "val_mean_px": float(e.mean()),
+            "val_p90_px": float(np.percentile(e, 90)),
+        }
+    v = np.asarray(ious)
+    return {"val_mean_iou": float(v.mean()), "val_iou_success": float((v > 0.5).mean())}
+
+
+def _plot(history: list[dict[str, Any]], path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # pragma: no cover
+        return
+    vals = [h for h in history if any(k.startswith("val_") for k in h)]
+    losses = [h for h in history if "loss" in h]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    if losses:
+        ax[0].semilogy([h["step"] for h in losses], [h["loss"] for h in losses])
+    ax[0].set_title("training loss")
+    ax[0].set_xlabel("step")
+    for key in sorted({k for h in vals for k in h if k.startswith("val_")}):
+        ax[1].plot(
+            [h["step"] for h in vals if key in h], [h[key] for h in vals if key in h], label=key
+        )
+    ax[1].legend()
+    ax[1].set_title("validation")
+    ax[1].set_xlabel("step")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None = None) -> Path:
+    """Runs (or resumes) the curriculum of ``cfg``; returns the path of the last checkpoint."""
+    torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = pick_device(cfg.device)
+    seed_everything(cfg.seed)
+    train_seqs = find_sequences([Path(p) for p in cfg.data], "train")
+    val_seqs = find_sequences([Path(p) for p in cfg.val], "test") if cfg.val else []
+    z = train_seqs[0].labels.num_landmarks
+    model = build_model(cfg, z).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.stages[0].lr, weight_decay=1e-4)
+    stage_i, step_in_stage, step, history = 0, 0, 0, []
+    last = out / "last.pt"
+    if resume and last.is_file():
+        ck = torch.load(last, map_location=device, weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        stage_i, step_in_stage, step, history = (
+            ck["stage"],
+            ck["step_in_stage"],
+            ck["step"],
+            ck["history"],
+        )
+        torch.set_rng_state(ck["torch_rng"])
+    (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
+    log = (out / "log.jsonl").open("a")
+
+    def record(entry: dict[str, Any]) -> None:
+        history.append(entry)
+        log.write(json.dumps(entry) + "\n")
+        log.flush()
+
+    def save(path: Path) -> None:
+        ck = {
+            "model": model.state_dict(),
+            "opt": opt.state_dict(),
+            "stage": stage_i,
+            "step_in_stage": step_in_stage,
+            "step": step,
+            "history": history,
+            "torch_rng": torch.get_rng_state(),
+            "config": cfg.to_json(),
+            "num_landmarks": z,
+            "landmarks_3d": train_seqs[0].labels.landmarks_3d.tolist(),
+        }
+        tmp = path.with_suffix(".tmp")
+        torch.save(ck, tmp)
+        tmp.replace(path)
+
+    if step == 0:
+        record(
+            {
+                "event": "start",
+                "params": count_parameters(model),
+                "device": str(device),
+                "train_frames": sum(len(s) for s in train_seqs),
+            }
+        )
+    t_start = time.time()
+    model.train()
+    while stage_i < len(cfg.stages):
+        st = cfg.stages[stage_i]
+        if cfg.kind == "landmarks":
+            ds: Any = LandmarkSamples(
+                train_seqs, cfg.channel, size=st.size, sigma=st.sigma, seed=cfg.seed
+            )
+        else:
+            ds = DetectorSamples(train_seqs, cfg.channel, size=st.size, seed=cfg.seed)
+        t0, seen = time.time(), 0
+        while step_in_stage < st.steps:
+            # batches drawn from (seed, step): resuming continues the same sequence
+            g = np.random.default_rng([cfg.seed, 7, step])
+            ds.epoch = step
+            idx = g.choice(len(ds), cfg.batch, replace=len(ds) < cfg.batch)
+            items = [ds[int(i)] for i in idx]
+            cols = [torch.from_numpy(np.stack(c)).to(device) for c in zip(*items, strict=True)]
+            warm = min(1.0, (step_in_stage + 1) / 100)
+            cos = 0.5 * (1 + math.cos(math.pi * step_in_stage / st.steps))
+            for grp in opt.param_groups:
+                grp["lr"] = st.lr * warm * (0.05 + 0.95 * cos)
+            if cfg.kind == "landmarks":
+                loss = F.mse_loss(model(cols[0]), cols[1]) * 1000.0
+            else:
+                loss = detector_loss(model, *cols)  # type: ignore[arg-type]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            step_in_stage += 1
+            seen += 1
+            if step % cfg.log_every == 0:
+                record(
+                    {
+                        "step": step,
+                        "stage": stage_i,
+                        "size": st.size,
+                        "loss": float(loss.detach()),
+                        "it_per_s": seen / (time.time() - t0),
+                        "lr": opt.param_groups[0]["lr"],
+                    }
+                )
+            if val_seqs and (step % cfg.val_every == 0 or step_in_stage == st.steps):
+                record(
+                    {
+                        "step": step,
+                        "stage": stage_i,
+                        "size": st.size,
+                        **validate(model, cfg, val_seqs, st.size, device),
+                    }
+                )
+                _plot(history, out / "curves.png")
+            if step % cfg.ckpt_every == 0:
+                save(last)
+            if max_minutes is not None and time.time() - t_start > 60 * max_minutes:
+                save(last)
+                record({"event": "time limit", "step": step})
+                log.close()
+                _write_csv(history, out / "curves.csv")
+                return last
+        save(out / f"stage{stage_i}.pt")
+        stage_i += 1
+        step_in_stage = 0
+        save(last)
+    record({"event": "done", "step": step})
+    log.close()
+    _write_csv(history, out / "curves.csv")
+    _plot(history, out / "curves.png")
+    return last
+
+
+def _write_csv(history: list[dict[str, Any]], path: Path) -> None:
+    keys = [
+        "step",
+        "stage",
+        "size",
+        "loss",
+        "val_median_px",
+        "val_mean_px",
+        "val_p90_px",
+        "val_mean_iou",
+        "val_iou_success",
+    ]
+    rows = [h for h in history if "step" in h and "event" not in h]
+    with path.open("w") as f:
+        f.write(",".join(keys) + "\n")
+        for h in rows:
+            f.write(",".join("" if h.get(k) is None else str(h.get(k)) for k in keys) + "\n")

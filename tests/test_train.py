@@ -1,0 +1,270 @@
+"""fresh.train on a tiny fixture: samples, augmentations, and (with PyTorch) the loop,
+checkpoint/resume, reproducibility and ONNX export with MC dropout.
+
+The PyTorch tests skip where torch is not installed (CI installs no torch)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from fresh import dataset as ds
+from fresh.cli import build_parser, main
+from fresh.train import augment as aug
+from fresh.train.data import DetectorSamples, LandmarkSamples, find_sequences, gaussian_heatmaps
+
+W, H = 160, 144
+K = np.array([[260.0, 0, 80.0], [0, 260.0, 72.0], [0, 0, 1]])
+CUBE = np.array([[x, y, z] for x in (-20, 20) for y in (-20, 20) for z in (-20, 20)], float)
+
+
+def _rot(axis: np.ndarray, ang: float) -> np.ndarray:
+    rv = (axis / np.linalg.norm(axis) * ang).reshape(3, 1)
+    return cv2.Rodrigues(rv)[0]
+
+
+def make_fixture(root: Path, name: str, split: str, n: int = 6, seed: int = 0) -> Path:
+    """A FRESH-layout sequence: a cube's faces drawn in grey, events on its edges."""
+    rng = np.random.default_rng(seed)
+    seq = root / name
+    (seq / "frames").mkdir(parents=True)
+    poses, kps = [], []
+    for i in range(n):
+        P = np.eye(4)
+        P[:3, :3] = _rot(np.array([0.3, 1.0, 0.2]), 0.3 * i + seed)
+        P[:3, 3] = [rng.uniform(-10, 10), rng.uniform(-10, 10), 200 + 10 * i]
+        kp = ds.project(CUBE, P, K)
+        rgb = np.zeros((H, W, 3), np.uint8)
+        hull = cv2.convexHull(kp.astype(np.float32)).astype(np.int32)
+        cv2.fillConvexPoly(rgb, hull, (180, 160, 140))
+        ev = np.full((H, W), 127, np.uint8)
+        cv2.polylines(ev, [hull], True, 255, 1)
+        for x, y in kp:
+            cv2.circle(rgb, (round(x), round(y)), 2, (255, 255, 255), -1)
+        cv2.imwrite(str(seq / "frames" / f"{i:05d}_rgb.png"), rgb)
+        cv2.imwrite(str(seq / "frames" / f"{i:05d}_event.png"), ev)
+        poses.append(P)
+        kps.append(kp)
+    kp_all = np.stack(kps)
+    labels = ds.Labels(
+        landmarks_3d=CUBE,
+        wireframe_points=CUBE,
+        wireframe_faces=[np.array([0, 1, 3, 2])],
+        K=K,
+        filenames_rgb=[f"{i:05d}_rgb.png" for i in range(n)],
+        filenames_event=[f"{i:05d}_event.png" for i in range(n)],
+        camera_from_model=np.stack(poses),
+        keypoints=kp_all,
+        bbox=ds.bbox_from_keypoints(kp_all),
+    )
+    ds.write_labels(labels, seq / f"{split}.json")
+    return seq
+
+
+@pytest.fixture
+def fixture_data(tmp_path: Path) -> tuple[Path, Path]:
+    train = tmp_path / "train"
+    make_fixture(train, "cube-train-0", "train", seed=0)
+    make_fixture(train, "cube-train-1", "train", seed=1)
+    val = make_fixture(tmp_path / "val", "cube-test-0", "test", seed=5)
+    return train, val
+
+
+# --------------------------------------------------------------------------- no torch
+
+
+def test_heatmap_peak_at_point() -> None:
+    hm = gaussian_heatmaps(np.array([[5.25, 7.0]]), 16, 2.0)
+    assert hm.shape == (1, 16, 16)
+    y, x = np.unravel_index(np.argmax(hm[0]), hm[0].shape)
+    assert (x, y) == (5, 7) and hm[0, 7, 5] > 0.99
+
+
+@pytest.mark.parametrize("channel", ["rgb", "event"])
+def test_landmark_samples_keypoints_follow_pixels(
+    fixture_data: tuple[Path, Path], channel: str
+) -> None:
+    """With rotation/translation/scale augmentation, the white corner dots of the RGB
+    fixture are where the transformed keypoints say (one affine for both)."""
+    train, _ = fixture_data
+    seqs = find_sequences([train], "train")
+    samples = LandmarkSamples(seqs, channel, size=64, sigma=2.0, augment=True, seed=3)
+    samples.cfg = aug.AugmentConfig(blur_prob=0.0, channel_prob=0.0)
+    for i in range(len(samples)):
+        x, hm, kp = samples[i]
+        assert x.shape == (3, 64, 64) and hm.shape == (8, 16, 16) and kp.shape == (8, 2)
+        assert x.dtype == np.float32 and 0.0 <= x.min() and x.max() <= 1.0
+        if channel == "rgb":
+            inside = (kp >= 2).all(1) & (kp < 62).all(1)
+            for px, py in np.rint(kp[inside]).astype(int):
+                patch = x[:, py - 1 : py + 2, px - 1 : px + 2]
+                assert patch.max() > 0.85  # a white dot (faces are ≤ 0.71)
+        else:
+            assert x.min() >= 127 / 255 - 1e-6  # folded events, grey padding
+
+
+def test_samples_reproducible_from_seed(fixture_data: tuple[Path, Path]) -> None:
+    train, _ = fixture_data
+    seqs = find_sequences([train], "train")
+    a = LandmarkSamples(seqs, "rgb", size=64, seed=7)[3]
+    b = LandmarkSamples(seqs, "rgb", size=64, seed=7)[3]
+    c = LandmarkSamples(seqs, "rgb", size=64, seed=8)[3]
+    assert all(np.array_equal(u, v) for u, v in zip(a, b, strict=True))
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_detector_samples_centre(fixture_data: tuple[Path, Path]) -> None:
+    train, _ = fixture_data
+    seqs = find_sequences([train], "train")
+    s = DetectorSamples(seqs, "event", size=64, augment=False)
+    _, hm, wh, centre = s[0]
+    lab = seqs[0].labels
+    k = 64 / W
+    box = lab.bbox[0]
+    np.testing.assert_allclose(wh, [(box[2] - box[0]) * k, (box[3] - box[1]) * k], atol=1.0)
+    y, xx = np.unravel_index(np.argmax(hm[0]), hm[0].shape)
+    assert abs(xx - centre[0] / 4) <= 1 and abs(y - centre[1] / 4) <= 1
+
+
+def test_event_augmentations(rng: np.random.Generator) -> None:
+    ev = np.full((64, 64), 127, np.uint8)
+    ev[10:20, 10] = 0
+    cfg = aug.AugmentConfig(channel_prob=1.0, blur_prob=0.0, event_noise_sigma=0.2)
+    out = aug.augment_event(ev, rng, cfg)
+    assert out.shape == (64, 64, 3) and out.min() >= 127  # folded
+    noisy = aug.event_noise(ev, np.random.default_rng(1), cfg)
+    assert (noisy != ev).any()
+    patch = aug.event_patch_noise(
+        np.full((64, 64), 127, np.uint8),
+        np.random.default_rng(2),
+        aug.AugmentConfig(patch_noise_sigma=0.8),
+    )
+    assert (patch != 127).sum() > 0
+
+
+def test_rgb_augmentations_change_the_image(rng: np.random.Generator) -> None:
+    img = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    cfg = aug.AugmentConfig(channel_prob=1.0, blur_prob=1.0)
+    out = aug.augment_rgb(img, rng, cfg)
+    assert out.shape == img.shape and out.dtype == np.uint8 and not np.array_equal(out, img)
+
+
+def test_train_command_registered() -> None:
+    parser = build_parser()
+    args = parser.parse_args(["train", "export", "a.pt", "b.onnx", "--mc"])
+    assert isinstance(args, argparse.Namespace) and args.mc
+
+
+def test_train_without_torch_says_how_to_install(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    monkeypatch.setitem(sys.modules, "torch", None)
+    code = main(["train", "export", str(tmp_path / "a.pt"), str(tmp_path / "b.onnx")])
+    assert code == 1 and "fresh[train]" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- torch
+
+
+def _config(train: Path, val: Path, out: Path, kind: str, channel: str = "event"):  # type: ignore[no-untyped-def]
+    from fresh.train.trainer import Stage, TrainConfig
+
+    return TrainConfig(
+        kind=kind,
+        channel=channel,
+        target="cube",
+        data=[str(train)],
+        val=[str(val)],
+        out=str(out),
+        stages=[Stage(32, 2.0, 3), Stage(64, 1.5, 2)] if kind == "landmarks" else [Stage(64, 0, 4)],
+        batch=2,
+        seed=11,
+        widths=[4, 8, 8, 8, 8],
+        val_every=2,
+        ckpt_every=1,
+        val_frames=3,
+        log_every=1,
+    )
+
+
+def test_landmark_training_resume_reproducible_and_export(
+    fixture_data: tuple[Path, Path], tmp_path: Path
+) -> None:
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    torch.set_num_threads(1)
+    import fresh.models as fm
+    from fresh.train.export import export_checkpoint
+    from fresh.train.trainer import train
+
+    train_dir, val = fixture_data
+    full = train(_config(train_dir, val, tmp_path / "full", "landmarks"))
+    # stop after 2 steps, resume: same weights as the uninterrupted run
+    part = train(_config(train_dir, val, tmp_path / "part", "landmarks"), max_minutes=0.0)
+    ck = torch.load(part, weights_only=False)
+    assert ck["step"] == 1
+    part = train(_config(train_dir, val, tmp_path / "part", "landmarks"), resume=True)
+    a, b = torch.load(full, weights_only=False), torch.load(part, weights_only=False)
+    assert a["step"] == b["step"] == 5
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    out = tmp_path / "full"
+    assert (
+        (out / "stage0.pt").is_file()
+        and (out / "curves.csv").is_file()
+        and (out / "log.jsonl").is_file()
+    )
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert any("val_median_px" in e for e in log)
+
+    det_path = export_checkpoint(full, tmp_path / "lm.onnx").path
+    del det_path
+    export_checkpoint(full, tmp_path / "lm-mc.onnx", mc=True)
+    m = fm.LandmarkRegressor(tmp_path / "lm.onnx", threads=1)
+    mc = fm.LandmarkRegressor(tmp_path / "lm-mc.onnx", threads=1)
+    assert m.info.input_size == (64, 64) and m.info.num_landmarks == 8 and m.info.seed == 11
+    assert mc.info.mc_dropout and not m.info.mc_dropout
+    seq = ds.Sequence(val)
+    img, box = seq.event(0), seq.labels.bbox[0]
+    crops = np.repeat(m.preprocess(img, box)[0][None], 32, axis=0)
+    h1, h2 = m.heatmaps(crops), m.heatmaps(crops)
+    assert h1.tobytes() == h2.tobytes()  # deterministic twin: bit-identical
+    assert all(np.array_equal(h1[0], h) for h in h1)
+    hm = mc.heatmaps(crops)
+    assert len({h.tobytes() for h in hm}) == 32  # MC samples differ
+    # the deterministic twin equals PyTorch in eval mode with dropout off
+    from fresh.train.export import load_checkpoint
+    from fresh.train.nets import set_dropout_mode
+
+    net, _, _ = load_checkpoint(full)
+    set_dropout_mode(net, "off")
+    with torch.no_grad():
+        ref = net(
+            torch.from_numpy(crops[:1].transpose(0, 3, 1, 2).astype(np.float32) / 255)
+        ).numpy()
+    np.testing.assert_allclose(h1[:1], ref, atol=1e-4)
+
+
+def test_detector_training_and_export(fixture_data: tuple[Path, Path], tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    torch.set_num_threads(1)
+    import fresh.models as fm
+    from fresh.train.export import export_checkpoint
+    from fresh.train.trainer import train
+
+    train_dir, val = fixture_data
+    last = train(_config(train_dir, val, tmp_path / "det", "detector"))
+    info = export_checkpoint(last, tmp_path / "det.onnx")
+    assert info.kind == "detector" and info.input_size == (64, 64)
+    d = fm.Detector(tmp_path / "det.onnx", threads=1)
+    det = d.detect(ds.Sequence(val).event(0))
+    assert det.boxes.shape == (1, 4) and 0 <= det.score <= 1
+    with pytest.raises(ValueError, match="no MC"):
+        export_checkpoint(last, tmp_path / "x.onnx", mc=True)
