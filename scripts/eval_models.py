@@ -1,0 +1,271 @@
+"""Accuracy of fresh's models on held-out synthetic sequences (ONNX Runtime, one thread).
+
+    python scripts/eval_models.py --seq DIR... [--models DIR] [--target satty]
+        [--close-mm 650] [--json OUT.json] [--update-defaults]
+
+Measures, per channel, with the shipped models (or the models in ``--models``):
+
+- detection: IoU of the detector's box with the label box; success rate IoU > 0.5
+  (the issue's target: ≥ 95 % of frames);
+- landmarks on the clean close frames (camera distance ‖t‖ ≤ ``--close-mm``): the
+  median error in full-image pixels, with the detector's box (end to end) and with the
+  label box (target: ≤ 6 px);
+- pose: OpenCV RANSAC + EPnP (10,000 iterations, 20 px, confidence 0.99) on one channel's
+  keypoints, success when ≥ 4 inliers and ω < 10 mm and θ < 10° (target: ≥ half of the
+  clean close frames);
+- latency: ONNX Runtime per crop, per detector frame and per Q = 32 MC batch.
+
+``--update-defaults`` writes the measured numbers into each default model's
+``fresh.accuracy`` metadata (needs ``onnx``) and regenerates ``index.json``. All the
+synthetic sequences are clean (no harsh-lighting effects).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "python"))
+
+import fresh.models as fm  # noqa: E402
+from fresh.dataset import Sequence  # noqa: E402
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
+    x2, y2 = min(a[2], b[2]), min(a[3], b[3])
+    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def pose_errors(
+    R: np.ndarray, t: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray
+) -> tuple[float, float]:
+    """(ω mm, θ deg)."""
+    dR = R @ R_gt.T
+    cos = np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0)
+    return float(np.linalg.norm(t - t_gt)), float(np.degrees(np.arccos(cos)))
+
+
+def solve_pose(
+    kp: np.ndarray, lm3d: np.ndarray, K: np.ndarray
+) -> tuple[bool, np.ndarray, np.ndarray, int]:
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        lm3d.astype(np.float64),
+        kp.astype(np.float64),
+        K,
+        np.zeros(5),
+        iterationsCount=10000,
+        reprojectionError=20.0,
+        confidence=0.99,
+        flags=cv2.SOLVEPNP_EPNP,
+    )
+    n = 0 if inl is None else len(inl)
+    if not ok or n < 4:
+        return False, np.eye(3), np.zeros(3), n
+    return True, cv2.Rodrigues(rvec)[0], tvec.reshape(3), n
+
+
+def find_model(
+    models: list[fm.ModelInfo], target: str, channel: str, kind: str, mc: bool = False
+) -> fm.ModelInfo | None:
+    for m in models:
+        if (
+            m.target == target
+            and m.channel == channel
+            and m.kind == kind
+            and (kind == "detector" or m.mc_dropout == mc)
+        ):
+            return m
+    return None
+
+
+def scan(directory: Path) -> list[fm.ModelInfo]:
+    return [fm.read_info(p) for p in sorted(directory.glob("*.onnx"))]
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    models = scan(args.models) if args.models else fm.list_default()
+    seqs = [Sequence(p, split="test") for p in args.seq]
+    res: dict[str, Any] = {
+        "sequences": [s.name for s in seqs],
+        "close_mm": args.close_mm,
+        "refine": args.refine,
+        "channels": {},
+    }
+    for channel in ("event", "rgb"):
+        det_i = find_model(models, args.target, channel, "detector")
+        lm_i = find_model(models, args.target, channel, "landmarks")
+        mc_i = find_model(models, args.target, channel, "landmarks", mc=True)
+        if det_i is None and lm_i is None:
+            continue
+        det = fm.Detector(det_i.path, threads=1) if det_i and det_i.path else None
+        lm = (
+            fm.LandmarkRegressor(lm_i.path, threads=1, refine=args.refine)
+            if lm_i and lm_i.path
+            else None
+        )
+        ious: list[float] = []
+        err_det: list[float] = []
+        err_lab: list[float] = []
+        pose_ok: list[bool] = []
+        n_close = 0
+        t_det: list[float] = []
+        t_lm: list[float] = []
+        for seq in seqs:
+            lab = seq.labels
+            for i in range(len(seq)):
+                img = seq.rgb(i) if channel == "rgb" else seq.event(i)
+                box_gt = lab.bbox[i].astype(np.float64)
+                box = box_gt
+                if det is not None:
+                    t0 = time.perf_counter()
+                    d = det.detect(img)
+                    t_det.append(time.perf_counter() - t0)
+                    if d.box is not None:
+                        ious.append(iou(d.box, box_gt))
+                        box = d.box
+                    else:
+                        ious.append(0.0)
+                close = float(np.linalg.norm(lab.translation[i])) <= args.close_mm
+                if lm is None or not close:
+                    continue
+                n_close += 1
+                t0 = time.perf_counter()
+                out = lm.predict(img, box)
+                t_lm.append(time.perf_counter() - t0)
+                err_det += list(np.linalg.norm(out.keypoints - lab.keypoints[i], axis=1))
+                if det is not None:
+                    o2 = lm.predict(img, box_gt)
+                    err_lab += list(np.linalg.norm(o2.keypoints - lab.keypoints[i], axis=1))
+                ok, R, t, _ = solve_pose(out.keypoints, lab.landmarks_3d, lab.K)
+                if ok:
+                    w, th = pose_errors(R, t, lab.rotation[i], lab.translation[i])
+                    ok = w < 10.0 and th < 10.0
+                pose_ok.append(ok)
+        r: dict[str, Any] = {}
+        if ious:
+            v = np.asarray(ious)
+            r["detector"] = {
+                "file": det_i.path.name if det_i and det_i.path else None,
+                "frames": len(v),
+                "mean_iou": round(float(v.mean()), 4),
+                "iou_success_0.5": round(float((v > 0.5).mean()), 4),
+                "latency_ms": round(1000 * float(np.median(t_det)), 2),
+            }
+        if err_det:
+            r["landmarks"] = {
+                "file": lm_i.path.name if lm_i and lm_i.path else None,
+                "close_frames": n_close,
+                "median_px_detector_box": round(float(np.median(err_det)), 3),
+                "median_px_label_box": round(float(np.median(err_lab)), 3) if err_lab else None,
+                "p90_px_detector_box": round(float(np.percentile(err_det, 90)), 3),
+                "pnp_success_10mm_10deg": round(float(np.mean(pose_ok)), 4),
+                "latency_ms_per_crop": round(1000 * float(np.median(t_lm)), 2),
+            }
+        if mc_i is not None and mc_i.path is not None and seqs:
+            mc = fm.LandmarkRegressor(mc_i.path, threads=1)
+            seq = seqs[0]
+            img = seq.rgb(0) if channel == "rgb" else seq.event(0)
+            times = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                s = mc.predict_mc(img, seq.labels.bbox[0])
+                times.append(time.perf_counter() - t0)
+            r["mc"] = {
+                "file": mc_i.path.name,
+                "q": int(s.samples.shape[0]),
+                "batch_latency_s": round(float(np.median(times)), 3),
+                "uncertainty_px_factor3_frame0": round(s.uncertainty(3.0), 3),
+            }
+        res["channels"][channel] = r
+    return res
+
+
+def update_defaults(res: dict[str, Any], directory: Path) -> None:
+    import onnx
+    from onnx import helper
+
+    entries = []
+    for p in sorted(directory.glob("*.onnx")):
+        info = fm.read_info(p)
+        ch = res["channels"].get(info.channel, {})
+        part = "detector" if info.kind == "detector" else ("mc" if info.mc_dropout else "landmarks")
+        acc = dict(ch.get(part, {}))
+        if info.kind == "landmarks" and info.mc_dropout:
+            acc["landmarks_of_deterministic_twin"] = ch.get("landmarks", {})
+        acc["sequences"] = res["sequences"]
+        acc["close_mm"] = res["close_mm"]
+        m = onnx.load(str(p))
+        meta = {e.key: e.value for e in m.metadata_props}
+        meta["fresh.accuracy"] = json.dumps(acc)
+        del m.metadata_props[:]
+        helper.set_model_props(m, meta)
+        onnx.save(m, str(p))
+        info = fm.read_info(p)
+        entries.append({"file": p.name, "metadata": info.to_json()})
+    (directory / "index.json").write_text(json.dumps({"models": entries}, indent=2) + "\n")
+
+
+def markdown(res: dict[str, Any]) -> str:
+    lines = [
+        "| channel | det. IoU > 0.5 | mean IoU | median err. (det. box) | median err. (label box) | PnP 10 mm/10° | crop ms | MC Q=32 s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for ch, r in res["channels"].items():
+        d, lm, mc = r.get("detector", {}), r.get("landmarks", {}), r.get("mc", {})
+        lines.append(
+            f"| {ch} | {d.get('iou_success_0.5', '–')} | {d.get('mean_iou', '–')} | "
+            f"{lm.get('median_px_detector_box', '–')} px | {lm.get('median_px_label_box', '–')} px | "
+            f"{lm.get('pnp_success_10mm_10deg', '–')} | {lm.get('latency_ms_per_crop', '–')} | "
+            f"{mc.get('batch_latency_s', '–')} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--seq", type=Path, nargs="+", required=True, help="held-out sequences (test.json)"
+    )
+    ap.add_argument(
+        "--models",
+        type=Path,
+        default=None,
+        help="folder of .onnx models (default: the shipped ones)",
+    )
+    ap.add_argument("--target", default="satty")
+    ap.add_argument("--close-mm", type=float, default=650.0)
+    ap.add_argument(
+        "--refine",
+        choices=["quarter", "quadratic", "none"],
+        default="quarter",
+        help="heatmap decoding (default: the authors' quarter-pixel shift)",
+    )
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--update-defaults", action="store_true")
+    args = ap.parse_args()
+    res = evaluate(args)
+    text = json.dumps(res, indent=2)
+    print(text)
+    print(markdown(res))
+    if args.json:
+        args.json.write_text(text + "\n")
+    if args.update_defaults:
+        update_defaults(res, args.models or fm.DEFAULT_MODELS_DIR)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

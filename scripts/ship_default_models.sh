@@ -1,0 +1,24 @@
+#!/bin/bash
+# Exports the trained checkpoints into python/fresh/default_models/ (deterministic and MC
+# landmark variants from the same weights, detectors), then measures them on held-out
+# synthetic sequences and writes the numbers into their metadata and index.json.
+#
+#   scripts/ship_default_models.sh CKPT_ROOT HELDOUT_SEQ...
+#
+# CKPT_ROOT holds <target>-<channel>-{detector,landmarks}/last.pt (fresh train --out).
+# Needs the training environment (torch, onnx): PYTHON=/path/to/python.
+set -euo pipefail
+PY=${PYTHON:-python3}
+ROOT=$1; shift
+REPO=$(cd "$(dirname "$0")/.." && pwd)
+OUT=$REPO/python/fresh/default_models
+mkdir -p "$OUT"
+export PYTHONPATH=$REPO/python OMP_NUM_THREADS=1
+for run in "$ROOT"/*-detector "$ROOT"/*-landmarks; do
+  [ -f "$run/last.pt" ] || continue
+  name=$(basename "$run")
+  "$PY" -m fresh.cli train export "$run/last.pt" "$OUT/$name.onnx"
+  case $name in *-landmarks) "$PY" -m fresh.cli train export "$run/last.pt" "$OUT/$name-mc.onnx" --mc ;; esac
+done
+"$PY" "$REPO/scripts/eval_models.py" --models "$OUT" --seq "$@" --update-defaults --json "$OUT/accuracy.json"
+du -ch "$OUT"/*.onnx | tail -1
