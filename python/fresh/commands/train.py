@@ -113,9 +113,10 @@ def _run_train(args: argparse.Namespace) -> int:
         dropout_where=args.dropout_where,
         val_every=args.val_every,
         ckpt_every=args.ckpt_every,
-        **({"widths": widths} if widths else {}),
     )
-    if widths is None and args.kind == "detector":
+    if widths is not None:
+        cfg.widths = widths
+    elif args.kind == "detector":
         cfg.widths = [8, 16, 24, 32, 48]
     last = train(cfg, resume=args.resume, max_minutes=args.max_minutes)
     print(f"checkpoint: {last}")
