@@ -5,7 +5,10 @@ Python modules:
 
 - :mod:`fresh.events`: event files and event frames;
 - :mod:`fresh.geometry`: EPnP, cross-modal RANSAC, box gating, CMKD, metrics;
-- :mod:`fresh.dataset`: the FRESH dataset layout and labels.
+- :mod:`fresh.dataset`: the FRESH dataset layout and labels;
+- :mod:`fresh.models`: detectors and landmark regressors as ONNX models (ONNX Runtime),
+  the shipped defaults, MC dropout;
+- :mod:`fresh.train`: the training recipe (optional extra ``fresh[train]``, PyTorch).
 """
 
 from __future__ import annotations
