@@ -6,7 +6,8 @@
 #   scripts/ship_default_models.sh CKPT_ROOT HELDOUT_SEQ...
 #
 # CKPT_ROOT holds <target>-<channel>-{detector,landmarks}/last.pt (fresh train --out).
-# Needs the training environment (torch, onnx): PYTHON=/path/to/python.
+# Needs the training environment (torch, onnx): PYTHON=/path/to/python. CKPT=stage0.pt
+# ships that checkpoint of each run instead of last.pt (when it exists).
 set -euo pipefail
 PY=${PYTHON:-python3}
 ROOT=$1; shift
@@ -15,10 +16,12 @@ OUT=$REPO/python/fresh/default_models
 mkdir -p "$OUT"
 export PYTHONPATH=$REPO/python OMP_NUM_THREADS=1
 for run in "$ROOT"/*-detector "$ROOT"/*-landmarks; do
-  [ -f "$run/last.pt" ] || continue
+  ck="$run/${CKPT:-last.pt}"
+  [ -f "$ck" ] || ck="$run/last.pt"
+  [ -f "$ck" ] || continue
   name=$(basename "$run")
-  "$PY" -m fresh.cli train export "$run/last.pt" "$OUT/$name.onnx"
-  case $name in *-landmarks) "$PY" -m fresh.cli train export "$run/last.pt" "$OUT/$name-mc.onnx" --mc ;; esac
+  "$PY" -m fresh.cli train export "$ck" "$OUT/$name.onnx"
+  case $name in *-landmarks) "$PY" -m fresh.cli train export "$ck" "$OUT/$name-mc.onnx" --mc ;; esac
 done
 "$PY" "$REPO/scripts/eval_models.py" --models "$OUT" --seq "$@" --update-defaults --json "$OUT/accuracy.json"
 du -ch "$OUT"/*.onnx | tail -1
