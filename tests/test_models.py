@@ -77,11 +77,12 @@ def landmark_graph(z: int = Z, size: int = SIZE, rank: int = 4, mc: bool = False
 
 
 def detector_graph(
-    size: tuple[int, int] = (64, 64), box: tuple[float, ...] = (8, 16, 40, 48)
+    size: tuple[int, int] = (64, 64), box: tuple[float, ...] = (8, 16, 40, 48), nhwc: bool = False
 ) -> object:
     """image → boxes (N,1,4) = a constant box, scores (N,1) = mean intensity."""
     h, w = size
-    x = helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, h, w])
+    shape: list[object] = ["N", h, w, 3] if nhwc else ["N", 3, h, w]
+    x = helper.make_tensor_value_info("image", TensorProto.FLOAT, shape)
     b = helper.make_tensor_value_info("boxes", TensorProto.FLOAT, ["N", 1, 4])
     s = helper.make_tensor_value_info("scores", TensorProto.FLOAT, ["N", 1])
     inits = [
@@ -316,6 +317,21 @@ def test_detector_box_maps_back(tmp_path: Path) -> None:
         det.box, [8 / 0.08, (16 - 3.2) / 0.08, 40 / 0.08, (48 - 3.2) / 0.08], rtol=1e-6
     )
     assert 0 < det.score <= 1
+
+
+def test_detector_nhwc_layout(tmp_path: Path) -> None:
+    info = fm.ModelInfo(
+        kind="detector", channel="rgb", target="toy", input_size=(64, 64), layout="NHWC"
+    )
+    p = _save(detector_graph(nhwc=True), tmp_path / "nhwc.onnx", info.to_metadata())
+    d = fm.Detector(p, threads=1)
+    x, _ = d.preprocess(np.full((720, 800, 3), 255, np.uint8))
+    assert x.shape == (1, 64, 64, 3)
+    assert d.detect(np.full((720, 800, 3), 255, np.uint8)).box is not None
+    # the NCHW graph under NHWC metadata: the channel check names the dimension
+    p2 = _save(detector_graph(), tmp_path / "nchw.onnx", info.to_metadata())
+    with pytest.raises(fm.ModelContractError, match=r"input height \(dim 1\) is 3"):
+        fm.Detector(p2, threads=1)
 
 
 def test_detector_needs_boxes_and_scores(tmp_path: Path) -> None:
