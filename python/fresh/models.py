@@ -55,6 +55,7 @@ __all__ = [
     "invert_affine",
     "letterbox_transform",
     "list_default",
+    "list_models",
     "load_default",
     "make_session",
     "mc_uncertainty",
@@ -865,6 +866,15 @@ def _default_index(directory: Path | None = None) -> list[ModelInfo]:
         p = d / entry["file"]
         out.append(ModelInfo.from_mapping(entry["metadata"], source=str(index), path=p))
     return out
+
+
+def list_models(directory: PathLike) -> list[ModelInfo]:
+    """The models of a folder laid out like the shipped one (an ``index.json`` listing
+    ONNX files with their metadata), with ``path`` set."""
+    d = Path(directory)
+    if not (d / "index.json").is_file():
+        raise FreshValueError(f"{d}: no index.json (a models folder lists its models there)")
+    return _default_index(d)
 
 
 def list_default() -> list[ModelInfo]:
