@@ -28,18 +28,18 @@ pub fn uniform_events(
         .collect()
 }
 
-/// A FRESH-like PnP problem (K for 800×720, 18 landmarks of a ≈0.45 m object at ≈1 m in
-/// millimetres, 2 px noise, duplicated into two channels), with a fraction of the 36
-/// correspondences replaced by random points of the object's image box.
-pub fn pnp_problem(
-    seed: u64,
-    outliers: f64,
-) -> (
+/// A PnP problem: camera, 2D points (px), 3D points (mm), channel ids.
+pub type PnpProblem = (
     fresh_geometry::PinholeCamera,
     Vec<[f64; 2]>,
     Vec<[f64; 3]>,
     Vec<u32>,
-) {
+);
+
+/// A FRESH-like PnP problem (K for 800×720, 18 landmarks of a ≈0.45 m object at ≈1 m in
+/// millimetres, 2 px noise, duplicated into two channels), with a fraction of the 36
+/// correspondences replaced by random points of the object's image box.
+pub fn pnp_problem(seed: u64, outliers: f64) -> PnpProblem {
     use fresh_geometry::camera::rotation_from_vector;
     use fresh_geometry::nalgebra::{Matrix3, Vector3};
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

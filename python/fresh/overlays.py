@@ -62,7 +62,10 @@ def draw_overlay(
     """One overlay image (BGR, RGB view | event view) for one frame's record."""
     import cv2
 
-    views = [cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), cv2.cvtColor(event, cv2.COLOR_GRAY2BGR)]
+    views: list[Any] = [
+        cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+        cv2.cvtColor(event, cv2.COLOR_GRAY2BGR),
+    ]
     pts = np.asarray(labels.wireframe_points, dtype=np.float64)
     faces = labels.wireframe_faces
     K = np.asarray(labels.K, dtype=np.float64)
@@ -84,7 +87,7 @@ def draw_overlay(
                     if np.isfinite(x) and np.isfinite(y):
                         cv2.circle(v, (round(x), round(y)), 3, color, -1, cv2.LINE_AA)
     text = f"{frame:05d} {record.get('method', '')} branch={record.get('branch', '')} {'ok' if record.get('success') else 'FAIL'}"
-    out = np.concatenate(views, axis=1)
+    out: npt.NDArray[np.uint8] = np.concatenate(views, axis=1).astype(np.uint8, copy=False)
     cv2.putText(out, text, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
     return out
 
@@ -112,7 +115,7 @@ def write_overlays(
     writer = None
     paths: dict[str, Path] = {}
     for i in sorted(by_frame):
-        img = draw_overlay(seq.rgb(i), seq.event(i), by_frame[i], labels, i)
+        img: Any = draw_overlay(seq.rgb(i), seq.event(i), by_frame[i], labels, i)
         if scale != 1.0:
             img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         p = out / f"{i:05d}.png"

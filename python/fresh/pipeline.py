@@ -138,6 +138,8 @@ class PipelineModels:
             if info.target != target:
                 continue
             key = (info.channel, info.kind, bool(info.mc_dropout) and info.kind == "landmarks")
+            if info.path is None:
+                continue
             cls_ = models.Detector if info.kind == "detector" else models.LandmarkRegressor
             found[key] = cls_(info.path, threads=threads)
         need = [

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         wall = time.perf_counter() - t0
         _, records = load_run(Path(tmp))
     n = len({r["frame"] for r in records})
-    shared = {k: [] for k in ("detection", "landmarks", "mc_sampling")}
+    shared: dict[str, list[float]] = {k: [] for k in ("detection", "landmarks", "mc_sampling")}
     fusion: dict[str, list[float]] = {m: [] for m in METHODS}
     for r in records:
         if r["method"] == METHODS[0]:
