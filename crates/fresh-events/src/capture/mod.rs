@@ -44,6 +44,8 @@ pub mod slot;
 mod sync;
 
 #[cfg(not(loom))]
+pub mod record;
+#[cfg(not(loom))]
 mod session;
 #[cfg(not(loom))]
 mod source;
@@ -142,12 +144,16 @@ pub struct CaptureConfig {
     /// Most empty windows delivered in a row before an event far in the future is
     /// treated as a clock error ([`CaptureError::ClockJump`]).
     pub max_gap_windows: u64,
+    /// Record the session to this MCAP file ([`record`]): accepted event packets, the
+    /// RGB frames and event frames of the delivered pairs, and the window statistics.
+    pub record: Option<std::path::PathBuf>,
 }
 
 impl CaptureConfig {
     /// Defaults for a sensor: `Count` frames of the sensor size, windows of one 30 fps
     /// frame period from t = 0, a ring of 2^22 events (64 MiB), blocking when full, late
-    /// events folded, 4 pairs of look-ahead, at most 10^6 empty windows in a row.
+    /// events folded, 4 pairs of look-ahead, at most 10^6 empty windows in a row, no
+    /// recording.
     pub fn new(sensor: SensorSize) -> Self {
         Self {
             sensor,
@@ -161,6 +167,7 @@ impl CaptureConfig {
             late_policy: LatePolicy::FoldIntoNext,
             pair_queue: 4,
             max_gap_windows: 1_000_000,
+            record: None,
         }
     }
 

@@ -8,6 +8,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::error::{CaptureError, CaptureResult};
+use super::record::Recorder;
 use super::ring::{self, Consumer, Producer, PushOutcome, RingCounters};
 use super::slot::{self, Reader, Writer};
 use super::source::{self, SyntheticSensor};
@@ -110,6 +111,7 @@ pub(crate) struct Shared {
     late_dropped: AtomicU64,
     windows: AtomicU64,
     source_error: Mutex<Option<CaptureError>>,
+    recorder: Mutex<Option<Recorder>>,
 }
 
 impl Shared {
@@ -150,7 +152,12 @@ impl ProducerSide {
                 height: h,
             });
         }
-        self.events.push(events)
+        let out = self.events.push(events)?;
+        if let Some(r) = lock(&self.shared.recorder).as_mut() {
+            // Drop-newest keeps a prefix of the batch.
+            r.record_events(&events[..out.accepted])?;
+        }
+        Ok(out)
     }
 
     pub(crate) fn push_rgb(&mut self, frame: RgbFrame) -> CaptureResult<()> {
@@ -286,6 +293,9 @@ impl Session {
         let (writer, reader) = slot::slot::<Arc<RgbFrame>>();
         let (tx, rx) = sync_channel::<Built>(config.pair_queue);
         let shared = Arc::new(Shared::default());
+        if let Some(path) = &config.record {
+            *lock(&shared.recorder) = Some(Recorder::create(path, &config)?);
+        }
         let counters = consumer.monitor();
         let worker = {
             let shared = shared.clone();
@@ -435,7 +445,13 @@ impl Session {
             return Ok(None);
         };
         match chan.recv_timeout(timeout) {
-            Ok(Ok(closed)) => Ok(Some(self.make_pair(closed))),
+            Ok(Ok(closed)) => {
+                let pair = self.make_pair(closed);
+                if let Some(r) = lock(&self.shared.recorder).as_mut() {
+                    r.record_pair(&pair)?;
+                }
+                Ok(Some(pair))
+            }
             Ok(Err(e)) => {
                 rx.done = true;
                 rx.error = Some(e.to_string());
@@ -450,6 +466,7 @@ impl Session {
                 rx.rx = None;
                 drop(rx);
                 self.join_threads();
+                self.finish_recording()?;
                 Ok(None)
             }
         }
@@ -525,11 +542,31 @@ impl Session {
         }
     }
 
+    /// Writes the summary of the recording, if any, and closes it.
+    fn finish_recording(&self) -> CaptureResult<()> {
+        match lock(&self.shared.recorder).take() {
+            Some(mut r) => r.finish(),
+            None => Ok(()),
+        }
+    }
+
     fn shutdown(&self) {
         self.shared.cancel.store(true, Ordering::Relaxed);
         *lock(&self.push) = PushSide::Closed;
         lock(&self.rx).rx = None;
         self.join_threads();
+        let _ = self.finish_recording();
+    }
+
+    /// Stops at once (Ctrl-C): the source and the worker stop, undelivered windows are
+    /// discarded, the threads are joined and a recording is closed. Later `next_pair`
+    /// calls return `Ok(None)`.
+    pub fn stop(&self) {
+        {
+            let mut rx = lock(&self.rx);
+            rx.done = true;
+        }
+        self.shutdown();
     }
 }
 
