@@ -121,13 +121,13 @@ unsafe impl Element for PyTrigger {
 }
 
 /// Reinterprets borrowed NumPy events as core events.
-fn as_events(slice: &[PyEvent]) -> &[Event] {
+pub(crate) fn as_events(slice: &[PyEvent]) -> &[Event] {
     // SAFETY: `PyEvent` is `repr(transparent)` over `Event`.
     unsafe { std::slice::from_raw_parts(slice.as_ptr().cast::<Event>(), slice.len()) }
 }
 
 /// Moves core events into a NumPy array without copying.
-fn events_to_py(py: Python<'_>, events: Vec<Event>) -> Bound<'_, PyArray1<PyEvent>> {
+pub(crate) fn events_to_py(py: Python<'_>, events: Vec<Event>) -> Bound<'_, PyArray1<PyEvent>> {
     let mut events = std::mem::ManuallyDrop::new(events);
     // SAFETY: same layout (`repr(transparent)`), same allocation, length and capacity.
     let v = unsafe {
@@ -149,7 +149,9 @@ fn triggers_to_py(py: Python<'_>, triggers: Vec<Trigger>) -> Bound<'_, PyArray1<
 }
 
 /// Borrows an event array, with a clear error for a wrong dtype or layout.
-fn borrow_events<'py>(arr: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArray1<'py, PyEvent>> {
+pub(crate) fn borrow_events<'py>(
+    arr: &Bound<'py, PyAny>,
+) -> PyResult<PyReadonlyArray1<'py, PyEvent>> {
     match arr.extract::<PyReadonlyArray1<'py, PyEvent>>() {
         Ok(a) if a.is_c_contiguous() => Ok(a),
         Ok(_) => Err(FreshValueError::new_err(
@@ -361,7 +363,7 @@ fn write_events(
     Ok(())
 }
 
-fn frames_to_py(py: Python<'_>, f: Frames) -> PyResult<Bound<'_, PyAny>> {
+pub(crate) fn frames_to_py(py: Python<'_>, f: Frames) -> PyResult<Bound<'_, PyAny>> {
     let mut shape = vec![f.count];
     if f.channels != 1 {
         shape.push(f.channels);
