@@ -1,6 +1,6 @@
 """Type stubs of the native module ``fresh._fresh`` (checked by ``mypy.stubtest``)."""
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, Literal, final
 
 import numpy as np
@@ -10,6 +10,8 @@ __all__ = [
     "EVENT_DTYPE",
     "TRIGGER_DTYPE",
     "BoxGate",
+    "CaptureSession",
+    "CaptureSettings",
     "ChunkReader",
     "EventSimulator",
     "SynthTarget",
@@ -32,6 +34,7 @@ __all__ = [
     "geometry_solve_pnp",
     "geometry_success_rate",
     "geometry_translation_errors",
+    "read_capture_recording",
     "read_events",
     "save_frames",
     "synth_expose",
@@ -291,3 +294,64 @@ class EventSimulator:
         """Events of (previous t_us, t_us] as columns t, x, y, p (1 = ON); the first frame gives none."""
     @property
     def hot_pixels(self) -> npt.NDArray[np.uint32]: ...
+
+# --------------------------------------------------------------------------- capture
+
+@final
+class CaptureSettings:
+    def __new__(
+        cls,
+        *,
+        width: int,
+        height: int,
+        window_us: int = 33_333,
+        t0_us: int = 0,
+        mode: str = "fresh",
+        contrast: int = 127,
+        percentile: float | None = None,
+        frame_width: int | None = None,
+        frame_height: int | None = None,
+        warp: Sequence[float] | None = None,
+        full_policy: str = "block",
+        late_policy: str = "fold",
+        capacity: int = ...,
+        pair_queue: int = 4,
+        max_gap_windows: int = 1_000_000,
+        record: str | None = None,
+    ) -> CaptureSettings: ...
+
+_PairTuple = tuple[Any, ...]
+
+@final
+class CaptureSession:
+    def __new__(cls, settings: CaptureSettings) -> CaptureSession: ...
+    @staticmethod
+    def replay(
+        settings: CaptureSettings,
+        events: npt.NDArray[Any],
+        rgb_frames: Sequence[Any],
+        rgb_t_us: Sequence[int],
+        speed: float | None = None,
+    ) -> CaptureSession: ...
+    @staticmethod
+    def synthetic(
+        settings: CaptureSettings,
+        *,
+        rate_hz: int,
+        duration_us: int,
+        seed: int = 0,
+        t_start_us: int = 0,
+        bar_speed_px_per_s: float | None = None,
+        bar_width_px: int | None = None,
+        rgb_period_us: int | None = None,
+        rgb_channels: int = 3,
+        speed: float | None = None,
+    ) -> CaptureSession: ...
+    def push_events(self, events: npt.NDArray[Any]) -> tuple[int, int]: ...
+    def push_rgb(self, frame: npt.NDArray[np.uint8], t_us: int) -> None: ...
+    def close(self) -> None: ...
+    def stop(self) -> None: ...
+    def next_pair(self, timeout_s: float | None = None) -> _PairTuple | None: ...
+    def stats(self) -> dict[str, int]: ...
+
+def read_capture_recording(path: str) -> tuple[str | None, npt.NDArray[Any], list[_PairTuple]]: ...

@@ -88,6 +88,10 @@ enum Command {
         /// Event → frame affine warp a,b,c,d,e,f: x' = a·x + b·y + c, y' = d·x + e·y + f.
         #[arg(long, value_parser = parse_warp, allow_hyphen_values = true)]
         warp: Option<Affine2>,
+        /// Calibration JSON of `fresh calibrate`: its `event_to_rgb_warp` and `rgb_size`
+        /// are used as --warp and --size.
+        #[arg(long, conflicts_with_all = ["warp", "size"])]
+        calibration: Option<PathBuf>,
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,
@@ -277,6 +281,39 @@ impl Sink {
 
 /// Windows converted per batch when streaming a file.
 const WINDOWS_PER_BATCH: i64 = 32;
+
+/// Reads `event_to_rgb_warp` (2×3) and `rgb_size` ([width, height]) of a calibration
+/// JSON written by `fresh calibrate` (docs/calibration.md).
+pub fn read_calibration(path: &Path) -> anyhow::Result<(Affine2, SensorSize)> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the calibration {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not JSON", path.display()))?;
+    let rows = v["event_to_rgb_warp"]
+        .as_array()
+        .filter(|r| r.len() == 2)
+        .with_context(|| format!("{}: event_to_rgb_warp must be a 2x3 matrix", path.display()))?;
+    let mut m = [0.0; 6];
+    for (i, row) in rows.iter().enumerate() {
+        let row = row
+            .as_array()
+            .filter(|r| r.len() == 3)
+            .with_context(|| format!("{}: event_to_rgb_warp must be a 2x3 matrix", path.display()))?;
+        for (j, x) in row.iter().enumerate() {
+            m[i * 3 + j] = x
+                .as_f64()
+                .with_context(|| format!("{}: event_to_rgb_warp holds a non-number", path.display()))?;
+        }
+    }
+    let size = v["rgb_size"]
+        .as_array()
+        .filter(|s| s.len() == 2)
+        .and_then(|s| Some((s[0].as_u64()?, s[1].as_u64()?)))
+        .filter(|&(w, h)| (1..=65535).contains(&w) && (1..=65535).contains(&h))
+        .with_context(|| format!("{}: rgb_size must be [width, height]", path.display()))?;
+    let warp = Affine2::new(m).with_context(|| format!("{}: unusable warp", path.display()))?;
+    Ok((warp, SensorSize::new(size.0 as u16, size.1 as u16)))
+}
 
 #[allow(clippy::too_many_arguments)]
 fn convert(
@@ -556,8 +593,10 @@ where
             percentile,
             size,
             warp,
+            calibration,
             quiet,
         } => {
+            let calibrated = calibration.as_deref().map(read_calibration).transpose();
             let unit = match timestamps_unit {
                 TimeUnit::Us => 1.0,
                 TimeUnit::Ms => 1e3,
@@ -572,9 +611,15 @@ where
                 ModeArg::Normalized => "normalized",
                 ModeArg::Polarity => "polarity",
             };
-            FrameMode::from_name(name, contrast, percentile)
-                .map_err(anyhow::Error::from)
-                .and_then(|mode| {
+            calibrated
+                .and_then(|c| {
+                    let (size, warp) = match c {
+                        Some((w, s)) => (Some(s), Some(w)),
+                        None => (size, warp),
+                    };
+                    Ok((FrameMode::from_name(name, contrast, percentile)?, size, warp))
+                })
+                .and_then(|(mode, size, warp)| {
                     convert(
                         &file,
                         &out,
@@ -617,6 +662,24 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn calibration_files_give_warp_and_size() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.json");
+        std::fs::write(
+            &p,
+            r#"{"schema":"fresh.calibration","event_to_rgb_warp":[[1.25,0,10.5],[0,1.5,-3]],"rgb_size":[800,720]}"#,
+        )
+        .unwrap();
+        let (w, s) = read_calibration(&p).unwrap();
+        assert_eq!(w.m, [1.25, 0.0, 10.5, 0.0, 1.5, -3.0]);
+        assert_eq!(s, SensorSize::new(800, 720));
+        std::fs::write(&p, r#"{"event_to_rgb_warp":[[1,0,0]],"rgb_size":[800,720]}"#).unwrap();
+        assert!(format!("{:#}", read_calibration(&p).unwrap_err()).contains("2x3"));
+        std::fs::write(&p, r#"{"event_to_rgb_warp":[[1,0,0],[0,1,0]],"rgb_size":[0,720]}"#).unwrap();
+        assert!(format!("{:#}", read_calibration(&p).unwrap_err()).contains("rgb_size"));
+    }
 
     #[test]
     fn sizes_and_warps_parse() {

@@ -5,4 +5,4 @@ Each module defines ``NAME`` (the sub-command), ``HELP`` (one line) and
 runs it and returns the exit code. :mod:`fresh.cli` imports them by the names below.
 """
 
-MODULES = ["dataset", "eval", "run", "synth"]
+MODULES = ["calibrate", "dataset", "eval", "run", "synth"]
