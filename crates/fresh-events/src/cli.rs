@@ -287,22 +287,21 @@ const WINDOWS_PER_BATCH: i64 = 32;
 pub fn read_calibration(path: &Path) -> anyhow::Result<(Affine2, SensorSize)> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read the calibration {}", path.display()))?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not JSON", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
     let rows = v["event_to_rgb_warp"]
         .as_array()
         .filter(|r| r.len() == 2)
         .with_context(|| format!("{}: event_to_rgb_warp must be a 2x3 matrix", path.display()))?;
     let mut m = [0.0; 6];
     for (i, row) in rows.iter().enumerate() {
-        let row = row
-            .as_array()
-            .filter(|r| r.len() == 3)
-            .with_context(|| format!("{}: event_to_rgb_warp must be a 2x3 matrix", path.display()))?;
+        let row = row.as_array().filter(|r| r.len() == 3).with_context(|| {
+            format!("{}: event_to_rgb_warp must be a 2x3 matrix", path.display())
+        })?;
         for (j, x) in row.iter().enumerate() {
-            m[i * 3 + j] = x
-                .as_f64()
-                .with_context(|| format!("{}: event_to_rgb_warp holds a non-number", path.display()))?;
+            m[i * 3 + j] = x.as_f64().with_context(|| {
+                format!("{}: event_to_rgb_warp holds a non-number", path.display())
+            })?;
         }
     }
     let size = v["rgb_size"]
@@ -617,7 +616,11 @@ where
                         Some((w, s)) => (Some(s), Some(w)),
                         None => (size, warp),
                     };
-                    Ok((FrameMode::from_name(name, contrast, percentile)?, size, warp))
+                    Ok((
+                        FrameMode::from_name(name, contrast, percentile)?,
+                        size,
+                        warp,
+                    ))
                 })
                 .and_then(|(mode, size, warp)| {
                     convert(
@@ -675,9 +678,17 @@ mod tests {
         let (w, s) = read_calibration(&p).unwrap();
         assert_eq!(w.m, [1.25, 0.0, 10.5, 0.0, 1.5, -3.0]);
         assert_eq!(s, SensorSize::new(800, 720));
-        std::fs::write(&p, r#"{"event_to_rgb_warp":[[1,0,0]],"rgb_size":[800,720]}"#).unwrap();
+        std::fs::write(
+            &p,
+            r#"{"event_to_rgb_warp":[[1,0,0]],"rgb_size":[800,720]}"#,
+        )
+        .unwrap();
         assert!(format!("{:#}", read_calibration(&p).unwrap_err()).contains("2x3"));
-        std::fs::write(&p, r#"{"event_to_rgb_warp":[[1,0,0],[0,1,0]],"rgb_size":[0,720]}"#).unwrap();
+        std::fs::write(
+            &p,
+            r#"{"event_to_rgb_warp":[[1,0,0],[0,1,0]],"rgb_size":[0,720]}"#,
+        )
+        .unwrap();
         assert!(format!("{:#}", read_calibration(&p).unwrap_err()).contains("rgb_size"));
     }
 
