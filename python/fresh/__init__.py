@@ -5,7 +5,9 @@ Python modules:
 
 - :mod:`fresh.events`: event files and event frames;
 - :mod:`fresh.geometry`: EPnP, cross-modal RANSAC, box gating, CMKD, metrics;
-- :mod:`fresh.dataset`: the FRESH dataset layout and labels.
+- :mod:`fresh.dataset`: the FRESH dataset layout and labels;
+- :mod:`fresh.capture`: real-time RGB + event capture, MCAP recording and playback;
+- :mod:`fresh.calibration`: checkerboard calibration and the event → RGB warp.
 """
 
 from __future__ import annotations
