@@ -37,7 +37,7 @@ def _views() -> tuple[list[np.ndarray], list[np.ndarray]]:
     bh, bw = board.shape
     K = np.array([[900.0, 0, 400], [0, 900.0, 360], [0, 0, 1]])
     centre = np.array([[1, 0, -bw / 2], [0, 1, -bh / 2], [0, 0, 1]])
-    warp = np.float64([[SX, 0, TX], [0, SY, TY]])
+    warp = np.array([[SX, 0, TX], [0, SY, TY]], np.float64)
     rgb, ev = [], []
     tilts = [(0.35, 0, 0), (-0.35, 0.1, 0), (0, 0.4, 0), (0.25, -0.35, 0.1), (-0.3, -0.3, -0.1)]
     tilts += [(0.1, 0.35, 0.05), (0.4, 0.2, -0.05), (-0.2, 0.4, 0.1)]
@@ -127,3 +127,34 @@ def test_event_frame_from_flicker_events() -> None:
     assert img.dtype == np.uint8
     assert (img[board == 0] == 0).all() and img[board == 255].min() > 0
     assert calib.find_corners(img) is not None
+
+
+def test_cli_writes_a_calibration_that_convert_uses(views, tmp_path: Path) -> None:
+    import fresh.events as fe
+    from fresh import _fresh
+    from fresh.cli import main
+
+    rgb, ev = views
+    (tmp_path / "rgb").mkdir()
+    (tmp_path / "ev").mkdir()
+    for i, (a, b) in enumerate(zip(rgb, ev, strict=True)):
+        cv2.imwrite(str(tmp_path / "rgb" / f"{i:02d}.png"), cv2.cvtColor(a, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(tmp_path / "ev" / f"{i:02d}.png"), b)
+    out = tmp_path / "cal.json"
+    argv = ["calibrate", "--rgb", str(tmp_path / "rgb"), "--event", str(tmp_path / "ev")]
+    assert main([*argv, "--out", str(out)]) == 0
+    cal = calib.load(out)
+    assert cal.rgb_size == RGB_SIZE and cal.warp_model == "scale_translation"
+    # fresh-events convert --calibration bins through the warp into RGB-size frames.
+    csv = tmp_path / "e.csv"
+    fe.write(csv, fe.make_events([0, 10], [5, 7], [4, 9], [1, 1]), format="csv")
+    npy = tmp_path / "f.npy"
+    args = ["convert", str(csv), "--calibration", str(out), "--out", str(npy)]
+    code = _fresh.fresh_events_cli(
+        ["fresh-events", *args, "--mode", "count", "--window-us", "1000", "--quiet"]
+    )
+    assert code == 0
+    frames = np.load(npy)
+    assert frames.shape == (1, RGB_SIZE[1], RGB_SIZE[0])
+    x, y = np.rint(cal.warp_points([[5, 4], [7, 9]])).astype(int).T
+    assert frames[0, y, x].tolist() == [1, 1] and frames.sum() == 2

@@ -134,13 +134,20 @@ def test_iteration_waits_without_the_gil_and_times_out() -> None:
     s = Session(width=W, height=H, window_us=1000)
     with pytest.raises(TimeoutError):
         s.next_pair(timeout_s=0.12)
-    ticks = []
-    th = threading.Thread(target=lambda: [ticks.append(time.sleep(0.01)) for _ in range(10)])
+    ticks: list[int] = []
+
+    def tick() -> None:
+        for i in range(10):
+            time.sleep(0.01)
+            ticks.append(i)
+
+    th = threading.Thread(target=tick)
     th.start()
     with pytest.raises(TimeoutError):
         s.next_pair(timeout_s=0.2)
+    during = len(ticks)  # before join: what the other thread did while we waited
     th.join()
-    assert len(ticks) == 10  # the other thread ran while we waited
+    assert during >= 5, during
     s.stop()
     assert s.next_pair() is None
 
