@@ -9,6 +9,8 @@ Python modules:
 - :mod:`fresh.models`: detectors and landmark regressors as ONNX models (ONNX Runtime),
   the shipped defaults, MC dropout;
 - :mod:`fresh.train`: the training recipe (optional extra ``fresh[train]``, PyTorch).
+- :mod:`fresh.capture`: real-time RGB + event capture, MCAP recording and playback;
+- :mod:`fresh.calibration`: checkerboard calibration and the event → RGB warp.
 """
 
 from __future__ import annotations
