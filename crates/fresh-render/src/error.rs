@@ -37,6 +37,9 @@ pub enum RenderError {
     /// An unknown procedural target name.
     #[error("unknown target {0:?} (expected satty, cassini or soho)")]
     UnknownTarget(String),
+    /// A user target (mesh, landmarks or wireframe) that cannot be rendered or labelled.
+    #[error("target {name:?}: {reason}")]
+    BadTarget { name: String, reason: String },
 }
 
 /// Result alias of the crate.

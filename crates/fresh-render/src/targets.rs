@@ -46,11 +46,14 @@ impl FromStr for TargetKind {
     }
 }
 
-/// A procedural target.
+/// A target: one of the procedural ones ([`Target::new`]) or a user mesh
+/// ([`Target::from_parts`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Target {
-    /// Which one.
-    pub kind: TargetKind,
+    /// Which procedural target; `None` for a user mesh.
+    pub kind: Option<TargetKind>,
+    /// Its name: the kind's name, or the user's.
+    pub name: String,
     /// The render mesh, model frame, millimetres.
     pub mesh: Mesh,
     /// Landmarks, model frame, millimetres.
@@ -317,7 +320,8 @@ impl Builder {
         landmarks.iter_mut().for_each(shift);
         self.wire_points.iter_mut().for_each(shift);
         Target {
-            kind,
+            kind: Some(kind),
+            name: kind.name().to_string(),
             mesh: self.mesh,
             landmarks_mm: landmarks,
             wireframe_points_mm: self.wire_points,
@@ -334,6 +338,96 @@ impl Target {
             TargetKind::Cassini => cassini(),
             TargetKind::Soho => soho(),
         }
+    }
+
+    /// A user target from its parts, in the user's model frame (millimetres, not
+    /// re-centred). Checks that the mesh has triangles, that every vertex, material and
+    /// wireframe index is in range, that every coordinate is finite and that there are
+    /// at least 4 landmarks (the fewest PnP needs).
+    pub fn from_parts(
+        name: String,
+        mesh: Mesh,
+        landmarks_mm: Vec<[f64; 3]>,
+        wireframe_points_mm: Vec<[f64; 3]>,
+        wireframe_faces: Vec<Vec<u32>>,
+    ) -> Result<Target, RenderError> {
+        let bad = |reason: String| RenderError::BadTarget {
+            name: name.clone(),
+            reason,
+        };
+        if name.trim().is_empty() {
+            return Err(bad("the name is empty".into()));
+        }
+        if mesh.triangles.is_empty() {
+            return Err(bad("the mesh has no triangles".into()));
+        }
+        if mesh.materials.is_empty() {
+            return Err(bad("the mesh has no materials".into()));
+        }
+        if let Some(i) = mesh
+            .vertices_mm
+            .iter()
+            .position(|v| v.iter().any(|c| !c.is_finite()))
+        {
+            return Err(bad(format!(
+                "vertex {i} has a non-finite coordinate {:?}",
+                mesh.vertices_mm[i]
+            )));
+        }
+        for (i, m) in mesh.materials.iter().enumerate() {
+            let finite = m.albedo.iter().all(|c| c.is_finite() && *c >= 0.0)
+                && m.specular.is_finite()
+                && m.specular >= 0.0
+                && m.shininess.is_finite()
+                && m.shininess >= 0.0;
+            if !finite {
+                return Err(bad(format!(
+                    "material {i} ({m:?}) must have finite, non-negative values"
+                )));
+            }
+        }
+        mesh.validate()?;
+        if landmarks_mm.len() < 4 {
+            return Err(bad(format!(
+                "expected at least 4 landmarks, got {}",
+                landmarks_mm.len()
+            )));
+        }
+        for (what, pts) in [
+            ("landmark", &landmarks_mm),
+            ("wireframe point", &wireframe_points_mm),
+        ] {
+            if let Some(i) = pts.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+                return Err(bad(format!(
+                    "{what} {i} has a non-finite coordinate {:?}",
+                    pts[i]
+                )));
+            }
+        }
+        for (f, face) in wireframe_faces.iter().enumerate() {
+            if let Some(&i) = face
+                .iter()
+                .find(|&&i| i as usize >= wireframe_points_mm.len())
+            {
+                return Err(bad(format!(
+                    "wireframe face {f}: point index {i} out of range (have {})",
+                    wireframe_points_mm.len()
+                )));
+            }
+        }
+        Ok(Target {
+            kind: None,
+            name,
+            mesh,
+            landmarks_mm,
+            wireframe_points_mm,
+            wireframe_faces,
+        })
+    }
+
+    /// The target's name.
+    pub fn name(&self) -> &str {
+        &self.name
     }
 
     /// Extent of the mesh along x, y, z, millimetres.
@@ -431,4 +525,105 @@ fn soho() -> Target {
     lm.push(b.frustum([50., 70., 0.], [0., 1., 0.], 4., 2., 40., 12, CHROME));
     lm.push(b.frustum([-50., -70., 0.], [0., -1., 0.], 4., 2., 40., 12, CHROME));
     b.finish(TargetKind::Soho, lm)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube() -> (Mesh, Vec<[f64; 3]>) {
+        let mut b = Builder::default();
+        let c = b.aabb([-1., -1., -1.], [1., 1., 1.], materials::PLASTIC);
+        (b.mesh, c.to_vec())
+    }
+
+    fn err(r: Result<Target, RenderError>) -> String {
+        match r {
+            Ok(_) => panic!("expected an error"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn from_parts_accepts_a_cube() {
+        let (mesh, lm) = cube();
+        let t = Target::from_parts("cube".into(), mesh, lm.clone(), lm, vec![vec![0, 1, 2, 3]])
+            .expect("valid");
+        assert_eq!(t.name(), "cube");
+        assert_eq!(t.kind, None);
+        assert_eq!(t.extent_mm(), [2.0, 2.0, 2.0]);
+    }
+
+    #[test]
+    fn from_parts_rejects_bad_parts() {
+        let (mesh, lm) = cube();
+        let mut empty = mesh.clone();
+        empty.triangles.clear();
+        empty.triangle_material.clear();
+        let e = err(Target::from_parts(
+            "c".into(),
+            empty,
+            lm.clone(),
+            vec![],
+            vec![],
+        ));
+        assert!(e.contains("no triangles"), "{e}");
+
+        let mut oob = mesh.clone();
+        oob.triangles[3] = [0, 1, 99];
+        let e = err(Target::from_parts(
+            "c".into(),
+            oob,
+            lm.clone(),
+            vec![],
+            vec![],
+        ));
+        assert!(e.contains("triangle 3") && e.contains("99"), "{e}");
+
+        let mut nan = mesh.clone();
+        nan.vertices_mm[2][1] = f32::NAN;
+        let e = err(Target::from_parts(
+            "c".into(),
+            nan,
+            lm.clone(),
+            vec![],
+            vec![],
+        ));
+        assert!(e.contains("vertex 2"), "{e}");
+
+        let e = err(Target::from_parts(
+            "c".into(),
+            mesh.clone(),
+            lm[..3].to_vec(),
+            vec![],
+            vec![],
+        ));
+        assert!(e.contains("at least 4 landmarks"), "{e}");
+
+        let mut lm_inf = lm.clone();
+        lm_inf[1][0] = f64::INFINITY;
+        let e = err(Target::from_parts(
+            "c".into(),
+            mesh.clone(),
+            lm_inf,
+            vec![],
+            vec![],
+        ));
+        assert!(e.contains("landmark 1"), "{e}");
+
+        let e = err(Target::from_parts(
+            "c".into(),
+            mesh.clone(),
+            lm.clone(),
+            lm.clone(),
+            vec![vec![0, 1, 8]],
+        ));
+        assert!(
+            e.contains("wireframe face 0") && e.contains("index 8"),
+            "{e}"
+        );
+
+        let e = err(Target::from_parts(" ".into(), mesh, lm, vec![], vec![]));
+        assert!(e.contains("name is empty"), "{e}");
+    }
 }
