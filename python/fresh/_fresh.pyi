@@ -1,6 +1,6 @@
 """Type stubs of the native module ``fresh._fresh`` (checked by ``mypy.stubtest``)."""
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, Literal, final
 
 import numpy as np
@@ -217,6 +217,20 @@ class SynthTarget:
     """A procedural target ("satty", "cassini", "soho"); millimetres, model frame."""
 
     def __new__(cls, name: str) -> SynthTarget: ...
+    @staticmethod
+    def from_mesh(
+        name: str,
+        vertices_mm: npt.ArrayLike,  # (V, 3), mm
+        triangles: npt.ArrayLike,  # (T, 3) vertex indices
+        landmarks_mm: npt.ArrayLike,  # (N, 3), N >= 4
+        *,
+        wireframe_points_mm: npt.ArrayLike | None = None,  # (P, 3)
+        wireframe_faces: Sequence[Sequence[int]] | None = None,
+        material: str | Sequence[float] | None = None,  # name or (r, g, b, spec, shininess)
+        triangle_material: npt.ArrayLike | None = None,  # (T,) indices into materials
+        materials: Sequence[str | Sequence[float]] | None = None,
+    ) -> SynthTarget:
+        """A user target (validated: FreshValueError on bad indices, NaNs, < 4 landmarks)."""
     @property
     def name(self) -> str: ...
     @property

@@ -21,6 +21,12 @@ Conditions, per frame: *harsh lighting* when at least ``harsh_fraction`` of the
 target's pixels are saturated in the RGB frame, or the sun is within the flare angle of
 the line of sight; *low motion* when the angular speed is below ``low_motion_deg_s``.
 
+User targets: :func:`load_target` reads a mesh (STL, OBJ, PLY) with landmarks (a file
+or an array) and optionally a FRESH label file whose ``landmarks_3d`` and CAD wireframe
+become the target's; it registers the target under its name, so the planners take the
+name (or the :class:`fresh._fresh.SynthTarget` itself). Their distances come from the
+mesh's size (:func:`distances_mm`).
+
 Everything is seeded: the same arguments give byte-identical files.
 """
 
@@ -28,10 +34,11 @@ from __future__ import annotations
 
 import math
 import os
+import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -48,13 +55,21 @@ __all__ = [
     "TARGETS",
     "SequenceSpec",
     "SynthResult",
+    "TargetLike",
+    "distances_mm",
+    "get_target",
+    "load_target",
     "make_sequence",
     "plan_test",
     "plan_train",
     "ranges_from_mask",
+    "register_target",
     "rotation_matrix",
     "run_sequence",
 ]
+
+TargetLike = Union[str, "_fresh.SynthTarget"]
+"""A procedural target's name, a registered user target's name, or a target object."""
 
 TARGETS = ("satty", "cassini", "soho")
 LANDMARK_COUNTS = {"satty": 18, "cassini": 18, "soho": 26}
@@ -123,6 +138,9 @@ class SequenceSpec:
     """Steps at which the event simulator restarts (training sweeps); the step is a
     warm-up render, so its frame still has events."""
     seed: int = 0
+    target_object: Any = field(default=None, repr=False, compare=False)
+    """The :class:`fresh._fresh.SynthTarget` to render (a user target); ``None``:
+    look ``target`` up (procedural or registered)."""
 
     def step_t_us(self, j: int) -> int:
         return (j * self.period_us) // self.substeps
@@ -194,8 +212,150 @@ def _glossy_faces(target: Any) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.
     return normals, 0.5 * area
 
 
+_REGISTRY: dict[str, _fresh.SynthTarget] = {}
+
+
+def register_target(target: _fresh.SynthTarget) -> str:
+    """Registers a user target under ``target.name`` (replacing one of that name) so
+    that the planners and ``run_sequence`` find it by name; returns the name."""
+    if target.name.lower() in TARGETS:
+        raise FreshValueError(
+            f"target name {target.name!r} is taken by a procedural target; pick another"
+        )
+    _REGISTRY[target.name] = target
+    return target.name
+
+
+def get_target(target: TargetLike) -> _fresh.SynthTarget:
+    """The target object for a name (procedural or registered) or the object itself."""
+    if not isinstance(target, str):
+        if not isinstance(target, _fresh.SynthTarget):
+            raise FreshValueError(
+                f"target: expected a name or a SynthTarget, got {type(target).__name__}"
+            )
+        return target
+    if target in _REGISTRY:
+        return _REGISTRY[target]
+    if target in TARGETS:
+        return _fresh.SynthTarget(target)
+    known = list(TARGETS) + sorted(_REGISTRY)
+    raise FreshValueError(
+        f"target: expected one of {known} (or a SynthTarget from load_target), got {target!r}"
+    )
+
+
+def _procedural(target: TargetLike) -> bool:
+    """Whether ``target`` names a procedural target (objects count as user targets)."""
+    return isinstance(target, str) and target in TARGETS and target not in _REGISTRY
+
+
+def _target_index(name: str) -> int:
+    """Stream index of the planners' RNG (procedural targets keep theirs)."""
+    return TARGETS.index(name) if name in TARGETS else 1000 + zlib.crc32(name.encode())
+
+
+def distances_mm(target: TargetLike) -> dict[str, float]:
+    """Camera-target distance (mm) per distance class: :data:`DISTANCES_MM` for the
+    procedural targets; for a user target, the distance at which the mesh's bounding
+    sphere about the model origin (the planners rotate about it) spans 80 % of the
+    image height ("close", at least 2.5 radii), and 1.5 × that ("far"). Target objects
+    count as user targets: pass procedural ones by name."""
+    if _procedural(target):
+        assert isinstance(target, str)
+        return dict(DISTANCES_MM[target])
+    tgt = get_target(target)
+    v = np.asarray(tgt.vertices_mm, dtype=np.float64)
+    r = float(np.linalg.norm(v, axis=1).max())
+    close = max(float(K_FRESH[1, 1]) * 2.0 * r / (0.8 * HEIGHT), 2.5 * r)
+    return {"close": round(close, 1), "far": round(1.5 * close, 1)}
+
+
+def _box_wireframe(v: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], list[list[int]]]:
+    """The axis-aligned bounding box of ``v`` as a wireframe (8 points, 6 quads)."""
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    pts = np.array(
+        [[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)], dtype=np.float64
+    )
+    faces = [[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]]
+    return pts, faces
+
+
+def load_target(
+    mesh_path: os.PathLike[str] | str,
+    *,
+    landmarks: os.PathLike[str] | str | npt.ArrayLike | None = None,
+    name: str | None = None,
+    scale_to_mm: float = 1.0,
+    labels: os.PathLike[str] | str | Labels | None = None,
+    material: str | tuple[float, float, float, float, float] | None = None,
+    register: bool = True,
+) -> _fresh.SynthTarget:
+    """A user target from a mesh file (STL ASCII/binary, OBJ, PLY ASCII/binary).
+
+    Parameters
+    ----------
+    mesh_path : path
+        The mesh, in the model frame (not re-centred: the planners rotate the target
+        about its origin), in units of ``scale_to_mm`` millimetres.
+    landmarks : path or (N, 3) array-like, optional
+        At least 4 landmarks, same units as the mesh (``.npy``, ``.json``, ``.csv``).
+        Optional when ``labels`` is given.
+    name : str, optional
+        The target's name (sequence folder prefix); default the mesh file's stem.
+    scale_to_mm : float
+        Millimetres per mesh unit (1000 for metres); also applied to ``landmarks``.
+    labels : path or Labels, optional
+        A FRESH label file: its CAD wireframe becomes the target's, and its
+        ``landmarks_3d`` (millimetres, not scaled) the landmarks unless ``landmarks``
+        is given. Without it the wireframe is the mesh's bounding box.
+    material : str or (r, g, b, specular, shininess), optional
+        plastic (default), chrome, solar_panel or gold, or explicit values.
+    register : bool
+        Register under ``name`` (see :func:`register_target`).
+
+    Raises
+    ------
+    FreshValueError
+        An unreadable or invalid mesh, landmarks or label file.
+    """
+    from fresh._mesh_io import read_landmarks, read_mesh
+    from fresh.dataset import read_labels
+
+    if not (math.isfinite(scale_to_mm) and scale_to_mm > 0):
+        raise FreshValueError(f"scale_to_mm: expected a positive number, got {scale_to_mm}")
+    path = Path(mesh_path)
+    verts, tris = read_mesh(path)
+    verts = verts * scale_to_mm
+    lab: Labels | None = None
+    if labels is not None:
+        lab = labels if isinstance(labels, Labels) else read_labels(labels)
+    if landmarks is not None:
+        lm = read_landmarks(landmarks) * scale_to_mm
+    elif lab is not None:
+        lm = np.asarray(lab.landmarks_3d, dtype=np.float64)
+    else:
+        raise FreshValueError("landmarks: give a landmark file or array, or a label file (labels=)")
+    if lab is not None:
+        wire_pts = np.asarray(lab.wireframe_points, dtype=np.float64).reshape(-1, 3)
+        wire_faces = [[int(i) for i in f] for f in lab.wireframe_faces]
+    else:
+        wire_pts, wire_faces = _box_wireframe(verts)
+    target = _fresh.SynthTarget.from_mesh(
+        name if name is not None else path.stem,
+        verts,
+        tris,
+        lm,
+        wireframe_points_mm=wire_pts,
+        wireframe_faces=wire_faces,
+        material=material,
+    )
+    if register:
+        register_target(target)
+    return target
+
+
 def plan_test(
-    target: str,
+    target: TargetLike,
     trajectory: int,
     distance: str,
     *,
@@ -212,16 +372,16 @@ def plan_test(
     (flare and veiling glare) mid-sequence, pause at 70 %; 4: a tumbling axis, glare at
     50 %, pause at 20 %.
     """
-    if target not in TARGETS:
-        raise FreshValueError(f"target: expected one of {TARGETS}, got {target!r}")
+    tgt = get_target(target)
+    name = tgt.name
     if trajectory not in (1, 2, 3, 4):
         raise FreshValueError(f"trajectory: expected 1..4, got {trajectory}")
     if distance not in ("close", "far"):
         raise FreshValueError(f"distance: expected close or far, got {distance!r}")
     if frames < 4:
         raise FreshValueError(f"frames: expected at least 4, got {frames}")
-    rng = np.random.default_rng([seed, TARGETS.index(target), trajectory])
-    z_mm = DISTANCES_MM[target][distance]
+    rng = np.random.default_rng([seed, _target_index(name), trajectory])
+    z_mm = distances_mm(tgt)[distance]
     axis = {
         1: [0.15, 1.0, 0.1],
         2: [0.15, 1.0, 0.1],
@@ -256,7 +416,7 @@ def plan_test(
         # glare frame, so the highlight sweeps through the camera there.
         g = min(round(glare_at * frames) * substeps, steps - 1)
         view = np.array([0.0, 0.0, -1.0])
-        normals, area = _glossy_faces(_fresh.SynthTarget(target))
+        normals, area = _glossy_faces(tgt)
         normals = normals @ poses[g, :3, :3].T
         facing = normals @ view
         # A large glossy face turned toward the camera, whose mirror sun lies behind
@@ -270,31 +430,32 @@ def plan_test(
                 break
         sun[:] = s
     return SequenceSpec(
-        name=f"{target}-{trajectory}-{distance}",
-        target=target,
+        name=f"{name}-{trajectory}-{distance}",
+        target=name,
         split="test",
         camera_from_model=poses,
         sun_direction_cam=sun,
         frames=frames,
         substeps=substeps,
         seed=seed,
+        target_object=None if _procedural(target) else tgt,
     )
 
 
 def plan_train(
-    target: str, distance: str, *, frames: int | None = None, seed: int = 0
+    target: TargetLike, distance: str, *, frames: int | None = None, seed: int = 0
 ) -> SequenceSpec:
     """The paper's training routine: x in 20° steps, a full 360° turn about y at
     1°/frame for each, under diffuse light (strong ambient, weak sun, no camera
     effects). ``frames`` truncates the 18 × 360 = 6480 frames."""
-    if target not in TARGETS:
-        raise FreshValueError(f"target: expected one of {TARGETS}, got {target!r}")
+    tgt = get_target(target)
+    name = tgt.name
     if distance not in ("close", "far"):
         raise FreshValueError(f"distance: expected close or far, got {distance!r}")
     total = 18 * 360 if frames is None else frames
     if total < 1:
         raise FreshValueError(f"frames: expected at least 1, got {total}")
-    z_mm = DISTANCES_MM[target][distance]
+    z_mm = distances_mm(tgt)[distance]
     # One render step per frame, plus a warm-up step (y = -1°) before each sweep.
     poses: list[tuple[float, float]] = []
     restarts: list[int] = []
@@ -316,8 +477,8 @@ def plan_train(
         np.array([0.3, -0.4, -0.866]) / np.linalg.norm([0.3, -0.4, -0.866]), (len(mats), 1)
     )
     return SequenceSpec(
-        name=f"{target}-train-{distance}",
-        target=target,
+        name=f"{name}-train-{distance}",
+        target=name,
         split="train",
         camera_from_model=mats,
         sun_direction_cam=sun,
@@ -328,6 +489,7 @@ def plan_train(
         camera_effects=False,
         restart_steps=tuple(restarts),
         seed=seed,
+        target_object=None if _procedural(target) else tgt,
     )
 
 
@@ -408,7 +570,7 @@ def run_sequence(
     sim_options: dict[str, Any] | None = None,
 ) -> SynthResult:
     """Renders, exposes and simulates events for ``spec``; nothing is written."""
-    tgt = _fresh.SynthTarget(spec.target)
+    tgt = spec.target_object if spec.target_object is not None else get_target(spec.target)
     opts = {"seed": spec.seed}
     opts.update(sim_options or {})
     sim = _fresh.EventSimulator(WIDTH, HEIGHT, **opts)

@@ -7,11 +7,12 @@
 //! (`.step(intensity, t_us)`, `.hot_pixels`).
 
 use fresh_render::{
-    EventSimulator, Intrinsics, Light, Pose, RenderError, RgbCamera, SimConfig, Target, TargetKind,
+    EventSimulator, Intrinsics, Light, Material, Mesh, Pose, RenderError, RgbCamera, SimConfig,
+    Target, TargetKind, targets::materials as mats,
 };
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArray3,
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
     PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
@@ -98,9 +99,98 @@ impl PySynthTarget {
         })
     }
 
+    /// A user target from a triangle mesh, its landmarks and (optionally) a
+    /// wireframe; model frame, millimetres. `material` is a name (plastic, chrome,
+    /// solar_panel, gold) or (r, g, b, specular, shininess); `materials` (a list of
+    /// such) with `triangle_material` (T,) indices give one material per triangle.
+    #[staticmethod]
+    #[pyo3(signature = (name, vertices_mm, triangles, landmarks_mm, *, wireframe_points_mm=None, wireframe_faces=None, material=None, triangle_material=None, materials=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn from_mesh(
+        py: Python<'_>,
+        name: String,
+        vertices_mm: &Bound<'_, PyAny>,
+        triangles: &Bound<'_, PyAny>,
+        landmarks_mm: &Bound<'_, PyAny>,
+        wireframe_points_mm: Option<&Bound<'_, PyAny>>,
+        wireframe_faces: Option<Vec<Vec<i64>>>,
+        material: Option<&Bound<'_, PyAny>>,
+        triangle_material: Option<&Bound<'_, PyAny>>,
+        materials: Option<Vec<Bound<'_, PyAny>>>,
+    ) -> PyFreshResult<Self> {
+        let vertices = rows3_f64(py, "vertices_mm", vertices_mm)?;
+        let tris = rows3_index(py, "triangles", triangles, u32::MAX as i64)?;
+        let landmarks = rows3_f64(py, "landmarks_mm", landmarks_mm)?;
+        let wire_points = match wireframe_points_mm {
+            Some(w) => rows3_f64(py, "wireframe_points_mm", w)?,
+            None => Vec::new(),
+        };
+        let mut wire_faces = Vec::new();
+        for (f, face) in wireframe_faces.unwrap_or_default().into_iter().enumerate() {
+            let mut out = Vec::with_capacity(face.len());
+            for i in face {
+                out.push(u32::try_from(i).map_err(|_| {
+                    value_error(format!(
+                        "wireframe_faces[{f}]: point index {i} is not a valid index"
+                    ))
+                })?);
+            }
+            wire_faces.push(out);
+        }
+        let palette: Vec<Material> = match (materials, material) {
+            (Some(_), Some(_)) => {
+                return Err(value_error(
+                    "give either material or materials, not both".into(),
+                ));
+            }
+            (Some(list), None) => list
+                .iter()
+                .enumerate()
+                .map(|(i, m)| parse_material(&format!("materials[{i}]"), m))
+                .collect::<PyFreshResult<_>>()?,
+            (None, Some(m)) => vec![parse_material("material", m)?],
+            (None, None) => vec![mats::PLASTIC],
+        };
+        let triangle_material: Vec<u16> = match triangle_material {
+            Some(tm) => {
+                let np = py.import("numpy")?;
+                let arr = np
+                    .call_method1("ascontiguousarray", (tm, "int64"))
+                    .map_err(|e| value_error(format!("triangle_material: {e}")))?;
+                let arr = arr.downcast::<PyArray1<i64>>().map_err(|_| {
+                    value_error("triangle_material: expected a 1-D integer array".into())
+                })?;
+                let ro = arr.readonly();
+                ro.as_slice()?
+                    .iter()
+                    .enumerate()
+                    .map(|(t, &m)| {
+                        u16::try_from(m).map_err(|_| {
+                            value_error(format!(
+                                "triangle_material[{t}] = {m} is not a valid material index"
+                            ))
+                        })
+                    })
+                    .collect::<PyFreshResult<_>>()?
+            }
+            None => vec![0; tris.len()],
+        };
+        let mesh = Mesh {
+            vertices_mm: vertices
+                .iter()
+                .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
+                .collect(),
+            triangles: tris,
+            triangle_material,
+            materials: palette,
+        };
+        let target = Target::from_parts(name, mesh, landmarks, wire_points, wire_faces)?;
+        Ok(Self { target })
+    }
+
     #[getter]
-    fn name(&self) -> &'static str {
-        self.target.kind.name()
+    fn name(&self) -> &str {
+        self.target.name()
     }
 
     /// (V, 3) float32 vertices, model frame, millimetres.
@@ -201,6 +291,97 @@ impl PySynthTarget {
         let depth = Array2::from_shape_vec((height, width), frame.depth_mm)
             .map_err(|e| value_error(e.to_string()))?;
         Ok((radiance.into_pyarray(py), depth.into_pyarray(py)))
+    }
+}
+
+/// `obj` as rows of 3 float64 (an (N, 3) array-like).
+fn rows3_f64(py: Python<'_>, name: &str, obj: &Bound<'_, PyAny>) -> PyFreshResult<Vec<[f64; 3]>> {
+    let np = py.import("numpy")?;
+    let arr = np
+        .call_method1("ascontiguousarray", (obj, "float64"))
+        .map_err(|e| value_error(format!("{name}: {e}")))?;
+    let arr = arr
+        .downcast::<PyArray2<f64>>()
+        .map_err(|_| value_error(format!("{name}: expected a 2-D (N, 3) array")))?;
+    let ro = arr.readonly();
+    let shape = ro.shape().to_vec();
+    if shape.len() != 2 || shape[1] != 3 {
+        return Err(value_error(format!(
+            "{name}: expected shape (N, 3), got {shape:?}"
+        )));
+    }
+    Ok(ro
+        .as_slice()?
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect())
+}
+
+/// `obj` as rows of 3 indices in `0..=max`.
+fn rows3_index(
+    py: Python<'_>,
+    name: &str,
+    obj: &Bound<'_, PyAny>,
+    max: i64,
+) -> PyFreshResult<Vec<[u32; 3]>> {
+    let np = py.import("numpy")?;
+    let arr = np
+        .call_method1("ascontiguousarray", (obj, "int64"))
+        .map_err(|e| value_error(format!("{name}: {e}")))?;
+    let arr = arr
+        .downcast::<PyArray2<i64>>()
+        .map_err(|_| value_error(format!("{name}: expected a 2-D (T, 3) integer array")))?;
+    let ro = arr.readonly();
+    let shape = ro.shape().to_vec();
+    if shape.len() != 2 || shape[1] != 3 {
+        return Err(value_error(format!(
+            "{name}: expected shape (T, 3), got {shape:?}"
+        )));
+    }
+    let mut out = Vec::with_capacity(shape[0]);
+    for (t, c) in ro.as_slice()?.chunks_exact(3).enumerate() {
+        let mut tri = [0u32; 3];
+        for (k, &i) in c.iter().enumerate() {
+            if !(0..=max).contains(&i) {
+                return Err(value_error(format!(
+                    "{name}[{t}]: vertex index {i} is negative or too large"
+                )));
+            }
+            tri[k] = i as u32;
+        }
+        out.push(tri);
+    }
+    Ok(out)
+}
+
+/// A material from a name or an (r, g, b, specular, shininess) sequence.
+fn parse_material(what: &str, m: &Bound<'_, PyAny>) -> PyFreshResult<Material> {
+    if let Ok(s) = m.extract::<String>() {
+        return match s.to_ascii_lowercase().as_str() {
+            "plastic" => Ok(mats::PLASTIC),
+            "chrome" => Ok(mats::CHROME),
+            "solar_panel" => Ok(mats::SOLAR_PANEL),
+            "gold" => Ok(mats::GOLD),
+            _ => Err(value_error(format!(
+                "{what}: unknown material {s:?} (expected plastic, chrome, solar_panel, gold or (r, g, b, specular, shininess))"
+            ))),
+        };
+    }
+    let v: Vec<f32> = m.extract().map_err(|_| {
+        value_error(format!(
+            "{what}: expected a material name or (r, g, b, specular, shininess)"
+        ))
+    })?;
+    match v.as_slice() {
+        &[r, g, b, specular, shininess] => Ok(Material {
+            albedo: [r, g, b],
+            specular,
+            shininess,
+        }),
+        _ => Err(value_error(format!(
+            "{what}: expected 5 values (r, g, b, specular, shininess), got {}",
+            v.len()
+        ))),
     }
 }
 

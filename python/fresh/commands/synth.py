@@ -3,6 +3,9 @@
 ``fresh synth --out DIR [--target satty|cassini|soho|all] [--kind test|train]
 [--trajectory 1|2|3|4|all] [--distance close|far|all] [--frames N] [--substeps S]
 [--seed S] [--no-progress]`` writes one folder per sequence (see :mod:`fresh.synth`).
+``--mesh FILE --landmarks FILE [--labels LABELS.json] [--name NAME] [--scale-to-mm S]
+[--material M]`` renders a user mesh (STL, OBJ, PLY) instead of ``--target``; with
+``--labels`` the label file's landmarks and CAD wireframe become the target's.
 The defaults (one 60-frame Satty test sequence, trajectory 1, far) run in about a
 minute.
 """
@@ -64,6 +67,34 @@ def register(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="renders per RGB frame for the event simulator (test; default 2)",
     )
+    user = parser.add_argument_group("user target (instead of --target)")
+    user.add_argument("--mesh", type=Path, metavar="FILE", help="target mesh: STL, OBJ or PLY")
+    user.add_argument(
+        "--landmarks",
+        type=Path,
+        metavar="FILE",
+        help="landmarks (N >= 4, mesh units): .npy, .json or .csv (optional with --labels)",
+    )
+    user.add_argument(
+        "--labels",
+        type=Path,
+        metavar="FILE",
+        help="FRESH label file whose landmarks_3d and wireframe become the target's",
+    )
+    user.add_argument("--name", metavar="NAME", help="target name (default: the mesh's stem)")
+    user.add_argument(
+        "--scale-to-mm",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="millimetres per mesh unit (default 1; 1000 for metres)",
+    )
+    user.add_argument(
+        "--material",
+        choices=["plastic", "chrome", "solar_panel", "gold"],
+        default=None,
+        help="material of the whole mesh (default plastic)",
+    )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="RNG seed (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=_run)
@@ -71,8 +102,26 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from fresh import synth
+    from fresh.exceptions import FreshValueError
 
-    targets = list(synth.TARGETS) if args.target == "all" else [args.target]
+    targets: list[synth.TargetLike]
+    if args.mesh is not None:
+        if args.landmarks is None and args.labels is None:
+            raise FreshValueError("--mesh needs --landmarks or --labels")
+        targets = [
+            synth.load_target(
+                args.mesh,
+                landmarks=args.landmarks,
+                name=args.name,
+                scale_to_mm=args.scale_to_mm,
+                labels=args.labels,
+                material=args.material,
+            )
+        ]
+    elif args.landmarks is not None or args.labels is not None or args.name is not None:
+        raise FreshValueError("--landmarks, --labels and --name need --mesh")
+    else:
+        targets = list(synth.TARGETS) if args.target == "all" else [args.target]
     distances = ["close", "far"] if args.distance == "all" else [args.distance]
     trajectories = [1, 2, 3, 4] if args.trajectory == "all" else [int(args.trajectory)]
     specs = []
