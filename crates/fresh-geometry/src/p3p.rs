@@ -17,13 +17,24 @@ use crate::camera::CameraFromModel;
 /// Up to four poses consistent with three model points and their normalised image
 /// coordinates. Degenerate inputs (collinear points, coincident bearings) give none.
 pub fn p3p(points_3d: &[Vector3<f64>; 3], normalised: &[Vector2<f64>; 3]) -> Vec<CameraFromModel> {
+    let (sols, n) = p3p_fixed(points_3d, normalised);
+    sols[..n].to_vec()
+}
+
+/// [`p3p`] without heap allocation: the solutions are the first `n` entries.
+pub fn p3p_fixed(
+    points_3d: &[Vector3<f64>; 3],
+    normalised: &[Vector2<f64>; 3],
+) -> ([CameraFromModel; 4], usize) {
+    let mut out = [CameraFromModel::zero(); 4];
+    let mut n_out = 0;
     let y: [Vector3<f64>; 3] = normalised.map(|m| Vector3::new(m.x, m.y, 1.0).normalize());
     let x = points_3d;
     let a12 = (x[0] - x[1]).norm_squared();
     let a13 = (x[0] - x[2]).norm_squared();
     let a23 = (x[1] - x[2]).norm_squared();
     if a12 < 1e-24 || a13 < 1e-24 || a23 < 1e-24 {
-        return Vec::new();
+        return (out, 0);
     }
     let b12 = y[0].dot(&y[1]);
     let b13 = y[0].dot(&y[2]);
@@ -39,8 +50,8 @@ pub fn p3p(points_3d: &[Vector3<f64>; 3], normalised: &[Vector2<f64>; 3]) -> Vec
     let c2 = (d1 * adjugate(&d2)).trace();
     let c1 = (adjugate(&d1) * d2).trace();
     let c0 = d1.determinant();
-    let mut out = Vec::with_capacity(4);
-    for gamma in real_cubic_roots(c3, c2, c1, c0) {
+    let (gammas, n_gammas) = real_cubic_roots(c3, c2, c1, c0);
+    for &gamma in &gammas[..n_gammas] {
         let d0 = d1 + d2 * gamma;
         let eig = SymmetricEigen::new(d0);
         let mut idx = [0usize, 1, 2];
@@ -68,7 +79,8 @@ pub fn p3p(points_3d: &[Vector3<f64>; 3], normalised: &[Vector2<f64>; 3]) -> Vec
             let qa = a23 * (w0 * w0 + 1.0 - 2.0 * b12 * w0) - a12;
             let qb = a23 * (2.0 * w0 * w1 - 2.0 * b12 * w1) + 2.0 * a12 * b23;
             let qc = a23 * w1 * w1 - a12;
-            for tau in real_quadratic_roots(qa, qb, qc) {
+            let (taus, n_taus) = real_quadratic_roots(qa, qb, qc);
+            for &tau in &taus[..n_taus] {
                 if tau <= 0.0 {
                     continue;
                 }
@@ -83,16 +95,19 @@ pub fn p3p(points_3d: &[Vector3<f64>; 3], normalised: &[Vector2<f64>; 3]) -> Vec
                     continue;
                 }
                 let l = refine_depths([l1, l2, l3], [a12, a13, a23], [b12, b13, b23]);
-                if let Some(pose) = pose_from_depths(&l, &y, x) {
-                    out.push(pose);
+                if let Some(pose) = pose_from_depths(&l, &y, x)
+                    && n_out < out.len()
+                {
+                    out[n_out] = pose;
+                    n_out += 1;
                 }
             }
         }
-        if !out.is_empty() {
+        if n_out > 0 {
             break; // one degenerate member holds all real solutions
         }
     }
-    out
+    (out, n_out)
 }
 
 fn adjugate(m: &Matrix3<f64>) -> Matrix3<f64> {
@@ -112,39 +127,41 @@ fn adjugate(m: &Matrix3<f64>) -> Matrix3<f64> {
     )
 }
 
-/// Real roots of `a x² + b x + c` (a linear equation when `a` vanishes).
-fn real_quadratic_roots(a: f64, b: f64, c: f64) -> Vec<f64> {
+/// Real roots of `a x² + b x + c` (a linear equation when `a` vanishes): the first `n`.
+fn real_quadratic_roots(a: f64, b: f64, c: f64) -> ([f64; 2], usize) {
     let scale = a.abs().max(b.abs()).max(c.abs());
     if scale == 0.0 {
-        return Vec::new();
+        return ([0.0; 2], 0);
     }
     if a.abs() < 1e-14 * scale {
         return if b.abs() > 0.0 {
-            vec![-c / b]
+            ([-c / b, 0.0], 1)
         } else {
-            Vec::new()
+            ([0.0; 2], 0)
         };
     }
     let disc = b * b - 4.0 * a * c;
     if disc < 0.0 {
-        return Vec::new();
+        return ([0.0; 2], 0);
     }
     let sq = disc.sqrt();
     let q = -0.5 * (b + b.signum() * sq);
     if q == 0.0 {
-        return vec![0.0];
+        return ([0.0; 2], 1);
     }
-    vec![q / a, c / q]
+    ([q / a, c / q], 2)
 }
 
-/// Real roots of a cubic, the largest first, each polished by Newton's method.
-fn real_cubic_roots(a: f64, b: f64, c: f64, d: f64) -> Vec<f64> {
+/// Real roots of a cubic, the largest first, each polished by Newton's method: the
+/// first `n`.
+fn real_cubic_roots(a: f64, b: f64, c: f64, d: f64) -> ([f64; 3], usize) {
     let scale = a.abs().max(b.abs()).max(c.abs()).max(d.abs());
     if scale == 0.0 {
-        return Vec::new();
+        return ([0.0; 3], 0);
     }
     if a.abs() < 1e-14 * scale {
-        return real_quadratic_roots(b, c, d);
+        let (r, n) = real_quadratic_roots(b, c, d);
+        return ([r[0], r[1], 0.0], n);
     }
     let (p2, p1, p0) = (b / a, c / a, d / a);
     // Depressed cubic t³ + p t + q with x = t − p2/3.
@@ -152,19 +169,30 @@ fn real_cubic_roots(a: f64, b: f64, c: f64, d: f64) -> Vec<f64> {
     let p = p1 - p2 * p2 / 3.0;
     let q = 2.0 * p2 * p2 * p2 / 27.0 - p2 * p1 / 3.0 + p0;
     let disc = q * q / 4.0 + p * p * p / 27.0;
-    let mut roots = if disc > 0.0 {
+    let (mut all, n) = if disc > 0.0 {
         let s = disc.sqrt();
-        vec![(-q / 2.0 + s).cbrt() + (-q / 2.0 - s).cbrt() - shift]
+        (
+            [
+                (-q / 2.0 + s).cbrt() + (-q / 2.0 - s).cbrt() - shift,
+                0.0,
+                0.0,
+            ],
+            1,
+        )
     } else if p.abs() < 1e-300 {
-        vec![-shift]
+        ([-shift, 0.0, 0.0], 1)
     } else {
         let r = (-p / 3.0).sqrt();
         let phi = ((3.0 * q) / (2.0 * p * r)).clamp(-1.0, 1.0).acos() / 3.0;
-        (0..3)
-            .map(|k| 2.0 * r * (phi - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() - shift)
-            .collect()
+        (
+            [0, 1, 2].map(|k| {
+                2.0 * r * (phi - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() - shift
+            }),
+            3,
+        )
     };
-    for r in &mut roots {
+    let roots = &mut all[..n];
+    for r in roots.iter_mut() {
         for _ in 0..3 {
             let f = ((a * *r + b) * *r + c) * *r + d;
             let df = (3.0 * a * *r + 2.0 * b) * *r + c;
@@ -175,7 +203,7 @@ fn real_cubic_roots(a: f64, b: f64, c: f64, d: f64) -> Vec<f64> {
         }
     }
     roots.sort_by(|x, y| y.total_cmp(x));
-    roots
+    (all, n)
 }
 
 /// Gauss-Newton on the three distance equations in the depths (the paper's refinement).

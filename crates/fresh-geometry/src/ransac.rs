@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use crate::camera::{CameraFromModel, PinholeCamera};
 use crate::epnp::epnp;
 use crate::error::{Result, check_finite, check_same_len, invalid};
-use crate::p3p::p3p;
+use crate::p3p::{p3p, p3p_fixed};
 use crate::refine::{PixelScale, refine_lm, rmse_px, squared_error_px};
 
 /// The solver that turns a minimal sample into hypotheses.
@@ -340,11 +340,22 @@ fn prepare(
 
 impl Problem {
     fn inliers(&self, pose: &CameraFromModel, thr2: f64) -> Vec<bool> {
-        self.p3
-            .iter()
-            .zip(&self.p2)
-            .map(|(p, m)| squared_error_px(pose, &self.scale, p, m).is_some_and(|e| e < thr2))
-            .collect()
+        let mut out = Vec::with_capacity(self.p3.len());
+        self.inliers_into(pose, thr2, &mut out);
+        out
+    }
+
+    /// The inlier mask of `pose` into `out` (reused, no allocation once sized); returns
+    /// the inlier count.
+    fn inliers_into(&self, pose: &CameraFromModel, thr2: f64, out: &mut Vec<bool>) -> usize {
+        out.clear();
+        out.extend(
+            self.p3
+                .iter()
+                .zip(&self.p2)
+                .map(|(p, m)| squared_error_px(pose, &self.scale, p, m).is_some_and(|e| e < thr2)),
+        );
+        out.iter().filter(|&&b| b).count()
     }
 
     /// MSAC cost, abandoned (∞) as soon as it exceeds `bail`.
@@ -362,13 +373,20 @@ impl Problem {
     fn subset(&self, mask: &[bool]) -> (Vec<Vector3<f64>>, Vec<Vector2<f64>>) {
         let mut a = Vec::new();
         let mut b = Vec::new();
+        self.subset_into(mask, &mut a, &mut b);
+        (a, b)
+    }
+
+    /// The masked correspondences into reused buffers.
+    fn subset_into(&self, mask: &[bool], a: &mut Vec<Vector3<f64>>, b: &mut Vec<Vector2<f64>>) {
+        a.clear();
+        b.clear();
         for ((p3, p2), &m) in self.p3.iter().zip(&self.p2).zip(mask) {
             if m {
                 a.push(*p3);
                 b.push(*p2);
             }
         }
-        (a, b)
     }
 
     fn distinct_landmarks(&self, mask: &[bool]) -> usize {
@@ -602,6 +620,12 @@ pub fn ransac_pnp(
     let mut iterations = 0;
     let mut s3 = Vec::with_capacity(m);
     let mut s2 = Vec::with_capacity(m);
+    // Scratch of the local optimisation and the adaptive stopping rule (sized once).
+    let mut scratch = Scratch {
+        mask: Vec::with_capacity(n),
+        p3: Vec::with_capacity(n),
+        p2: Vec::with_capacity(n),
+    };
     while iterations < max_iter.min(needed.max(adaptive.map_or(0, |a| a.1))) {
         iterations += 1;
         // Sample.
@@ -640,7 +664,8 @@ pub fn ransac_pnp(
             MinimalSolver::P3p => {
                 let x = [pb.p3[sample[0]], pb.p3[sample[1]], pb.p3[sample[2]]];
                 let y = [pb.p2[sample[0]], pb.p2[sample[1]], pb.p2[sample[2]]];
-                hyps.extend(p3p(&x, &y));
+                let (sols, k) = p3p_fixed(&x, &y);
+                hyps.extend_from_slice(&sols[..k]);
             }
             MinimalSolver::Epnp { .. } => {
                 s3.clear();
@@ -666,12 +691,12 @@ pub fn ransac_pnp(
         if options.local_optimisation
             && let Some(b) = best
         {
-            let (pose, cost) = local_optimisation(&pb, b, best_cost, thr2);
+            let (pose, cost) = local_optimisation(&pb, b, best_cost, thr2, &mut scratch);
             best = Some(pose);
             best_cost = cost;
         }
         if let (Some((conf, _)), Some(b)) = (adaptive, best) {
-            let w = pb.inliers(&b, thr2).iter().filter(|&&x| x).count() as f64 / n as f64;
+            let w = pb.inliers_into(&b, thr2, &mut scratch.mask) as f64 / n as f64;
             let denom = (1.0 - w.powi(m as i32)).ln();
             needed = if w >= 1.0 {
                 0
@@ -740,20 +765,27 @@ pub fn ransac_pnp(
     Ok(pb.finish(PoseStatus::Success, Some(pose), inl, iterations, zero))
 }
 
+/// Reused buffers of [`local_optimisation`] and the stopping rule.
+struct Scratch {
+    mask: Vec<bool>,
+    p3: Vec<Vector3<f64>>,
+    p2: Vec<Vector2<f64>>,
+}
+
 /// LO step: LM on the inliers of `pose`, re-scored, repeated while the MSAC cost drops.
 fn local_optimisation(
     pb: &Problem,
     mut pose: CameraFromModel,
     mut cost: f64,
     thr2: f64,
+    scratch: &mut Scratch,
 ) -> (CameraFromModel, f64) {
     for _ in 0..4 {
-        let inl = pb.inliers(&pose, thr2);
-        if inl.iter().filter(|&&b| b).count() < 4 {
+        if pb.inliers_into(&pose, thr2, &mut scratch.mask) < 4 {
             break;
         }
-        let (a, b) = pb.subset(&inl);
-        let cand = refine_lm(&pose, &pb.scale, &a, &b, 10);
+        pb.subset_into(&scratch.mask, &mut scratch.p3, &mut scratch.p2);
+        let cand = refine_lm(&pose, &pb.scale, &scratch.p3, &scratch.p2, 10);
         let c = pb.msac(&cand, thr2, f64::INFINITY);
         if c < cost {
             pose = cand;
