@@ -53,19 +53,9 @@ pub fn p3p_fixed(
     let (gammas, n_gammas) = real_cubic_roots(c3, c2, c1, c0);
     for &gamma in &gammas[..n_gammas] {
         let d0 = d1 + d2 * gamma;
-        let eig = SymmetricEigen::new(d0);
-        let mut idx = [0usize, 1, 2];
-        idx.sort_by(|&a, &b| {
-            eig.eigenvalues[b]
-                .abs()
-                .total_cmp(&eig.eigenvalues[a].abs())
-        });
-        let (s1, s2) = (eig.eigenvalues[idx[0]], eig.eigenvalues[idx[1]]);
-        if s1 * s2 >= 0.0 {
+        let Some((s1, s2, e1, e2)) = line_pair_eigen(&d0) else {
             continue; // a pair of complex lines: no real solution on this member
-        }
-        let e1 = eig.eigenvectors.column(idx[0]).into_owned();
-        let e2 = eig.eigenvectors.column(idx[1]).into_owned();
+        };
         let s = (-s2 / s1).sqrt();
         for sign in [1.0, -1.0] {
             // σ1(e1·Λ)² + σ2(e2·Λ)² = 0 ⇔ (e1 ∓ sqrt(-σ2/σ1) e2)·Λ = 0: two lines.
@@ -108,6 +98,74 @@ pub fn p3p_fixed(
         }
     }
     (out, n_out)
+}
+
+/// The two eigenvalues of largest magnitude of the symmetric `D₀` (singular: its third
+/// eigenvalue is zero) and their unit eigenvectors, or `None` when they have the same
+/// sign (complex lines). Closed form (the characteristic polynomial is `λ(λ² − tr λ + m)`,
+/// the eigenvectors are cross products of rows of `D₀ − λI`, as in Lambda Twist), with
+/// the general symmetric eigen-decomposition as the fallback when a cross product is
+/// ill-conditioned (repeated eigenvalues).
+fn line_pair_eigen(d0: &Matrix3<f64>) -> Option<(f64, f64, Vector3<f64>, Vector3<f64>)> {
+    let tr = d0.trace();
+    let m = d0[(0, 0)] * d0[(1, 1)] - d0[(0, 1)] * d0[(1, 0)] + d0[(0, 0)] * d0[(2, 2)]
+        - d0[(0, 2)] * d0[(2, 0)]
+        + d0[(1, 1)] * d0[(2, 2)]
+        - d0[(1, 2)] * d0[(2, 1)];
+    let scale = d0.norm();
+    // Opposite signs ⇔ m < 0; the eigenvalues are (tr ± √(tr² − 4m)) / 2. Near m = 0 the
+    // sign is decided by the general decomposition.
+    if m >= 0.0 {
+        return if m < 1e-10 * scale * scale {
+            fallback_eigen(d0)
+        } else {
+            None
+        };
+    }
+    let sq = (tr * tr - 4.0 * m).sqrt();
+    let (la, lb) = if tr >= 0.0 {
+        let big = 0.5 * (tr + sq);
+        (big, m / big)
+    } else {
+        let big = 0.5 * (tr - sq);
+        (big, m / big)
+    };
+    let ev = |l: f64| -> Option<Vector3<f64>> {
+        let a = d0 - Matrix3::identity() * l;
+        let (r0, r1, r2) = (
+            a.row(0).transpose(),
+            a.row(1).transpose(),
+            a.row(2).transpose(),
+        );
+        let c = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
+        let (best, n2) = c
+            .iter()
+            .map(|v| (v, v.norm_squared()))
+            .fold((&c[0], -1.0), |acc, x| if x.1 > acc.1 { x } else { acc });
+        (n2 > (1e-10 * scale * scale).powi(2)).then(|| best / n2.sqrt())
+    };
+    match (ev(la), ev(lb)) {
+        (Some(e1), Some(e2)) => Some((la, lb, e1, e2)),
+        _ => fallback_eigen(d0),
+    }
+}
+
+/// [`line_pair_eigen`] by the general symmetric eigen-decomposition.
+fn fallback_eigen(d0: &Matrix3<f64>) -> Option<(f64, f64, Vector3<f64>, Vector3<f64>)> {
+    let eig = SymmetricEigen::new(*d0);
+    let mut idx = [0usize, 1, 2];
+    idx.sort_by(|&a, &b| {
+        eig.eigenvalues[b]
+            .abs()
+            .total_cmp(&eig.eigenvalues[a].abs())
+    });
+    let (s1, s2) = (eig.eigenvalues[idx[0]], eig.eigenvalues[idx[1]]);
+    if s1 * s2 >= 0.0 {
+        return None;
+    }
+    let e1 = eig.eigenvectors.column(idx[0]).into_owned();
+    let e2 = eig.eigenvectors.column(idx[1]).into_owned();
+    Some((s1, s2, e1, e2))
 }
 
 fn adjugate(m: &Matrix3<f64>) -> Matrix3<f64> {
