@@ -283,9 +283,8 @@ pub fn open_bytes(
             bytes, label, options,
         )?));
     }
-    // A buffer no larger than the input (at least 4 KiB: the largest record read at once).
-    let capacity = bytes.len().clamp(4096, 1 << 20);
-    let reader = ByteReader::with_capacity(Box::new(std::io::Cursor::new(bytes)), label, capacity);
+    // The bytes are the reader's buffer: decoders run over them in place.
+    let reader = ByteReader::from_vec(bytes, label);
     Ok(match format {
         Format::Evt3 => Box::new(evt3::Evt3Decoder::new(reader, options)?),
         Format::Evt2 => Box::new(evt2::Evt2Decoder::new(reader, options)?),

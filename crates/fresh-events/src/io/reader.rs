@@ -55,6 +55,21 @@ impl ByteReader {
         }
     }
 
+    /// A reader over bytes already in memory: the bytes become the buffer itself, so
+    /// decoders loop over them in place without copying them block by block.
+    pub fn from_vec(bytes: Vec<u8>, path: PathBuf) -> Self {
+        let end = bytes.len();
+        Self {
+            inner: Box::new(std::io::empty()),
+            path,
+            buf: bytes,
+            pos: 0,
+            end,
+            offset: 0,
+            eof: true,
+        }
+    }
+
     /// The file this reader reads.
     pub fn path(&self) -> &Path {
         &self.path
