@@ -506,6 +506,84 @@ impl NpyStream {
     }
 }
 
+impl NpyStream {
+    /// Calls `f` on runs of whole elements, each run one contiguous slice of the buffer
+    /// with the absolute offset of its first byte; up to `max` elements in all. Returns
+    /// how many.
+    fn read_runs(
+        &mut self,
+        max: usize,
+        mut f: impl FnMut(&[u8], u64) -> Result<()>,
+    ) -> Result<usize> {
+        let size = self.header.itemsize();
+        let want = (max as u64).min(self.remaining) as usize;
+        let mut done = 0;
+        while done < want {
+            let avail = self.reader.fill_at_least(size)?;
+            if avail < size {
+                return Err(malformed(
+                    &self.reader,
+                    self.reader.offset(),
+                    format!(
+                        "the file ends {} elements early (truncated file)",
+                        self.remaining
+                    ),
+                ));
+            }
+            let offset = self.reader.offset();
+            let buf = self.reader.buffer();
+            let n = (buf.len() / size).min(want - done);
+            f(&buf[..n * size], offset)?;
+            self.reader.consume(n * size);
+            self.remaining -= n as u64;
+            done += n;
+        }
+        if self.remaining == 0 && !self.reader.at_end()? {
+            return Err(malformed(
+                &self.reader,
+                self.reader.offset(),
+                "bytes after the last element",
+            ));
+        }
+        Ok(done)
+    }
+}
+
+/// Whether the records are fresh's own aligned layout (`<i8` t at 0, `<u2` x at 8, `<u2`
+/// y at 10, unsigned 1-byte p at 12, itemsize 16): the dtype [`NpyEncoder`]
+/// writes and NumPy's `align=True` dtype of [`Event`].
+fn is_native_layout(fields: &[Field; 4], itemsize: usize) -> bool {
+    let f = |offset, size, signed| Field {
+        offset,
+        size,
+        signed,
+        big: false,
+    };
+    itemsize == 16
+        && fields[0] == f(0, 8, true)
+        && fields[1] == f(8, 2, false)
+        && fields[2] == f(10, 2, false)
+        && fields[3].offset == 12
+        && fields[3].size == 1
+        && !fields[3].signed
+}
+
+/// Appends the records of `run` (whole 16-byte records of the native layout) to
+/// `events`. Polarity is normalised and the padding zeroed as [`Event::new`] does.
+#[inline(never)]
+fn decode_native(run: &[u8], events: &mut Vec<Event>) {
+    events.extend(run.chunks_exact(16).map(|r| {
+        let mut t = [0u8; 8];
+        t.copy_from_slice(&r[..8]);
+        Event::new(
+            i64::from_le_bytes(t),
+            u16::from_le_bytes([r[8], r[9]]),
+            u16::from_le_bytes([r[10], r[11]]),
+            r[12],
+        )
+    }));
+}
+
 fn to_event(t: i128, x: i128, y: i128, p: i128, reader_path: &Path, offset: u64) -> Result<Event> {
     let bad = |why: String| EventError::malformed(FORMAT, offset, why, reader_path);
     let t: i64 = t
@@ -524,6 +602,8 @@ fn to_event(t: i128, x: i128, y: i128, p: i128, reader_path: &Path, offset: u64)
 pub struct NpyDecoder {
     stream: NpyStream,
     fields: [Field; 4],
+    /// The records are fresh's aligned 16-byte layout: decode them on the fast path.
+    native: bool,
     sensor: Option<SensorSize>,
     emitted: u64,
 }
@@ -548,12 +628,43 @@ impl NpyDecoder {
                 "not a structured array with fields t, x, y, p",
             ));
         };
+        let native = is_native_layout(&fields, stream.header.itemsize());
         Ok(Self {
             stream,
             fields,
+            native,
             sensor: options.sensor,
             emitted: 0,
         })
+    }
+
+    /// The fast path of the native layout: whole runs of records decode in one loop, then
+    /// one pass over the new events checks them against the sensor.
+    fn decode_native(&mut self, max_events: usize, out: &mut Chunk) -> Result<bool> {
+        let sensor = self.sensor;
+        let emitted = &mut self.emitted;
+        let path = self.stream.reader.path().to_path_buf();
+        let events = &mut out.events;
+        let n = self.stream.read_runs(max_events, |run, offset| {
+            let start = events.len();
+            decode_native(run, events);
+            if let Some(s) = sensor
+                && let Some(k) = events[start..]
+                    .iter()
+                    .position(|e| (e.x >= s.width) | (e.y >= s.height))
+            {
+                let e = events[start + k];
+                let index = *emitted + k as u64;
+                let at = offset + 16 * k as u64;
+                events.truncate(start + k);
+                return check_bounds(&e, sensor, index, || {
+                    format!("byte {at} of {}", path.display())
+                });
+            }
+            *emitted += (events.len() - start) as u64;
+            Ok(())
+        })?;
+        Ok(n > 0)
     }
 }
 
@@ -569,6 +680,9 @@ impl Decoder for NpyDecoder {
     fn decode(&mut self, max_events: usize, out: &mut Chunk) -> Result<bool> {
         out.events
             .reserve(max_events.min(1 << 20).min(self.stream.remaining as usize));
+        if self.native {
+            return self.decode_native(max_events, out);
+        }
         let [ft, fx, fy, fp] = self.fields;
         let sensor = self.sensor;
         let path = self.stream.reader.path().to_path_buf();
@@ -1001,6 +1115,50 @@ mod tests {
         let mut c = Chunk::default();
         while d.decode(1, &mut c)? {}
         Ok(c.events)
+    }
+
+    #[test]
+    fn native_layout_fast_path() {
+        let descr = "[('t', '<i8'), ('x', '<u2'), ('y', '<u2'), ('p', '|u1'), ('', '|V3')]";
+        let rec = |t: i64, x: u16, y: u16, p: u8| {
+            let mut r = t.to_le_bytes().to_vec();
+            r.extend_from_slice(&x.to_le_bytes());
+            r.extend_from_slice(&y.to_le_bytes());
+            r.extend_from_slice(&[p, 0xAA, 0xBB, 0xCC]);
+            r
+        };
+        let mut body = rec(-5, 3, 4, 7);
+        body.extend(rec(9, 39, 2, 0));
+        body.extend(rec(10, 40, 2, 1));
+        let bytes = npy(descr, 3, &body);
+        let d = super::super::open_bytes(bytes.clone(), Format::Npy, &ReadOptions::default());
+        let mut d = d.unwrap();
+        let mut c = Chunk::default();
+        while d.decode(2, &mut c).unwrap() {}
+        assert_eq!(
+            c.events,
+            vec![
+                Event::new(-5, 3, 4, 1),
+                Event::new(9, 39, 2, 0),
+                Event::new(10, 40, 2, 1)
+            ]
+        );
+        let opts = ReadOptions::with_sensor(Some(SensorSize::new(40, 40)));
+        let mut d = super::super::open_bytes(bytes, Format::Npy, &opts).unwrap();
+        let mut c = Chunk::default();
+        let err = d.decode(10, &mut c).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                EventError::OutOfBounds {
+                    index: 2,
+                    x: 40,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert_eq!(c.events.len(), 2);
     }
 
     #[test]
