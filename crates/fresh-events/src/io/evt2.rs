@@ -111,30 +111,45 @@ impl State {
         }
         let mut base = self.base;
         let events = &mut out.events;
+        let triggers = &mut out.triggers;
+        // Events are written into the spare capacity, `k` of them so far: at most one per
+        // word, and no more than the room left before `limit`.
+        let nwords = bytes.len() / 4 - consumed / 4;
+        let cap = limit.saturating_sub(start_len).min(nwords).min(1 << 20);
+        events.reserve(cap);
+        let spare = &mut events.spare_capacity_mut()[..cap];
+        let mut k = 0usize;
         for w in words {
             let word = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
-            match word >> 28 {
-                CD_OFF | CD_ON => {
-                    if events.len() >= limit {
-                        break;
-                    }
-                    let y = (word & 0x7FF) as u16;
-                    let x = ((word >> 11) & 0x7FF) as u16;
-                    let t = base + ((word >> 22) & 0x3F) as u64;
-                    if x >= w_lim || y >= h_lim {
-                        let index = self.emitted + (events.len() - start_len) as u64;
-                        let e = Event::new(t as i64, x, y, 0);
-                        let at = offset + consumed as u64;
-                        return Err(check_bounds(&e, sensor, index, || {
-                            format!("byte {at} of {}", path.display())
-                        })
-                        .err()
-                        .unwrap_or_else(|| {
-                            EventError::malformed(FORMAT, at, "event outside the sensor", path)
-                        }));
-                    }
-                    events.push(Event::new(t as i64, x, y, (word >> 28) as u8));
+            let ty = word >> 28;
+            if ty <= CD_ON {
+                if k >= cap {
+                    break;
                 }
+                let y = (word & 0x7FF) as u16;
+                let x = ((word >> 11) & 0x7FF) as u16;
+                let t = base + ((word >> 22) & 0x3F) as u64;
+                if (x >= w_lim) | (y >= h_lim) {
+                    // SAFETY: `spare` is the spare capacity of `events` from `start_len`
+                    // and its first `k` slots were written.
+                    unsafe { events.set_len(start_len + k) };
+                    let index = self.emitted + k as u64;
+                    let e = Event::new(t as i64, x, y, 0);
+                    let at = offset + consumed as u64;
+                    return Err(check_bounds(&e, sensor, index, || {
+                        format!("byte {at} of {}", path.display())
+                    })
+                    .err()
+                    .unwrap_or_else(|| {
+                        EventError::malformed(FORMAT, at, "event outside the sensor", path)
+                    }));
+                }
+                spare[k].write(Event::new(t as i64, x, y, ty as u8));
+                k += 1;
+                consumed += 4;
+                continue;
+            }
+            match ty {
                 EVT_TIME_HIGH => {
                     let new_raw = ((word & 0x0FFF_FFFF) as u64) << 6;
                     if new_raw < self.raw_base
@@ -147,7 +162,7 @@ impl State {
                 }
                 EXT_TRIGGER => {
                     let t = base + ((word >> 22) & 0x3F) as u64;
-                    out.triggers.push(Trigger::new(
+                    triggers.push(Trigger::new(
                         t as i64,
                         ((word >> 8) & 0x1F) as u8,
                         (word & 1) as u8,
@@ -157,8 +172,10 @@ impl State {
             }
             consumed += 4;
         }
+        // SAFETY: as above, the first `k` slots of `spare` were written.
+        unsafe { events.set_len(start_len + k) };
         self.base = base;
-        self.emitted += (events.len() - start_len) as u64;
+        self.emitted += k as u64;
         Ok(consumed)
     }
 }

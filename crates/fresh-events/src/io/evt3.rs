@@ -200,21 +200,46 @@ impl State {
         let mut base_x = self.base_x;
         let mut vpol = self.vect_pol;
         let events = &mut out.events;
+        let triggers = &mut out.triggers;
+
+        // Events are written into the spare capacity, `k` of them so far; `cap` is at
+        // most the room left before `limit`, and at most what this buffer can produce
+        // (12 events per word) so that a huge `limit` never reserves more than needed.
+        let nwords = bytes.len() / 2 - consumed / 2;
+        let cap = limit
+            .saturating_sub(start_len)
+            .min(nwords.saturating_mul(12).saturating_add(12))
+            .min(1 << 20);
+        events.reserve(cap);
+        let spare = &mut events.spare_capacity_mut()[..cap];
+        let mut k = 0usize;
+
+        // Makes the `k` written events part of `events`.
+        macro_rules! commit {
+            () => {
+                // SAFETY: `spare` is the spare capacity of `events` from `start_len`
+                // (`events` is not touched while `spare` is alive), and its first `k`
+                // slots were all written with `MaybeUninit::write`.
+                unsafe { events.set_len(start_len + k) }
+            };
+        }
 
         macro_rules! emit_mask {
             ($mask:expr, $base:expr, $word_off:expr) => {{
                 let mut m: u16 = $mask;
                 while m != 0 {
-                    if events.len() >= limit {
+                    if k >= cap {
                         break;
                     }
                     let x = $base.wrapping_add(m.trailing_zeros() as u16);
                     m &= m - 1;
                     if x >= w_lim || y >= h_lim {
-                        let index = index0 + (events.len() - start_len) as u64;
+                        let index = index0 + k as u64;
+                        commit!();
                         return Err(out_of_bounds(x, y, t, sensor, index, $word_off, path));
                     }
-                    events.push(Event::new(t as i64, x, y, vpol));
+                    spare[k].write(Event::new(t as i64, x, y, vpol));
+                    k += 1;
                 }
                 m
             }};
@@ -225,40 +250,65 @@ impl State {
             let rest = emit_mask!(self.pending_mask, pb, offset);
             self.pending_mask = rest;
             if rest != 0 {
+                commit!();
                 self.t = t;
-                self.emitted = index0 + (events.len() - start_len) as u64;
+                self.emitted = index0 + k as u64;
                 return Ok(consumed);
             }
         }
 
+        // Word types handled by the branch-light path: ADDR_Y, ADDR_X, VECT_BASE_X and
+        // TIME_LOW, the bulk of a stream of scattered events.
+        const FAST: u16 =
+            (1 << EVT_ADDR_Y) | (1 << EVT_ADDR_X) | (1 << VECT_BASE_X) | (1 << EVT_TIME_LOW);
+
         for w in words {
             let word = u16::from_le_bytes([w[0], w[1]]);
-            match word >> 12 {
+            let ty = word >> 12;
+            if (FAST >> ty) & 1 != 0 && k < cap {
+                // Every state update is a conditional move; the slot `spare[k]` is
+                // written speculatively and kept (k advances) only for ADDR_X.
+                let v = word & 0x7FF;
+                let is_x = ty == EVT_ADDR_X;
+                if ty == EVT_ADDR_Y {
+                    y = v;
+                }
+                if ty == EVT_TIME_LOW {
+                    t = self.time_base | (word & 0xFFF) as u64;
+                }
+                if ty == VECT_BASE_X {
+                    base_x = v;
+                    vpol = ((word >> 11) & 1) as u8;
+                }
+                if is_x & ((v >= w_lim) | (y >= h_lim)) {
+                    let index = index0 + k as u64;
+                    commit!();
+                    return Err(out_of_bounds(
+                        v,
+                        y,
+                        t,
+                        sensor,
+                        index,
+                        offset + consumed as u64,
+                        path,
+                    ));
+                }
+                spare[k].write(Event::new(t as i64, v, y, ((word >> 11) & 1) as u8));
+                k += is_x as usize;
+                consumed += 2;
+                continue;
+            }
+            match ty {
                 EVT_ADDR_X => {
-                    if events.len() >= limit {
-                        break;
-                    }
-                    let x = word & 0x7FF;
-                    if x >= w_lim || y >= h_lim {
-                        let index = index0 + (events.len() - start_len) as u64;
-                        return Err(out_of_bounds(
-                            x,
-                            y,
-                            t,
-                            sensor,
-                            index,
-                            offset + consumed as u64,
-                            path,
-                        ));
-                    }
-                    events.push(Event::new(t as i64, x, y, ((word >> 11) & 1) as u8));
+                    // Only reached when `k == cap`.
+                    break;
                 }
                 EVT_ADDR_Y => y = word & 0x7FF,
                 VECT_12 | VECT_8 => {
-                    if events.len() >= limit {
+                    if k >= cap {
                         break;
                     }
-                    let (mask, width) = if word >> 12 == VECT_12 {
+                    let (mask, width) = if ty == VECT_12 {
                         (word & 0xFFF, 12)
                     } else {
                         (word & 0xFF, 8)
@@ -291,7 +341,7 @@ impl State {
                     }
                 }
                 EXT_TRIGGER => {
-                    out.triggers.push(Trigger::new(
+                    triggers.push(Trigger::new(
                         t as i64,
                         ((word >> 8) & 0xF) as u8,
                         (word & 1) as u8,
@@ -301,11 +351,12 @@ impl State {
             }
             consumed += 2;
         }
+        commit!();
         self.t = t;
         self.y = y;
         self.base_x = base_x;
         self.vect_pol = vpol;
-        self.emitted = index0 + (events.len() - start_len) as u64;
+        self.emitted = index0 + k as u64;
         Ok(consumed)
     }
 }
