@@ -3,16 +3,18 @@
 //! The stream: `uniform_events` on 800×720 at 5 M events/s (the density of the PEERS.md
 //! test stream: 50 M events over 10 s), encoded in memory by fresh's own encoders, then
 //! decoded through `open_bytes` in chunks of 2^20 events. Criterion reports events/s.
+//! The copy of the input handed to `open_bytes` is made in the untimed setup: its page
+//! faults cost more than the decoding on this VM and are not the decoder's work.
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use fresh_benches::uniform_events;
 use fresh_events::SensorSize;
 use fresh_events::io::{self, Chunk, Format, ReadOptions, WriteOptions};
 
 const N: usize = 5_000_000;
 
-fn decode_all(bytes: &[u8], format: Format) -> usize {
-    let mut d = io::open_bytes(bytes.to_vec(), format, &ReadOptions::default()).expect("open");
+fn decode_all(bytes: Vec<u8>, format: Format) -> usize {
+    let mut d = io::open_bytes(bytes, format, &ReadOptions::default()).expect("open");
     let mut chunk = Chunk::default();
     let mut n = 0;
     while d.decode(1 << 20, &mut chunk).expect("decode") {
@@ -30,9 +32,15 @@ fn bench_decode(c: &mut Criterion) {
     group.throughput(Throughput::Elements(N as u64));
     for format in [Format::Evt3, Format::Evt2, Format::Npy, Format::Csv] {
         let bytes = io::encode_to_vec(format, &events, &[], &opts).expect("encode");
-        assert_eq!(decode_all(&bytes, format), N);
+        assert_eq!(decode_all(bytes.clone(), format), N);
         eprintln!("{format}: {:.2} bytes/event", bytes.len() as f64 / N as f64);
-        group.bench_function(format.name(), |b| b.iter(|| decode_all(&bytes, format)));
+        group.bench_function(format.name(), |b| {
+            b.iter_batched(
+                || bytes.clone(),
+                |v| decode_all(v, format),
+                BatchSize::PerIteration,
+            )
+        });
     }
     group.finish();
 }
