@@ -344,6 +344,42 @@ impl WarpTable {
     }
 }
 
+/// A zeroed buffer of `n` elements. Large buffers come from `calloc` (untouched, lazily
+/// zeroed pages); on Linux they are marked for transparent huge pages first, so that the
+/// first write to each 2 MiB costs one page fault instead of 512.
+fn zeroed<T: Clone + Default>(n: usize) -> Vec<T> {
+    let v = vec![T::default(); n];
+    advise_huge(&v);
+    v
+}
+
+#[cfg(target_os = "linux")]
+fn advise_huge<T>(v: &[T]) {
+    const PAGE: usize = 4096;
+    let bytes = std::mem::size_of_val(v);
+    if bytes < 4 << 20 {
+        return;
+    }
+    let start = v.as_ptr() as usize;
+    let aligned = start.next_multiple_of(PAGE);
+    let end = (start + bytes) & !(PAGE - 1);
+    if end > aligned {
+        // SAFETY: the range lies inside the allocation of `v` and is page-aligned;
+        // MADV_HUGEPAGE is a hint that changes no contents, and its failure (a kernel
+        // without THP) is harmless and ignored.
+        unsafe {
+            libc::madvise(
+                aligned as *mut libc::c_void,
+                end - aligned,
+                libc::MADV_HUGEPAGE,
+            );
+        }
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn advise_huge<T>(_v: &[T]) {}
+
 /// Builds one frame per window.
 pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
     if spec.width == 0 || spec.height == 0 {
@@ -382,21 +418,21 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
     let dropped: u64;
     let data = match spec.mode {
         FrameMode::Count { wide: false } => {
-            let mut out = vec![0u16; n * plane];
+            let mut out = zeroed::<u16>(n * plane);
             dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
                 count_u16(&events[a..b], frame, w, table)
             });
             FrameData::U16(out)
         }
         FrameMode::Count { wide: true } => {
-            let mut out = vec![0u32; n * plane];
+            let mut out = zeroed::<u32>(n * plane);
             dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
                 count_u32(&events[a..b], frame, w, table)
             });
             FrameData::U32(out)
         }
         FrameMode::Polarity => {
-            let mut out = vec![0u16; n * plane];
+            let mut out = zeroed::<u16>(n * plane);
             dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
                 polarity_u16(&events[a..b], frame, w, pixels, table)
             });
@@ -429,7 +465,7 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
             FrameData::U8(out)
         }
         FrameMode::Normalized(norm) => {
-            let mut out = vec![0f32; n * plane];
+            let mut out = zeroed::<f32>(n * plane);
             dropped = par_frames_scratch(
                 &mut out,
                 plane,
