@@ -124,7 +124,7 @@ def decode_benches(ev: np.ndarray, repeat: int) -> list[tuple[str, str, float]]:
             for version in ("evt3", "evt2"):
                 path = Path(tmp) / f"{version}.raw"
                 faery.events_stream_from_array(arr, dimensions=(WIDTH, HEIGHT)).to_file(
-                    path, version=version + ".0"
+                    path, version=version
                 )
                 files[version] = path
         except Exception as e:
