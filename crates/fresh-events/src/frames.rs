@@ -420,14 +420,14 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
         FrameMode::Count { wide: false } => {
             let mut out = zeroed::<u16>(n * plane);
             dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
-                count_u16(&events[a..b], frame, w, table)
+                count(&events[a..b], frame, w, table)
             });
             FrameData::U16(out)
         }
         FrameMode::Count { wide: true } => {
             let mut out = zeroed::<u32>(n * plane);
             dropped = par_frames(&mut out, plane, &ranges, |frame, (a, b)| {
-                count_u32(&events[a..b], frame, w, table)
+                count(&events[a..b], frame, w, table)
             });
             FrameData::U32(out)
         }
@@ -600,39 +600,39 @@ fn par_frames_scratch<T: Send>(
         .sum()
 }
 
-#[inline]
-fn count_u16(events: &[Event], frame: &mut [u16], w: usize, table: Option<&WarpTable>) -> u64 {
-    match table {
-        None => {
-            for e in events {
-                let i = e.y as usize * w + e.x as usize;
-                if let Some(c) = frame.get_mut(i) {
-                    *c = c.saturating_add(1);
-                }
-            }
-            0
-        }
-        Some(t) => {
-            let mut dropped = 0;
-            for e in events {
-                match frame.get_mut(t.map(e) as usize) {
-                    Some(c) => *c = c.saturating_add(1),
-                    None => dropped += 1,
-                }
-            }
-            dropped
-        }
+/// A saturating per-pixel event counter (u16 or u32 frames).
+trait Counter: Copy {
+    fn incremented(self) -> Self;
+}
+
+impl Counter for u16 {
+    #[inline]
+    fn incremented(self) -> Self {
+        self.saturating_add(1)
     }
 }
 
+impl Counter for u32 {
+    #[inline]
+    fn incremented(self) -> Self {
+        self.saturating_add(1)
+    }
+}
+
+/// Counts events per pixel; returns how many the warp moved outside the frame.
 #[inline]
-fn count_u32(events: &[Event], frame: &mut [u32], w: usize, table: Option<&WarpTable>) -> u64 {
+fn count<T: Counter>(
+    events: &[Event],
+    frame: &mut [T],
+    w: usize,
+    table: Option<&WarpTable>,
+) -> u64 {
     match table {
         None => {
             for e in events {
                 let i = e.y as usize * w + e.x as usize;
                 if let Some(c) = frame.get_mut(i) {
-                    *c = c.saturating_add(1);
+                    *c = c.incremented();
                 }
             }
             0
@@ -641,7 +641,7 @@ fn count_u32(events: &[Event], frame: &mut [u32], w: usize, table: Option<&WarpT
             let mut dropped = 0;
             for e in events {
                 match frame.get_mut(t.map(e) as usize) {
-                    Some(c) => *c = c.saturating_add(1),
+                    Some(c) => *c = c.incremented(),
                     None => dropped += 1,
                 }
             }
