@@ -174,11 +174,7 @@ impl std::fmt::Debug for Aedat4Decoder {
 impl Aedat4Decoder {
     /// Reads and checks the header.
     pub fn new(mut reader: ByteReader, options: &ReadOptions) -> Result<Self> {
-        if reader.at_end()? {
-            return Err(EventError::Empty {
-                path: reader.path().into(),
-            });
-        }
+        reader.ensure_not_empty()?;
         let mut head = Vec::new();
         let complete = reader.read_exact_into(&mut head, MAGIC.len())?;
         if !head.starts_with(b"#!AER-DAT") && !MAGIC.starts_with(&head) {

@@ -65,11 +65,7 @@ fn column_of(name: &str) -> Option<usize> {
 impl CsvDecoder {
     /// Prepares to decode; the first lines are read lazily.
     pub fn new(mut reader: ByteReader, options: &ReadOptions) -> Result<Self> {
-        if reader.at_end()? {
-            return Err(EventError::Empty {
-                path: reader.path().into(),
-            });
-        }
+        reader.ensure_not_empty()?;
         let mut d = Self {
             reader,
             sensor: options.sensor,

@@ -33,11 +33,7 @@ impl std::fmt::Debug for DatDecoder {
 impl DatDecoder {
     /// Reads the header and the event type/size bytes.
     pub fn new(mut reader: ByteReader, options: &ReadOptions) -> Result<Self> {
-        if reader.at_end()? {
-            return Err(EventError::Empty {
-                path: reader.path().into(),
-            });
-        }
+        reader.ensure_not_empty()?;
         let lines = read_percent_header(&mut reader, FORMAT)?;
         if lines.is_empty() {
             return Err(EventError::UnknownFormat {

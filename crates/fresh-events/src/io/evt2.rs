@@ -62,11 +62,7 @@ impl std::fmt::Debug for Evt2Decoder {
 impl Evt2Decoder {
     /// Reads the header and prepares to decode.
     pub fn new(mut reader: ByteReader, options: &ReadOptions) -> Result<Self> {
-        if reader.at_end()? {
-            return Err(EventError::Empty {
-                path: reader.path().into(),
-            });
-        }
+        reader.ensure_not_empty()?;
         let lines = read_percent_header(&mut reader, FORMAT)?;
         check_header_names(&lines, "2.0", "EVT2", &reader)?;
         let sensor = options.sensor.or_else(|| prophesee_geometry(&lines));

@@ -151,6 +151,17 @@ impl ByteReader {
         Ok(self.fill()?.is_empty())
     }
 
+    /// Fails with [`crate::error::EventError::Empty`] when the input has no bytes at all (every
+    /// decoder's first check).
+    pub fn ensure_not_empty(&mut self) -> Result<()> {
+        if self.at_end()? {
+            return Err(crate::error::EventError::Empty {
+                path: self.path().into(),
+            });
+        }
+        Ok(())
+    }
+
     /// Reads one line (without its `\n`, and without a trailing `\r`). Returns `None` at
     /// the end of the stream; a line longer than `max_len` bytes is an error.
     pub fn read_line(&mut self, max_len: usize, format: &'static str) -> Result<Option<Vec<u8>>> {
