@@ -13,7 +13,7 @@ import fresh.events as fe
 from conftest import random_events
 from fresh import _fresh
 from fresh.capture import Session
-from fresh.exceptions import FreshError, FreshValueError
+from fresh.exceptions import CaptureWouldBlockError, FreshError, FreshValueError
 
 W, H = 64, 48
 
@@ -44,6 +44,38 @@ def test_push_session_matches_frames_and_pairs_rgb(rng) -> None:
     assert stats.produced == stats.consumed == len(ev) and stats.dropped == 0
     with pytest.raises(FreshError, match="closed"):
         s.push_events(ev[:1])
+
+
+def test_blocking_push_from_the_collecting_thread_raises_instead_of_hanging() -> None:
+    n = 100_000
+    ev = np.zeros(n, dtype=fe.EVENT_DTYPE)
+    ev["t"] = np.arange(n)
+    ev["x"] = np.arange(n) % W
+    with Session(width=W, height=H, window_us=10, capacity=1 << 12, pair_queue=1) as s:
+        with pytest.raises(TimeoutError):
+            s.next_pair(timeout_s=0)  # this thread collects
+        pos, refused, pairs = 0, 0, 0
+        while pos < n:
+            try:
+                s.push_events(ev[pos : pos + 8192])
+                pos = min(pos + 8192, n)
+            except CaptureWouldBlockError as e:
+                assert "next_pair" in str(e)
+                pos += e.accepted
+                refused += 1
+                while True:
+                    try:
+                        if s.next_pair(timeout_s=0.001) is None:
+                            break
+                        pairs += 1
+                    except TimeoutError:
+                        break
+        s.close()
+        pairs += len(list(s))
+        st = s.stats()
+    assert refused > 0
+    assert pairs == n // 10
+    assert st.produced == st.consumed == n and st.dropped == 0
 
 
 def test_session_without_rgb_and_bad_input() -> None:

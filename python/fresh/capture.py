@@ -451,7 +451,11 @@ class Session:
         """Pushes a batch of events in arrival order (EVENT_DTYPE arrays are borrowed).
 
         Returns ``(accepted, dropped)``; with ``full_policy="block"`` this waits while
-        the ring is full. Events outside the sensor reject the whole batch.
+        the ring is full — except when this thread is the one that collects the pairs
+        and the worker is waiting for it: then it raises
+        :class:`fresh.exceptions.CaptureWouldBlockError` (its ``accepted`` events went
+        in; collect pairs, then push the rest) instead of hanging. Events outside the
+        sensor reject the whole batch.
         """
         from fresh.events import _as_events
 

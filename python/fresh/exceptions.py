@@ -5,7 +5,9 @@ Every error fresh raises on purpose derives from :class:`FreshError`:
 - :class:`EventFileError`: an event file is malformed, truncated or of an unknown
   format; the message names the file and the byte offset or line;
 - :class:`FreshValueError`: an argument cannot be used (also a ``ValueError``);
-- :class:`DatasetError`: a dataset folder or label file is malformed.
+- :class:`DatasetError`: a dataset folder or label file is malformed;
+- :class:`CaptureWouldBlockError`: a blocking ``push_events`` from the thread that also
+  collects the pairs found the ring full and the worker waiting for that thread.
 
 The native module raises these same classes (it imports them from here).
 """
@@ -29,3 +31,13 @@ class FreshValueError(FreshError, ValueError):
 
 class DatasetError(FreshError):
     """A dataset folder or label file does not follow the FRESH layout."""
+
+
+class CaptureWouldBlockError(FreshError):
+    """A blocking ``Session.push_events`` would wait forever: the ring is full and the
+    worker waits for this same thread to collect pairs. ``accepted`` events of the batch
+    went in; collect pairs, then push ``batch[accepted:]``."""
+
+    def __init__(self, message: str, accepted: int = 0) -> None:
+        super().__init__(message)
+        self.accepted = accepted

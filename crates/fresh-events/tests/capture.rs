@@ -205,7 +205,23 @@ fn paired_rgb_frames_are_never_torn() {
             .map(|i| Event::new(t_us + i, (i % 64) as u16, 0, 1))
             .collect();
         t_us += 64;
-        session.push_events(&batch).unwrap();
+        let mut rest = &batch[..];
+        loop {
+            match session.push_events(rest) {
+                Ok(_) => break,
+                // This thread also collects: push the rest after collecting.
+                Err(CaptureError::WouldDeadlock { accepted, .. }) => {
+                    rest = &rest[accepted..];
+                    while let Ok(Some(p)) = session.next_pair(Duration::ZERO) {
+                        if let Some(f) = &p.rgb {
+                            assert!(f.data.iter().all(|&b| b == f.data[0]), "torn RGB frame");
+                            seen += 1;
+                        }
+                    }
+                }
+                Err(e) => panic!("{e}"),
+            }
+        }
         while let Ok(Some(p)) = session.next_pair(Duration::ZERO) {
             if let Some(f) = &p.rgb {
                 assert!(f.data.iter().all(|&b| b == f.data[0]), "torn RGB frame");
@@ -264,6 +280,119 @@ fn realtime_replay_pairs_rgb_of_tau() {
     assert_eq!(
         (st.produced, st.consumed, st.dropped),
         (200_000, 200_000, 0)
+    );
+}
+
+/// As fast as possible, with a ring that holds hundreds of windows and a consumer that
+/// is slow to collect: the source runs far ahead of the worker, yet every window is
+/// paired with the frame of its τ_n (frames travel tagged with their place in the
+/// event stream, not through the newest-frame slot). Sparse events (4096-event source
+/// batches span 41 frames) check that frames are placed inside a batch, not after it.
+#[test]
+fn fast_replay_pairs_rgb_of_tau_however_far_ahead_the_source_runs() {
+    let window_us = 10_000;
+    let n_windows = 300i64;
+    // One event every 100 µs: 100 events per window.
+    let events: Vec<Event> = (0..n_windows * 100)
+        .map(|i| Event::new(i * 100, (i % 32) as u16, (i % 7) as u16, (i % 2) as u8))
+        .collect();
+    let rgb: Vec<RgbFrame> = (1..n_windows)
+        .map(|k| RgbFrame {
+            t_us: k * window_us,
+            width: 2,
+            height: 1,
+            channels: 1,
+            data: vec![(k % 251) as u8; 2],
+        })
+        .collect();
+    let mut cfg = CaptureConfig::new(SensorSize::new(32, 8));
+    cfg.window_us = window_us;
+    cfg.ring_capacity = 1 << 20;
+    let session = Session::replay(cfg, events, rgb, Pace::AsFastAsPossible).unwrap();
+    std::thread::sleep(Duration::from_millis(100)); // the source is done before we start
+    let pairs = collect(&session);
+    assert_eq!(pairs.len(), n_windows as usize);
+    for (n, p) in pairs
+        .iter()
+        .enumerate()
+        .skip(1)
+        .take(n_windows as usize - 2)
+    {
+        let f = p.rgb.as_ref().expect("an RGB frame");
+        assert_eq!(f.t_us, p.t_us, "window {n}");
+        assert_eq!(f.data[0], ((n + 1) % 251) as u8);
+    }
+    // Window 0 ends at 10 000: frame 1 is its frame too.
+    assert_eq!(pairs[0].rgb.as_ref().map(|f| f.t_us), Some(window_us));
+}
+
+/// The synthetic sensor as fast as possible, sparse (10 k events/s, 4096-event batches
+/// spanning 12 frames of 30 Hz): each window gets the frame of its τ_n.
+#[test]
+fn fast_synthetic_pairs_rgb_of_tau() {
+    let period = 33_333;
+    let mut sensor = SyntheticSensor::new(64, 16, 10_000, 3_000_000, 5);
+    sensor.rgb_period_us = Some(period);
+    let mut cfg = CaptureConfig::new(SensorSize::new(64, 16));
+    cfg.window_us = period;
+    cfg.ring_capacity = 1 << 16;
+    let session = Session::synthetic(cfg, sensor.clone(), Pace::AsFastAsPossible).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    let pairs = collect(&session);
+    assert!(pairs.len() >= 89, "{}", pairs.len());
+    for p in &pairs[..89] {
+        let f = p.rgb.as_ref().expect("an RGB frame");
+        assert_eq!(f.t_us, p.t_us);
+    }
+}
+
+/// One thread pushes (blocking policy) and collects: when the ring is full and the
+/// worker waits for that thread to collect, the push says so instead of hanging, and
+/// after collecting, the rest goes through. Nothing is lost.
+#[test]
+fn blocking_push_from_the_collecting_thread_never_hangs() {
+    let mut cfg = CaptureConfig::new(SensorSize::new(16, 16));
+    cfg.window_us = 10;
+    cfg.ring_capacity = 1 << 12;
+    cfg.pair_queue = 1;
+    let session = Session::push(cfg).unwrap();
+    assert!(
+        session
+            .next_pair(Duration::ZERO)
+            .unwrap_err()
+            .is_timeout()
+    );
+    let total = 200_000i64;
+    let events: Vec<Event> = (0..total)
+        .map(|i| Event::new(i, (i % 16) as u16, (i / 16 % 16) as u16, 1))
+        .collect();
+    let (mut pos, mut refusals, mut pairs) = (0usize, 0u32, 0usize);
+    while pos < events.len() {
+        let end = (pos + 8192).min(events.len());
+        match session.push_events(&events[pos..end]) {
+            Ok(out) => {
+                assert_eq!(out.dropped, 0);
+                pos = end;
+            }
+            Err(CaptureError::WouldDeadlock { accepted, len }) => {
+                assert!(accepted < len);
+                pos += accepted;
+                refusals += 1;
+                while let Ok(Some(_)) = session.next_pair(Duration::from_millis(1)) {
+                    pairs += 1;
+                }
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    session.close();
+    pairs += collect(&session).len();
+    assert!(refusals > 0, "the ring never filled: the test checks nothing");
+    assert_eq!(pairs, (total / 10) as usize);
+    let st = session.stats();
+    assert_eq!(
+        (st.produced, st.consumed, st.dropped),
+        (total as u64, total as u64, 0)
     );
 }
 

@@ -28,6 +28,8 @@ use crate::events::{as_events, borrow_events, events_to_py, frames_to_py};
 /// How long one wait without the GIL lasts before Ctrl-C is checked.
 const WAIT_SLICE: Duration = Duration::from_millis(50);
 
+pyo3::import_exception!(fresh.exceptions, CaptureWouldBlockError);
+
 impl From<CaptureError> for PyFreshError {
     fn from(e: CaptureError) -> Self {
         use CaptureError as E;
@@ -38,6 +40,9 @@ impl From<CaptureError> for PyFreshError {
                 Self(FreshValueError::new_err(msg))
             }
             E::Timeout { .. } => Self(PyTimeoutError::new_err(msg)),
+            E::WouldDeadlock { accepted, .. } => {
+                Self(CaptureWouldBlockError::new_err((msg, accepted)))
+            }
             _ => Self(FreshError::new_err(msg)),
         }
     }

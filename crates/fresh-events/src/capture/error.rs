@@ -61,6 +61,22 @@ pub enum CaptureError {
         /// Events of the batch that were not accepted (counted in the drop counter).
         lost: u64,
     },
+    /// A blocking push from the thread that collects the pairs, while the ring is full
+    /// and the worker waits for that same thread to collect: waiting would never end.
+    #[error(
+        "push_events would wait forever: the event ring is full and the capture worker is \
+         waiting for this thread to collect pairs (the pair queue is full); {accepted} of \
+         {len} events were accepted. Collect pairs with next_pair (or push from another \
+         thread), then push the remaining {}",
+        len - accepted
+    )]
+    WouldDeadlock {
+        /// Events of the batch that went into the ring (the rest were not taken: they are
+        /// neither produced nor dropped, and can be pushed again).
+        accepted: usize,
+        /// Events in the batch.
+        len: usize,
+    },
     /// `next_pair` waited its whole timeout without a pair: call it again.
     #[error("no pair within {waited:?}")]
     Timeout {

@@ -8,8 +8,12 @@
 //!
 //! - events go through a bounded lock-free SPSC [`ring`] (batch push and pop, explicit
 //!   [`FullPolicy`]: block the producer or drop the newest with a counter);
-//! - RGB frames go through a latest-value [`slot`] (triple buffer: the producer never
-//!   waits, the consumer never sees a torn frame);
+//! - RGB frames from a live source go through a latest-value [`slot`] (triple buffer:
+//!   the producer never waits, the consumer never sees a torn frame); a replay or
+//!   synthetic source hands every frame over a small bounded queue instead (it waits,
+//!   nothing is skipped). Either way each frame carries its place in the event stream
+//!   (the events accepted before it), and the worker shows it to the windower exactly
+//!   there, so which frame a window gets never depends on thread timing;
 //! - a worker thread drains the ring on the frame clock, windows
 //!   `[t0_us + n·window_us, t0_us + (n+1)·window_us)` (sensor clock), histograms each
 //!   window with [`crate::frames::build`] (the one histogramming implementation) and

@@ -229,6 +229,17 @@ impl Producer {
     /// [`CaptureError::Disconnected`] if the consumer goes away meanwhile, the rest of the
     /// batch counted as dropped); with [`FullPolicy::DropNewest`] it never waits.
     pub fn push(&mut self, events: &[Event]) -> Result<PushOutcome, CaptureError> {
+        self.push_or_give_up(events, &mut || false)
+    }
+
+    /// [`Producer::push`], except that with [`FullPolicy::Block`] the wait for room ends
+    /// as soon as `give_up()` says so, with [`CaptureError::WouldDeadlock`]: the events
+    /// not yet written are not taken (not produced, not dropped).
+    pub fn push_or_give_up(
+        &mut self,
+        events: &[Event],
+        give_up: &mut dyn FnMut() -> bool,
+    ) -> Result<PushOutcome, CaptureError> {
         let cap = self.ring.slots.len();
         let mut rest = events;
         let mut accepted = 0;
@@ -256,12 +267,25 @@ impl Producer {
                 FullPolicy::DropNewest => break,
                 FullPolicy::Block => {
                     if self.ring.consumer_gone.load(Ordering::Acquire) {
-                        outcome = Err(rest.len() as u64);
+                        outcome = Err(Some(rest.len() as u64));
+                        break;
+                    }
+                    if give_up() {
+                        outcome = Err(None);
                         break;
                     }
                     backoff.wait();
                 }
             }
+        }
+        if let Err(None) = outcome {
+            // Given up: the rest was not taken.
+            self.produced += accepted as u64;
+            self.ring.produced.store(self.produced, Ordering::Release);
+            return Err(CaptureError::WouldDeadlock {
+                accepted,
+                len: events.len(),
+            });
         }
         let dropped = rest.len();
         self.produced += events.len() as u64;
@@ -272,7 +296,9 @@ impl Producer {
         self.ring.produced.store(self.produced, Ordering::Release);
         match outcome {
             Ok(()) => Ok(PushOutcome { accepted, dropped }),
-            Err(lost) => Err(CaptureError::Disconnected { lost }),
+            Err(lost) => Err(CaptureError::Disconnected {
+                lost: lost.unwrap_or(0),
+            }),
         }
     }
 

@@ -1,8 +1,9 @@
 //! [`Session`]: the threads of one capture, and the pairs they deliver.
 
+use std::collections::VecDeque;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -20,6 +21,52 @@ use crate::frames::Frames;
 
 /// Events popped from the ring per step of the worker (256 KiB, stays in L2).
 const STAGE_EVENTS: usize = 16 * 1024;
+
+/// RGB frames a replay or synthetic source may be ahead of the worker (its queue).
+const RGB_QUEUE: usize = 16;
+
+/// RGB frames the worker holds that the event stream has not reached yet.
+const RGB_PENDING: usize = 8;
+
+/// An RGB frame with its place in the event stream: the number of events the ring had
+/// accepted when the frame was published. The worker shows the frame to the windower
+/// exactly between event `seq − 1` and event `seq`, whatever the threads' timing, so the
+/// pairing depends only on the order of pushes, never on how far the worker lags.
+type Tagged = (u64, Arc<RgbFrame>);
+
+/// How RGB frames travel from the producer to the worker.
+#[derive(Debug)]
+enum RgbTx {
+    /// A live source (camera callback): the latest-value slot, the producer never waits
+    /// and a frame the worker has not taken yet is replaced by a newer one (the paper's
+    /// global RGB slot).
+    Slot(Writer<Tagged>),
+    /// A replay or synthetic source: every frame is delivered; the source waits while
+    /// [`RGB_QUEUE`] frames are ahead of the worker.
+    Queue(SyncSender<Tagged>),
+}
+
+#[derive(Debug)]
+enum RgbRx {
+    Slot(Reader<Tagged>),
+    Queue(Receiver<Tagged>),
+}
+
+impl RgbRx {
+    /// The next frame, if one is there.
+    fn try_next(&mut self) -> Option<Tagged> {
+        match self {
+            RgbRx::Slot(r) => r.take_new(),
+            // Empty, or the source is gone (its frames were all received).
+            RgbRx::Queue(q) => q.try_recv().ok(),
+        }
+    }
+
+    /// Whether frames may be lost when the worker falls behind.
+    fn is_lossy(&self) -> bool {
+        matches!(self, RgbRx::Slot(_))
+    }
+}
 
 /// How a replay or synthetic source paces its events.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -63,8 +110,11 @@ pub struct Pair {
     pub t_us: i64,
     /// `(start_us, end_us)` of the window.
     pub window: (i64, i64),
-    /// The RGB frame nearest to τ_n among the newest ones the consumer saw (its own
-    /// `t_us` says how near), `None` if no frame was pushed yet.
+    /// The RGB frame nearest to τ_n (its own `t_us` says how near) among the last eight
+    /// published before the event that completed the window; `None` if none was. Frames
+    /// are placed in the event stream where they were pushed, so the pairing does not
+    /// depend on how far the worker lags (a live source's slot can replace a frame the
+    /// worker has not taken yet; replay and synthetic sources deliver every frame).
     pub rgb: Option<Arc<RgbFrame>>,
     /// The event frame (a stack of one), built by [`crate::frames::build`].
     pub event_frame: Frames,
@@ -110,6 +160,8 @@ pub(crate) struct Shared {
     late: AtomicU64,
     late_dropped: AtomicU64,
     windows: AtomicU64,
+    /// The worker is blocked handing a pair over (the pair queue is full).
+    pairs_blocked: AtomicBool,
     source_error: Mutex<Option<CaptureError>>,
     recorder: Mutex<Option<Recorder>>,
 }
@@ -133,7 +185,9 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 #[derive(Debug)]
 pub(crate) struct ProducerSide {
     events: Producer,
-    rgb: Writer<Arc<RgbFrame>>,
+    rgb: RgbTx,
+    /// Events the ring accepted so far: the tag of the next RGB frame.
+    accepted: u64,
     sensor: SensorSize,
     shared: Arc<Shared>,
 }
@@ -141,6 +195,16 @@ pub(crate) struct ProducerSide {
 impl ProducerSide {
     /// Validates and pushes a batch (all or nothing on invalid events).
     pub(crate) fn push_events(&mut self, events: &[Event]) -> CaptureResult<PushOutcome> {
+        self.push_events_or_give_up(events, &mut || false)
+    }
+
+    /// [`ProducerSide::push_events`] whose wait for room (blocking policy) ends when
+    /// `give_up()` says so ([`CaptureError::WouldDeadlock`], the accepted prefix kept).
+    pub(crate) fn push_events_or_give_up(
+        &mut self,
+        events: &[Event],
+        give_up: &mut dyn FnMut() -> bool,
+    ) -> CaptureResult<PushOutcome> {
         let (w, h) = (self.sensor.width, self.sensor.height);
         if let Some(index) = events.iter().position(|e| e.x >= w || e.y >= h) {
             let e = events[index];
@@ -152,7 +216,17 @@ impl ProducerSide {
                 height: h,
             });
         }
-        let out = self.events.push(events)?;
+        let out = match self.events.push_or_give_up(events, give_up) {
+            Err(CaptureError::WouldDeadlock { accepted, len }) => {
+                self.accepted += accepted as u64;
+                if let Some(r) = lock(&self.shared.recorder).as_mut() {
+                    r.record_events(&events[..accepted])?;
+                }
+                return Err(CaptureError::WouldDeadlock { accepted, len });
+            }
+            other => other?,
+        };
+        self.accepted += out.accepted as u64;
         if let Some(r) = lock(&self.shared.recorder).as_mut() {
             // Drop-newest keeps a prefix of the batch.
             r.record_events(&events[..out.accepted])?;
@@ -160,9 +234,34 @@ impl ProducerSide {
         Ok(out)
     }
 
+    /// Publishes a frame after the events pushed so far. A live source never waits; a
+    /// replay or synthetic source waits while its queue is full (the worker is
+    /// [`RGB_QUEUE`] frames behind), returning `Ok` without publishing if it is asked to
+    /// stop meanwhile.
     pub(crate) fn push_rgb(&mut self, frame: RgbFrame) -> CaptureResult<()> {
         frame.validate()?;
-        self.rgb.publish(Arc::new(frame));
+        let mut item = (self.accepted, Arc::new(frame));
+        match &mut self.rgb {
+            RgbTx::Slot(w) => w.publish(item),
+            RgbTx::Queue(q) => {
+                let mut backoff = Backoff::default();
+                loop {
+                    match q.try_send(item) {
+                        Ok(()) => break,
+                        Err(TrySendError::Full(back)) => {
+                            if self.shared.should_stop() {
+                                return Ok(());
+                            }
+                            item = back;
+                            backoff.wait();
+                        }
+                        Err(TrySendError::Disconnected(_)) => {
+                            return Err(CaptureError::Disconnected { lost: 0 });
+                        }
+                    }
+                }
+            }
+        }
         Ok(())
     }
 
@@ -198,6 +297,9 @@ pub struct Session {
     threads: Mutex<Vec<(&'static str, JoinHandle<()>)>>,
     shared: Arc<Shared>,
     counters: ring::Monitor,
+    /// The thread that last called `next_pair`: a blocking push from it while the worker
+    /// waits for it to collect would never end.
+    collector: Mutex<Option<std::thread::ThreadId>>,
 }
 
 impl std::fmt::Debug for Session {
@@ -213,7 +315,7 @@ impl Session {
     /// A session fed through [`Session::push_events`] and [`Session::push_rgb`] (a camera
     /// SDK callback). The sensor clock is anchored to the wall clock at the first push.
     pub fn push(config: CaptureConfig) -> CaptureResult<Self> {
-        let (session, side) = Self::start(config, None)?;
+        let (session, side) = Self::start(config, None, true)?;
         *lock(&session.push) = PushSide::Open(Box::new(side));
         Ok(session)
     }
@@ -254,7 +356,7 @@ impl Session {
         for f in &rgb {
             f.validate()?;
         }
-        let (session, side) = Self::start(config, Some("replay"))?;
+        let (session, side) = Self::start(config, Some("replay"), false)?;
         session.spawn_source(side, move |side| {
             source::run_replay(side, chunks, rgb, pace)
         })?;
@@ -278,19 +380,29 @@ impl Session {
                 ),
             ));
         }
-        let (session, side) = Self::start(config, Some("synthetic"))?;
+        let (session, side) = Self::start(config, Some("synthetic"), false)?;
         session.spawn_source(side, move |side| source::run_synthetic(side, &sensor, pace))?;
         Ok(session)
     }
 
+    /// Starts the worker. `live`: RGB frames go through the latest-value slot (a camera
+    /// callback that must never wait); otherwise through a bounded queue that delivers
+    /// every frame (replay, synthetic).
     fn start(
         config: CaptureConfig,
         source: Option<&'static str>,
+        live: bool,
     ) -> CaptureResult<(Self, ProducerSide)> {
         config.validate()?;
         let windower = Windower::new(&config)?;
         let (producer, consumer) = ring::ring(config.ring_capacity, config.full_policy)?;
-        let (writer, reader) = slot::slot::<Arc<RgbFrame>>();
+        let (writer, reader) = if live {
+            let (w, r) = slot::slot::<Tagged>();
+            (RgbTx::Slot(w), RgbRx::Slot(r))
+        } else {
+            let (w, r) = sync_channel::<Tagged>(RGB_QUEUE);
+            (RgbTx::Queue(w), RgbRx::Queue(r))
+        };
         let (tx, rx) = sync_channel::<Built>(config.pair_queue);
         let shared = Arc::new(Shared::default());
         if let Some(path) = &config.record {
@@ -321,6 +433,7 @@ impl Session {
         let side = ProducerSide {
             events: producer,
             rgb: writer,
+            accepted: 0,
             sensor: config.sensor,
             shared: shared.clone(),
         };
@@ -338,6 +451,7 @@ impl Session {
             threads: Mutex::new(vec![("worker", worker)]),
             shared,
             counters,
+            collector: Mutex::new(None),
         };
         Ok((session, side))
     }
@@ -398,12 +512,20 @@ impl Session {
     /// Hands a batch of events (in arrival order) to the capture. Events outside the
     /// sensor reject the whole batch. With [`super::FullPolicy::Block`] this waits while
     /// the ring is full; with `DropNewest` it returns at once, saying how many were dropped.
+    ///
+    /// A blocking push from the thread that also collects the pairs cannot wait for the
+    /// worker while the worker waits for it: it returns [`CaptureError::WouldDeadlock`]
+    /// (with how many events were accepted) instead of hanging.
     pub fn push_events(&self, events: &[Event]) -> CaptureResult<PushOutcome> {
+        let me = std::thread::current().id();
+        let shared = self.shared.clone();
         self.with_push(|side| {
             if let Some(first) = events.first() {
                 side.shared.set_anchor(Instant::now(), first.t_us, 1.0);
             }
-            side.push_events(events)
+            side.push_events_or_give_up(events, &mut || {
+                shared.pairs_blocked.load(Ordering::Acquire) && *lock(&self.collector) == Some(me)
+            })
         })
     }
 
@@ -432,6 +554,7 @@ impl Session {
     /// other error (a failed worker or source, a panic) is returned once, after the pairs
     /// before it; later calls return [`CaptureError::Stopped`].
     pub fn next_pair(&self, timeout: Duration) -> CaptureResult<Option<Pair>> {
+        *lock(&self.collector) = Some(std::thread::current().id());
         let mut rx = lock(&self.rx);
         if rx.done {
             return match &rx.error {
@@ -598,10 +721,75 @@ impl Iterator for Pairs<'_> {
     }
 }
 
+/// RGB frames the worker has taken from the producer but not yet shown to the windower.
+struct RgbPending {
+    rx: RgbRx,
+    pending: VecDeque<Tagged>,
+}
+
+impl RgbPending {
+    /// Takes what the producer published, up to [`RGB_PENDING`] held frames (`all`: no
+    /// limit, the stream is finished). A lossy (live) feed keeps the newest frames; a
+    /// queue is left to fill, which holds its source back.
+    fn pull(&mut self, all: bool) {
+        loop {
+            if !all && !self.rx.is_lossy() && self.pending.len() >= RGB_PENDING {
+                return;
+            }
+            let Some(f) = self.rx.try_next() else {
+                return;
+            };
+            self.pending.push_back(f);
+            if self.rx.is_lossy() {
+                // The slot holds one value: the newest. Looking again could spin for as
+                // long as a fast writer keeps publishing.
+                if self.pending.len() > RGB_PENDING {
+                    self.pending.pop_front();
+                }
+                return;
+            }
+        }
+    }
+
+    /// Feeds `events` (the stream's events `consumed ..`) to the windower, showing each
+    /// held frame at its place among them. Returns `Ok(false)` when the receiver is gone.
+    fn feed(
+        &mut self,
+        windower: &mut Windower,
+        events: &[Event],
+        consumed: u64,
+        emit: &mut super::window::Emit<'_>,
+    ) -> CaptureResult<bool> {
+        let mut done = 0usize;
+        while let Some(&(seq, _)) = self.pending.front() {
+            let at = seq.saturating_sub(consumed);
+            if at > events.len() as u64 {
+                break;
+            }
+            let at = at as usize;
+            if at > done {
+                if !windower.feed(&events[done..at], emit)? {
+                    return Ok(false);
+                }
+                done = at;
+            }
+            if let Some((_, f)) = self.pending.pop_front() {
+                windower.note_rgb(f);
+            }
+            // Room again: a queued source may have the next frames of these events.
+            self.pull(false);
+        }
+        if done < events.len() {
+            return windower.feed(&events[done..], emit);
+        }
+        Ok(true)
+    }
+}
+
 /// The worker: drains the ring, windows, histograms, sends pairs.
 fn worker_loop(
     mut events: Consumer,
-    mut rgb: Reader<Arc<RgbFrame>>,
+    rgb: RgbRx,
     mut windower: Windower,
     tx: &SyncSender<Built>,
     shared: &Shared,
@@ -617,8 +805,22 @@ fn worker_loop(
             .late_dropped
             .fetch_add(c.late_dropped, Ordering::AcqRel);
         shared.windows.fetch_add(1, Ordering::AcqRel);
-        tx.send(Ok(c)).is_ok()
+        match tx.try_send(Ok(c)) {
+            Ok(()) => true,
+            Err(TrySendError::Full(c)) => {
+                shared.pairs_blocked.store(true, Ordering::Release);
+                let sent = tx.send(c).is_ok();
+                shared.pairs_blocked.store(false, Ordering::Release);
+                sent
+            }
+            Err(TrySendError::Disconnected(_)) => false,
+        }
     };
+    let mut rgb = RgbPending {
+        rx: rgb,
+        pending: VecDeque::with_capacity(RGB_PENDING + 1),
+    };
+    let mut consumed = 0u64;
     let mut staging = Vec::with_capacity(STAGE_EVENTS);
     let mut backoff = Backoff::default();
     loop {
@@ -628,21 +830,21 @@ fn worker_loop(
         staging.clear();
         let popped = events.pop_into(&mut staging, STAGE_EVENTS);
         // After the pop: a frame published before these events were pushed is visible
-        // now (the pop acquired the ring's tail), so it can be paired with the windows
-        // they close.
-        if let Some(f) = rgb.take_new() {
-            windower.note_rgb(f);
+        // now (the pop acquired the ring's tail); its tag places it among them.
+        rgb.pull(false);
+        if !rgb.feed(&mut windower, &staging, consumed, &mut emit)? {
+            return Ok(());
         }
+        consumed += popped as u64;
         if popped > 0 {
-            if !windower.feed(&staging, &mut emit)? {
-                return Ok(());
-            }
             backoff.reset();
             continue;
         }
         if events.is_finished() {
-            if let Some(f) = rgb.take_new() {
-                windower.note_rgb(f);
+            // Nothing more comes: every frame published is shown, then the last windows.
+            rgb.pull(true);
+            if !rgb.feed(&mut windower, &[], consumed, &mut emit)? {
+                return Ok(());
             }
             windower.flush(&mut emit)?;
             if let Some(e) = lock(&shared.source_error).take() {

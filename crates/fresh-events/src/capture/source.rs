@@ -73,16 +73,46 @@ impl Pacer {
     }
 }
 
-/// Publishes the RGB frames whose time has been reached.
-fn publish_due(
+/// Pushes `batch` (in arrival order) and publishes, at their place in it, the RGB frames
+/// that `due(t)` yields with time ≤ `t`: each frame goes after the events before its
+/// time and before the first event at or after it, so the windower sees the frame of
+/// τ_n before the event that completes window n. Paced per piece. Returns `false` if the
+/// source was asked to stop.
+fn push_with_frames(
     side: &mut ProducerSide,
-    rgb: &mut std::iter::Peekable<std::vec::IntoIter<RgbFrame>>,
-    t_us: i64,
-) -> CaptureResult<()> {
-    while let Some(f) = rgb.next_if(|f| f.t_us <= t_us) {
-        side.push_rgb(f)?;
+    pacer: &mut Pacer,
+    mut batch: &[Event],
+    due: &mut dyn FnMut(i64) -> Option<RgbFrame>,
+) -> CaptureResult<bool> {
+    while let Some(last) = batch.last() {
+        match due(last.t_us) {
+            Some(frame) => {
+                let k = batch
+                    .iter()
+                    .position(|e| e.t_us >= frame.t_us)
+                    .unwrap_or(batch.len());
+                if let Some(before) = batch[..k].last() {
+                    if !pacer.wait_until(side, before.t_us) {
+                        return Ok(false);
+                    }
+                    side.push_events(&batch[..k])?;
+                }
+                if !pacer.wait_until(side, frame.t_us) {
+                    return Ok(false);
+                }
+                side.push_rgb(frame)?;
+                batch = &batch[k..];
+            }
+            None => {
+                if !pacer.wait_until(side, last.t_us) {
+                    return Ok(false);
+                }
+                side.push_events(batch)?;
+                batch = &[];
+            }
+        }
     }
-    Ok(())
+    Ok(true)
 }
 
 pub(crate) fn run_replay<I>(
@@ -96,25 +126,18 @@ where
 {
     rgb.sort_by_key(|f| f.t_us);
     let mut rgb = rgb.into_iter().peekable();
+    let mut due = |t_us: i64| rgb.next_if(|f| f.t_us <= t_us);
     let mut pacer = Pacer::new(pace);
     for chunk in chunks {
         let chunk = chunk?;
         for batch in chunk.chunks(SOURCE_BATCH) {
-            let Some(last) = batch.last() else {
-                continue;
-            };
-            if !pacer.wait_until(side, last.t_us) {
+            if !push_with_frames(side, &mut pacer, batch, &mut due)? {
                 return Ok(());
             }
-            // The batch is released at its last event's time: every frame exposed by then
-            // is published first, so the frame of τ_n is in the slot when the events
-            // that close window n arrive.
-            publish_due(side, &mut rgb, last.t_us)?;
-            side.push_events(batch)?;
         }
     }
     // Frames after the last event.
-    for f in rgb {
+    while let Some(f) = due(i64::MAX) {
         if !pacer.wait_until(side, f.t_us) {
             return Ok(());
         }
@@ -312,22 +335,19 @@ pub(crate) fn run_synthetic(
     let mut pacer = Pacer::new(pace);
     let mut buf = Vec::with_capacity(SOURCE_BATCH);
     let mut next_rgb = 0u64;
+    let mut due = |t_us: i64| {
+        let f = sensor.rgb_frame(next_rgb).filter(|f| f.t_us <= t_us)?;
+        next_rgb += 1;
+        Some(f)
+    };
     let mut i = 0u64;
     while i < total {
         let n = (total - i).min(SOURCE_BATCH as u64) as usize;
         buf.clear();
         sensor.fill(i, n, &mut buf);
-        let Some(last) = buf.last().copied() else {
-            break;
-        };
-        if !pacer.wait_until(side, last.t_us) {
+        if !push_with_frames(side, &mut pacer, &buf, &mut due)? {
             return Ok(());
         }
-        while let Some(f) = sensor.rgb_frame(next_rgb).filter(|f| f.t_us <= last.t_us) {
-            side.push_rgb(f)?;
-            next_rgb += 1;
-        }
-        side.push_events(&buf)?;
         i += n as u64;
     }
     Ok(())
