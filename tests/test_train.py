@@ -242,13 +242,38 @@ def test_landmark_training_resume_reproducible_and_export(
     from fresh.train.export import load_checkpoint
     from fresh.train.nets import set_dropout_mode
 
-    net, _, _ = load_checkpoint(full)
+    net, cfg, _ = load_checkpoint(full)
     set_dropout_mode(net, "off")
     with torch.no_grad():
-        ref = net(
-            torch.from_numpy(crops[:1].transpose(0, 3, 1, 2).astype(np.float32) / 255)
-        ).numpy()
-    np.testing.assert_allclose(h1[:1], ref, atol=1e-4)
+        ref = net(torch.from_numpy(crops[:1].transpose(0, 3, 1, 2).astype(np.float32) / 255))
+        assert cfg.loss == "dist"  # the exported maps are the spatial softmax of the logits
+        ref = torch.softmax(ref.flatten(2), dim=2).reshape(ref.shape).numpy()
+    np.testing.assert_allclose(h1[:1], ref, atol=1e-5)
+    np.testing.assert_allclose(h1.sum(axis=(2, 3)), 1.0, atol=1e-4)
+
+
+def test_distribution_loss_soft_argmax_and_minimum() -> None:
+    torch = pytest.importorskip("torch")
+    from fresh.train.trainer import landmark_loss, soft_argmax
+
+    # a sharp peak at cell (5, 3) of an 8×12 map: the soft-argmax is that cell
+    logits = torch.full((1, 2, 8, 12), -50.0)
+    logits[0, 0, 3, 5] = 50.0
+    logits[0, 1, 6, 10] = 50.0
+    _, xy = soft_argmax(logits)
+    torch.testing.assert_close(xy[0], torch.tensor([[5.0, 3.0], [10.0, 6.0]]))
+    # the loss is smaller for logits that put the mass at the keypoint than elsewhere
+    kp = torch.tensor([[[5.0, 3.0], [10.0, 6.0]]])
+    gy, gx = torch.meshgrid(torch.arange(8.0), torch.arange(12.0), indexing="ij")
+    target = torch.stack(
+        [torch.exp(-((gx - x) ** 2 + (gy - y) ** 2) / (2 * 1.5**2)) for x, y in kp[0]]
+    )[None]
+    good = landmark_loss(torch.log(target + 1e-9), target, kp, "dist")
+    bad = landmark_loss(torch.log(target.flip(3) + 1e-9), target, kp, "dist")
+    assert float(good) < float(bad)
+    assert float(landmark_loss(target, target, kp, "mse")) == 0.0
+    with pytest.raises(ValueError, match="dist or mse"):
+        landmark_loss(target, target, kp, "l2")
 
 
 def test_detector_training_and_export(fixture_data: tuple[Path, Path], tmp_path: Path) -> None:

@@ -71,6 +71,14 @@ def register(parser: argparse.ArgumentParser) -> None:
             default="encoder",
             help="the paper: after every encoder activation; the authors' code: stem only",
         )
+        if kind == "landmarks":
+            p.add_argument(
+                "--loss",
+                choices=["dist", "mse"],
+                default="dist",
+                help="dist: spatial-softmax cross-entropy + soft-argmax L1 (default); "
+                "mse: MSE on the Gaussian heatmaps",
+            )
         p.add_argument("--widths", default=None, help="five channel widths, e.g. 12,24,32,48,64")
         p.add_argument("--val-every", type=int, default=250)
         p.add_argument("--ckpt-every", type=int, default=200)
@@ -113,6 +121,7 @@ def _run_train(args: argparse.Namespace) -> int:
         dropout_where=args.dropout_where,
         val_every=args.val_every,
         ckpt_every=args.ckpt_every,
+        loss=getattr(args, "loss", "mse"),
     )
     if widths is not None:
         cfg.widths = widths

@@ -83,7 +83,14 @@ class _Frame:
 
 
 class _Base:
-    def __init__(self, sequences: list[Sequence], channel: str, augment: bool, seed: int) -> None:
+    def __init__(
+        self,
+        sequences: list[Sequence],
+        channel: str,
+        augment: bool,
+        seed: int,
+        cache: dict[tuple[int, int], U8] | None = None,
+    ) -> None:
         if channel not in ("rgb", "event"):
             raise ValueError(f"channel must be rgb or event, got {channel!r}")
         self.sequences = sequences
@@ -94,6 +101,7 @@ class _Base:
         self.seed = seed
         self.epoch = 0
         self.num_landmarks = sequences[0].labels.num_landmarks
+        self.cache = cache
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -102,8 +110,17 @@ class _Base:
         return np.random.default_rng([self.seed, self.epoch, i])
 
     def _image(self, f: _Frame) -> U8:
+        """The frame's image; kept in ``cache`` (if given) once decoded: PNG decoding
+        costs more than a training step's augmentation, and the training sets are a
+        few GB decoded."""
+        key = (f.seq, f.index)
+        if self.cache is not None and key in self.cache:
+            return self.cache[key]
         seq = self.sequences[f.seq]
-        return seq.rgb(f.index) if self.channel == "rgb" else seq.event(f.index)
+        img = seq.rgb(f.index) if self.channel == "rgb" else seq.event(f.index)
+        if self.cache is not None:
+            self.cache[key] = img
+        return img
 
     def _finish(self, crop: U8, rng: np.random.Generator) -> F32:
         if self.channel == "event":
@@ -154,8 +171,9 @@ class LandmarkSamples(_Base):
         stride: int = 4,
         augment: bool = True,
         seed: int = 0,
+        cache: dict[tuple[int, int], U8] | None = None,
     ) -> None:
-        super().__init__(sequences, channel, augment, seed)
+        super().__init__(sequences, channel, augment, seed, cache)
         self.size = size
         self.sigma = sigma
         self.stride = stride
@@ -197,8 +215,9 @@ class DetectorSamples(_Base):
         stride: int = 4,
         augment: bool = True,
         seed: int = 0,
+        cache: dict[tuple[int, int], U8] | None = None,
     ) -> None:
-        super().__init__(sequences, channel, augment, seed)
+        super().__init__(sequences, channel, augment, seed, cache)
         self.size = size
         self.stride = stride
 

@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from fresh.models import ModelInfo
-from fresh.train.nets import DetectorExport, set_dropout_mode
+from fresh.train.nets import DetectorExport, SpatialSoftmax, set_dropout_mode
 from fresh.train.trainer import TrainConfig, build_model
 
 
@@ -86,7 +86,9 @@ def export_checkpoint(
     if cfg.kind == "landmarks":
         set_dropout_mode(model, "mask" if mc else "off")
         model.eval()  # BatchNorm in inference mode either way
-        _export(model, size, out, ["heatmaps"])
+        # distribution-loss nets output logits: the exported maps are their softmax
+        head = SpatialSoftmax(model) if cfg.loss == "dist" else model  # type: ignore[arg-type]
+        _export(head.eval(), size, out, ["heatmaps"])
         extra["dropout_p"] = str(cfg.dropout)
         extra["dropout_where"] = cfg.dropout_where
         extra["landmarks_3d"] = json.dumps(ck.get("landmarks_3d", []))
@@ -98,7 +100,7 @@ def export_checkpoint(
             num_landmarks=int(ck["num_landmarks"]),
             heatmap_stride=4,
             mc_dropout=mc,
-            recipe=f"{cfg.recipe} heatmap-unet stages={[(s.size, s.sigma, s.steps) for s in cfg.stages]}",
+            recipe=f"{cfg.recipe} heatmap-unet loss={cfg.loss} stages={[(s.size, s.sigma, s.steps) for s in cfg.stages]}",
             seed=cfg.seed,
             accuracy=accuracy or {},
             extra=extra,

@@ -131,6 +131,21 @@ class HeatmapNet(nn.Module):
         return self.head(self.backbone(x))
 
 
+class SpatialSoftmax(nn.Module):
+    """Wraps a :class:`HeatmapNet` trained with the distribution loss: each of its Z
+    maps becomes a probability distribution over the cells, so the peak value is the
+    landmark's confidence in (0, 1] (argmax and neighbour order are unchanged)."""
+
+    def __init__(self, net: HeatmapNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.net(x)
+        n, z, h, w = y.shape
+        return torch.softmax(y.reshape(n, z, h * w), dim=2).reshape(n, z, h, w)
+
+
 class CenterNet(nn.Module):
     """Centre heatmap (logits), box size (w, h in input pixels / 64) and sub-cell
     offset, all at stride 4."""

@@ -68,6 +68,7 @@ class TrainConfig:
     threads: int = 1
     dropout: float = 0.1
     dropout_where: str = "encoder"
+    loss: str = "dist"  # "dist" (spatial-softmax cross-entropy + soft-argmax L1) or "mse"
     widths: list[int] = field(default_factory=lambda: [12, 24, 32, 48, 64])
     ckpt_every: int = 200
     val_every: int = 250
@@ -82,6 +83,7 @@ class TrainConfig:
     def from_json(cls, d: dict[str, Any]) -> TrainConfig:
         d = dict(d)
         d["stages"] = [Stage(**s) for s in d["stages"]]
+        d.setdefault("loss", "mse")  # runs from before the option trained with MSE
         return cls(**d)
 
 
@@ -114,6 +116,36 @@ def build_model(cfg: TrainConfig, num_landmarks: int) -> torch.nn.Module:
     if cfg.kind == "landmarks":
         return HeatmapNet(num_landmarks, w, cfg.dropout, cfg.dropout_where)  # type: ignore[arg-type]
     return CenterNet(w)  # type: ignore[arg-type]
+
+
+def soft_argmax(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(log p, expected (x, y) in cells) of the spatial softmax of ``logits`` (N×Z×h×w)."""
+    n, z, h, w = logits.shape
+    logp = F.log_softmax(logits.reshape(n, z, h * w), dim=2)
+    p = logp.exp().reshape(n, z, h, w)
+    gx = torch.arange(w, dtype=logits.dtype, device=logits.device)
+    gy = torch.arange(h, dtype=logits.dtype, device=logits.device)
+    ex = (p.sum(dim=2) * gx).sum(dim=2)
+    ey = (p.sum(dim=3) * gy).sum(dim=2)
+    return logp.reshape(n, z, h, w), torch.stack([ex, ey], dim=2)
+
+
+def landmark_loss(
+    logits: torch.Tensor, heatmaps: torch.Tensor, kp_cells: torch.Tensor, kind: str
+) -> torch.Tensor:
+    """``"mse"``: MSE against the Gaussian heatmaps (× 1000). ``"dist"``: each map is a
+    distribution over the cells: cross-entropy against the normalised Gaussian (which
+    cannot collapse to an all-zero map, the failure mode of MSE on sparse targets) plus
+    the L1 distance (cells) of its soft-argmax to the keypoint, which trains sub-cell
+    accuracy directly (DSNT / integral regression)."""
+    if kind == "mse":
+        return F.mse_loss(logits, heatmaps) * 1000.0
+    if kind != "dist":
+        raise ValueError(f"loss must be dist or mse, got {kind!r}")
+    logp, xy = soft_argmax(logits)
+    q = heatmaps / heatmaps.sum(dim=(2, 3), keepdim=True).clamp(min=1e-6)
+    ce = -(q * logp).sum(dim=(2, 3)).mean()
+    return ce + F.l1_loss(xy, kp_cells)
 
 
 def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -287,14 +319,15 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
         )
     t_start = time.time()
     model.train()
+    cache: dict[tuple[int, int], Any] = {}  # decoded frames, shared by the stages
     while stage_i < len(cfg.stages):
         st = cfg.stages[stage_i]
         if cfg.kind == "landmarks":
             ds: Any = LandmarkSamples(
-                train_seqs, cfg.channel, size=st.size, sigma=st.sigma, seed=cfg.seed
+                train_seqs, cfg.channel, size=st.size, sigma=st.sigma, seed=cfg.seed, cache=cache
             )
         else:
-            ds = DetectorSamples(train_seqs, cfg.channel, size=st.size, seed=cfg.seed)
+            ds = DetectorSamples(train_seqs, cfg.channel, size=st.size, seed=cfg.seed, cache=cache)
         t0, seen = time.time(), 0
         while step_in_stage < st.steps:
             # batches drawn from (seed, step): resuming continues the same sequence
@@ -308,7 +341,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             for grp in opt.param_groups:
                 grp["lr"] = st.lr * warm * (0.05 + 0.95 * cos)
             if cfg.kind == "landmarks":
-                loss = F.mse_loss(model(cols[0]), cols[1]) * 1000.0
+                loss = landmark_loss(model(cols[0]), cols[1], cols[2] / HeatmapNet.stride, cfg.loss)
             else:
                 loss = detector_loss(model, *cols)  # type: ignore[arg-type]
             opt.zero_grad(set_to_none=True)
