@@ -59,20 +59,7 @@ def test_detector_finds_the_object(frame: Sequence, channel: str) -> None:
     assert _iou(d.box, frame.labels.bbox[0].astype(float)) > 0.5
 
 
-@pytest.mark.parametrize(
-    "channel",
-    [
-        pytest.param(
-            "event",
-            marks=pytest.mark.xfail(
-                reason="the shipped event landmark model is undertrained (median 189 px on "
-                "held-out close frames, docs/models.md); retrain and remove this mark",
-                strict=True,
-            ),
-        ),
-        "rgb",
-    ],
-)
+@pytest.mark.parametrize("channel", CHANNELS)
 def test_landmarks_land_near_labels(frame: Sequence, channel: str) -> None:
     lm = fm.load_default("satty", channel, "landmarks", threads=1)
     assert isinstance(lm, fm.LandmarkRegressor)
