@@ -77,6 +77,34 @@ def test_every_method_gives_a_record_per_frame(
     assert main(["eval", str(run), "--out", str(tmp_path / "r")]) == 0
 
 
+def test_parallel_frames_give_the_sequential_records(
+    tiny_sequence: Path, models: PipelineModels, tmp_path: Path
+) -> None:
+    """Detection and gating stay sequential; the rest runs on two threads, in order. The
+    deterministic methods give the same records (ransac-fusion's MC masks are random)."""
+    methods = ["rgb-only", "event-only", "ransac-fusion-prime"]
+    runs = [
+        run_sequence(
+            tiny_sequence,
+            tmp_path / f"w{w}",
+            models=models,
+            methods=methods,
+            options=PipelineOptions(preset="fast"),
+            progress=False,
+            workers=w,
+        )
+        for w in (1, 2)
+    ]
+    (_, r1), (m2, r2) = (load_run(r) for r in runs)
+    assert m2["workers"] == 2 and len(r1) == len(r2) == FRAMES * len(methods)
+    for a, b in zip(r1, r2, strict=True):
+        for key in ("frame", "method", "status", "rotation", "translation", "bbox", "cmkd_px"):
+            assert a[key] == b[key], key
+    with pytest.raises(FreshValueError, match="workers"):
+        K = np.array([[1289.07, 0, 400], [0, 1289.07, 360], [0, 0, 1]])
+        next(Pipeline(models, synth_landmarks(), K).run([], workers=0))
+
+
 def test_the_cli_runs_one_method(tiny_sequence: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     code = main(

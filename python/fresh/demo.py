@@ -56,21 +56,25 @@ def run_demo(
     progress: bool = True,
     video: bool = True,
     models_dir: Path | None = None,
+    workers: int | None = None,
 ) -> dict[str, Any]:
-    """Runs the demo; returns the report paths and timings."""
+    """Runs the demo; returns the report paths and timings. ``workers``: frames in
+    parallel after detection (default: the usable cores; models get one thread each)."""
     from fresh.evaluation import evaluate_run, load_run, write_report
     from fresh.overlays import write_overlays
     from fresh.pipeline import PipelineModels, PipelineOptions
-    from fresh.runner import run_sequence
+    from fresh.runner import default_workers, model_threads, run_sequence
 
     t0 = time.perf_counter()
     data_root = cache_dir() / "demo" / f"{DEMO_TARGET}-{frames}"
     sequences = make_demo_data(data_root, frames=frames, progress=progress)
     t_data = time.perf_counter() - t0
+    workers = workers or default_workers()
+    threads = model_threads(workers, None)
     models = (
-        PipelineModels.from_dir(models_dir, DEMO_TARGET)
+        PipelineModels.from_dir(models_dir, DEMO_TARGET, threads=threads)
         if models_dir
-        else PipelineModels.default(DEMO_TARGET)
+        else PipelineModels.default(DEMO_TARGET, threads=threads)
     )
     options = PipelineOptions(preset=preset)
     results = []
@@ -78,7 +82,13 @@ def run_demo(
     for seq in sequences:
         run_dir = out / "runs" / seq.name
         run_sequence(
-            seq, run_dir, models=models, target=DEMO_TARGET, options=options, progress=progress
+            seq,
+            run_dir,
+            models=models,
+            target=DEMO_TARGET,
+            options=options,
+            progress=progress,
+            workers=workers,
         )
         manifest, records = load_run(run_dir)
         results.append(evaluate_run(manifest, records))

@@ -31,10 +31,29 @@ import numpy.typing as npt
 from fresh import geometry
 from fresh.exceptions import FreshValueError
 
-__all__ = ["METHODS", "FrameInputs", "FrameRecord", "Pipeline", "PipelineModels", "PipelineOptions"]
+__all__ = [
+    "METHODS",
+    "Detection",
+    "FrameInputs",
+    "FrameRecord",
+    "Pipeline",
+    "PipelineModels",
+    "PipelineOptions",
+]
 
 METHODS = ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")
 Method = Literal["rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion"]
+
+
+@dataclass(frozen=True)
+class Detection:
+    """What :meth:`Pipeline.detect` found for one frame: the raw event (and RGB)
+    detections, the gated box, and the detection time."""
+
+    event: Any
+    rgb: Any
+    gated: Any
+    times_s: dict[str, float]
 
 
 @dataclass(frozen=True)
@@ -294,6 +313,11 @@ class Pipeline:
 
     def process(self, frame: FrameInputs) -> dict[str, FrameRecord]:
         """Runs every method on one frame pair; returns a record per method."""
+        return self.estimate(frame, self.detect(frame))
+
+    def detect(self, frame: FrameInputs) -> Detection:
+        """The sequential stage of a frame: detection and the temporal box gate (Alg. 1),
+        which depends on the frames before. Call in frame order."""
         o = self.options
         m = self.models
         times: dict[str, float] = {}
@@ -314,6 +338,16 @@ class Pipeline:
         gated = self.gate.update(ev_box, ev_score, fb_box, fb_score)
         if ev_score > o.score_threshold:
             self._strong_event_seen = True
+        return Detection(det_e, det_r, gated, times)
+
+    def estimate(self, frame: FrameInputs, detection: Detection) -> dict[str, FrameRecord]:
+        """The independent stage of a frame, once :meth:`detect` gave its box: landmarks,
+        MC sampling and every method's fusion. Frames may run in any order and on any
+        thread (ONNX Runtime and the geometry core release the GIL)."""
+        o = self.options
+        m = self.models
+        det_e, det_r, gated = detection.event, detection.rgb, detection.gated
+        times = dict(detection.times_s)
         box = gated.bbox
 
         t0 = time.perf_counter()
@@ -401,7 +435,36 @@ class Pipeline:
             )
         return out
 
-    def run(self, frames: Iterable[FrameInputs]) -> Iterator[dict[str, FrameRecord]]:
-        """Processes frames in order (a sequence, or pairs from a capture session)."""
-        for f in frames:
-            yield self.process(f)
+    def run(
+        self, frames: Iterable[FrameInputs], *, workers: int = 1
+    ) -> Iterator[dict[str, FrameRecord]]:
+        """Processes frames in order (a sequence, or pairs from a capture session) and
+        yields their records in order.
+
+        ``workers`` > 1: detection and gating run in the calling thread, frame after
+        frame; the rest of each frame (:meth:`estimate`) runs on a pool of that many
+        threads, at most ``2 × workers`` frames ahead of the consumer. Give the models
+        one ONNX Runtime thread each then (``PipelineModels.default(..., threads=1)``),
+        or the pool and ONNX Runtime's own threads fight for the cores.
+        """
+        if workers < 1:
+            raise FreshValueError(f"workers must be >= 1, got {workers}")
+        if workers == 1:
+            for f in frames:
+                yield self.process(f)
+            return
+        from collections import deque
+        from concurrent.futures import Future, ThreadPoolExecutor
+
+        with ThreadPoolExecutor(workers, thread_name_prefix="fresh-pipeline") as pool:
+            pending: deque[Future[dict[str, FrameRecord]]] = deque()
+            try:
+                for f in frames:
+                    pending.append(pool.submit(self.estimate, f, self.detect(f)))
+                    while len(pending) >= 2 * workers:
+                        yield pending.popleft().result()
+                while pending:
+                    yield pending.popleft().result()
+            finally:
+                for fut in pending:
+                    fut.cancel()

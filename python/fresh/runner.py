@@ -8,6 +8,7 @@ versions, seed, wall time), which ``fresh eval`` reads.
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from collections.abc import Sequence
@@ -48,6 +49,22 @@ def _versions() -> dict[str, str]:
     return out
 
 
+def default_workers() -> int:
+    """The cores this process may use: the default ``workers`` of the commands."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def model_threads(workers: int, threads: int | None) -> int | None:
+    """ONNX Runtime threads per model: as asked, else one when frames run in parallel
+    (the pool uses the cores), else ONNX Runtime's default."""
+    if threads is not None:
+        return threads
+    return 1 if workers > 1 else None
+
+
 def run_sequence(
     sequence: Path,
     out: Path,
@@ -59,8 +76,12 @@ def run_sequence(
     labels_override: Path | None = None,
     progress: bool = True,
     max_frames: int | None = None,
+    workers: int = 1,
 ) -> Path:
-    """Runs ``methods`` on every frame pair of ``sequence``; returns the run directory."""
+    """Runs ``methods`` on every frame pair of ``sequence``; returns the run directory.
+
+    ``workers`` > 1 runs the per-frame work after detection on that many threads
+    (:meth:`Pipeline.run`); give the models one ONNX Runtime thread each then."""
     from fresh.dataset import Sequence as FreshSequence
 
     seq = FreshSequence(sequence, labels_override=labels_override)
@@ -72,15 +93,15 @@ def run_sequence(
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
-    indices: Any = range(n)
+    frames = (FrameInputs(seq.rgb(i), seq.event(i), index=i) for i in range(n))
+    results: Any = pipe.run(frames, workers=workers)
     if progress:
         from tqdm import tqdm
 
-        indices = tqdm(indices, desc=f"{Path(sequence).name}", unit="frame")
+        results = tqdm(results, total=n, desc=f"{Path(sequence).name}", unit="frame")
     preds = out / "predictions.jsonl"
     with preds.open("w") as f:
-        for i in indices:
-            records = pipe.process(FrameInputs(seq.rgb(i), seq.event(i), index=i))
+        for records in results:
             for rec in records.values():
                 f.write(json.dumps(rec.to_json()) + "\n")
     manifest = {
@@ -93,6 +114,7 @@ def run_sequence(
         "models": models.describe(),
         "versions": _versions(),
         "seed": options.seed,
+        "workers": workers,
         "wall_time_s": time.time() - started,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")

@@ -16,6 +16,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="fast", choices=["fast", "paper", "opencv"])
     parser.add_argument("--models", type=Path, help="models folder instead of the shipped ones")
     parser.add_argument("--max-frames", type=int, default=24, help="frames to time")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="frames in parallel after detection (default 1: per-frame latency; the "
+        "demo and fresh run use all cores)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -25,14 +32,15 @@ def run(args: argparse.Namespace) -> int:
     from fresh.demo import DEMO_TARGET, cache_dir, make_demo_data
     from fresh.evaluation import load_run
     from fresh.pipeline import METHODS, PipelineModels, PipelineOptions
-    from fresh.runner import run_sequence
+    from fresh.runner import model_threads, run_sequence
 
     root = cache_dir() / "demo" / f"{DEMO_TARGET}-{args.frames}"
     seq = make_demo_data(root, frames=args.frames)[0]
+    threads = model_threads(args.workers, None)
     models = (
-        PipelineModels.from_dir(args.models, DEMO_TARGET)
+        PipelineModels.from_dir(args.models, DEMO_TARGET, threads=threads)
         if args.models
-        else PipelineModels.default(DEMO_TARGET)
+        else PipelineModels.default(DEMO_TARGET, threads=threads)
     )
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -44,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
             options=PipelineOptions(preset=args.preset),
             progress=False,
             max_frames=args.max_frames,
+            workers=args.workers,
         )
         wall = time.perf_counter() - t0
         _, records = load_run(Path(tmp))
@@ -55,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
             for k in shared:
                 shared[k].append(r["times_s"].get(k, 0.0))
         fusion[r["method"]].append(r["times_s"].get("fusion", 0.0))
-    print(f"fresh bench: {n} frames of {seq.name}, preset {args.preset}")
+    print(f"fresh bench: {n} frames of {seq.name}, preset {args.preset}, workers {args.workers}")
     print(f"{'stage':28s} {'median ms':>10s} {'mean ms':>10s}")
     for k, v in shared.items():
         print(f"{k:28s} {1e3 * np.median(v):10.2f} {1e3 * np.mean(v):10.2f}")

@@ -21,6 +21,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--models", type=Path, help="models folder instead of the shipped ones")
     parser.add_argument("--no-video", action="store_true", help="skip the overlay video")
+    parser.add_argument(
+        "--workers", type=int, help="frames in parallel after detection (default: the cores)"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
 
@@ -35,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         video=not args.no_video,
         models_dir=args.models,
+        workers=args.workers,
     )
     paths = res["paths"]
     print()

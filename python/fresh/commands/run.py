@@ -28,7 +28,14 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--alpha", type=float, help="CMKD factor (default 0.2)")
     parser.add_argument("--seed", type=int, default=0, help="RANSAC seed")
-    parser.add_argument("--threads", type=int, help="ONNX Runtime threads per model")
+    parser.add_argument(
+        "--threads", type=int, help="ONNX Runtime threads per model (default 1 with --workers > 1)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        help="frames processed in parallel after detection (default: the usable cores)",
+    )
     parser.add_argument("--override", type=Path, help="label file replacing the sequence's")
     parser.add_argument("--max-frames", type=int, help="only the first N frames")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -37,7 +44,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fresh.pipeline import METHODS, PipelineModels, PipelineOptions
-    from fresh.runner import guess_target, run_sequence
+    from fresh.runner import default_workers, guess_target, model_threads, run_sequence
 
     methods = list(METHODS) if not args.method or "all" in args.method else args.method
     overrides = {"seed": args.seed}
@@ -49,10 +56,12 @@ def run(args: argparse.Namespace) -> int:
         else PipelineOptions(**overrides)
     )
     target = args.target or guess_target(args.sequence)
+    workers = args.workers or default_workers()
+    threads = model_threads(workers, args.threads)
     models = (
-        PipelineModels.from_dir(args.models, target, threads=args.threads)
+        PipelineModels.from_dir(args.models, target, threads=threads)
         if args.models
-        else PipelineModels.default(target, threads=args.threads)
+        else PipelineModels.default(target, threads=threads)
     )
     out = run_sequence(
         args.sequence,
@@ -64,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
         labels_override=args.override,
         progress=not args.quiet,
         max_frames=args.max_frames,
+        workers=workers,
     )
     print(f"fresh run: wrote {out / 'predictions.jsonl'} and {out / 'manifest.json'}")
     return 0
