@@ -258,6 +258,19 @@ def test_decode_gaussian_subpixel() -> None:
     np.testing.assert_allclose(q[0], [10.3, 20.6], atol=0.05)
     a, _ = fm.decode_heatmaps(hm, refine="quarter")
     np.testing.assert_allclose(a[0], [10.25, 20.75])
+    # a narrow distribution (softmax-like): the local centre of mass is unbiased
+    d = np.exp(-((xs - 10.3) ** 2 + (ys - 20.6) ** 2) / (2 * 0.8**2))
+    d = (d / d.sum())[None]
+    c, conf = fm.decode_heatmaps(d, refine="local")
+    np.testing.assert_allclose(c[0], [10.3, 20.6], atol=0.02)
+    assert 0 < conf[0] < 1
+    # at the border the window is cut, never wrapped
+    edge = np.zeros((1, 8, 8))
+    edge[0, 0, 0], edge[0, 0, 1] = 1.0, 1.0
+    e, _ = fm.decode_heatmaps(edge, refine="local")
+    np.testing.assert_allclose(e[0], [0.5, 0.0])
+    with pytest.raises(ValueError, match="local"):
+        fm.decode_heatmaps(hm, refine="soft")  # type: ignore[arg-type]
 
 
 def test_uncertainty() -> None:

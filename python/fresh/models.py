@@ -71,7 +71,7 @@ F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 Kind = Literal["detector", "landmarks"]
 Channel = Literal["rgb", "event"]
-Refine = Literal["quarter", "quadratic", "none"]
+Refine = Literal["quarter", "quadratic", "local", "none"]
 
 #: Prefix of fresh's keys in the ONNX ``metadata_props``.
 METADATA_PREFIX = "fresh."
@@ -582,7 +582,10 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
 
     ``refine="quarter"`` (the authors): argmax plus 0.25 cell toward the higher
     neighbour, along x and y separately; ``"quadratic"``: the vertex of the parabola
-    through the peak and its two neighbours (sub-pixel, at most ±0.5); ``"none"``: the
+    through the peak and its two neighbours (sub-pixel, at most ±0.5); ``"local"``: the
+    centre of mass of the map in the 5×5 cells around the argmax (values clipped at 0) —
+    the matching decoder for maps trained as distributions (soft-argmax; fresh's
+    ``dist`` loss), unbiased where the quarter shift rounds to ±0.25; ``"none"``: the
     argmax.
     """
     hm = np.asarray(heatmaps, dtype=np.float64)
@@ -594,9 +597,25 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
     conf = flat[np.arange(flat.shape[0]), idx]
     ys, xs = np.divmod(idx, w)
     xy = np.stack([xs, ys], axis=1).astype(np.float64)
-    if refine != "none":
+    if refine == "local":
+        half = 2
+        maps = hm.reshape(-1, h, w)
+        dy, dx = np.mgrid[-half : half + 1, -half : half + 1]
+        yy = np.clip(ys[:, None, None] + dy[None], 0, h - 1)
+        xx = np.clip(xs[:, None, None] + dx[None], 0, w - 1)
+        inside = (ys[:, None, None] + dy[None] == yy) & (xs[:, None, None] + dx[None] == xx)
+        win = maps[np.arange(flat.shape[0])[:, None, None], yy, xx]
+        win = np.where(inside, np.maximum(win, 0.0), 0.0)
+        mass = win.sum(axis=(1, 2))
+        ok = mass > 0
+        safe = np.where(ok, mass, 1.0)
+        xy[:, 0] += np.where(ok, (win * dx[None]).sum(axis=(1, 2)) / safe, 0.0)
+        xy[:, 1] += np.where(ok, (win * dy[None]).sum(axis=(1, 2)) / safe, 0.0)
+    elif refine != "none":
         if refine not in ("quarter", "quadratic"):
-            raise FreshValueError(f"refine: expected quarter, quadratic or none, got {refine!r}")
+            raise FreshValueError(
+                f"refine: expected quarter, quadratic, local or none, got {refine!r}"
+            )
         maps = hm.reshape(-1, h, w)
         r = np.arange(flat.shape[0])
         for axis, n in ((0, w), (1, h)):
