@@ -2,8 +2,12 @@
 //!
 //! - `ring/*`: push + pop of batches of 4096 events from a producer thread to a consumer
 //!   thread, for the capture ring, `rtrb` and `crossbeam_queue::ArrayQueue`, same run;
-//! - `pipeline/*`: synthetic producer → ring → windowed `Count` frames at 30 Hz (33 333 µs
-//!   windows of sensor time), as fast as possible, events per second;
+//! - `pipeline/synthetic_*`: synthetic producer → ring → windowed `Count` frames at 30 Hz
+//!   (33 333 µs windows of sensor time), as fast as possible, events per second; the
+//!   synthetic sensor computes a hash per event, so its own generation rate (one core)
+//!   bounds this one;
+//! - `pipeline/replay_*`: the same stream generated beforehand and replayed from memory
+//!   (the source only copies and pushes): the capture path's own throughput;
 //! - `latency`: a real-time paced synthetic source; p50 / p99 / max of the delay from each
 //!   window's end on the wall clock to the pair's delivery (printed, not a criterion
 //!   measurement).
@@ -176,6 +180,40 @@ fn pipeline_benches(c: &mut Criterion) {
     g.finish();
 }
 
+fn replay_benches(c: &mut Criterion) {
+    let mut g = c.benchmark_group("pipeline");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(5));
+    for (w, h) in [(320u16, 240u16), (800, 720)] {
+        let sensor = SyntheticSensor::new(w, h, 100_000_000, 300_000, 5);
+        let events = sensor.events(0..sensor.event_count());
+        let total = events.len() as u64;
+        g.throughput(Throughput::Elements(total));
+        g.bench_function(
+            BenchmarkId::new("replay_30hz_count", format!("{w}x{h}")),
+            |bench| {
+                bench.iter_custom(|iters| {
+                    let mut spent = Duration::ZERO;
+                    for _ in 0..iters {
+                        let mut cfg = CaptureConfig::new(SensorSize::new(w, h));
+                        cfg.ring_capacity = 1 << 20;
+                        let copy = events.clone(); // outside the timing: the replay owns its events
+                        let t = Instant::now();
+                        let s = Session::replay(cfg, copy, vec![], Pace::AsFastAsPossible)
+                            .expect("session");
+                        let n: u64 = s.pairs().map(|p| p.expect("pair").event_count).sum();
+                        spent += t.elapsed();
+                        assert_eq!(n, total);
+                    }
+                    spent
+                })
+            },
+        );
+    }
+    g.finish();
+}
+
 /// Real-time paced synthetic source: window-end → delivery latency percentiles.
 fn latency_report() {
     let rate = 20_000_000;
@@ -204,6 +242,7 @@ fn main() {
     let mut c = Criterion::default().configure_from_args();
     ring_benches(&mut c);
     pipeline_benches(&mut c);
+    replay_benches(&mut c);
     latency_report();
     c.final_summary();
 }
