@@ -356,12 +356,7 @@ fn blocking_push_from_the_collecting_thread_never_hangs() {
     cfg.ring_capacity = 1 << 12;
     cfg.pair_queue = 1;
     let session = Session::push(cfg).unwrap();
-    assert!(
-        session
-            .next_pair(Duration::ZERO)
-            .unwrap_err()
-            .is_timeout()
-    );
+    assert!(session.next_pair(Duration::ZERO).unwrap_err().is_timeout());
     let total = 200_000i64;
     let events: Vec<Event> = (0..total)
         .map(|i| Event::new(i, (i % 16) as u16, (i / 16 % 16) as u16, 1))
@@ -387,7 +382,10 @@ fn blocking_push_from_the_collecting_thread_never_hangs() {
     }
     session.close();
     pairs += collect(&session).len();
-    assert!(refusals > 0, "the ring never filled: the test checks nothing");
+    assert!(
+        refusals > 0,
+        "the ring never filled: the test checks nothing"
+    );
     assert_eq!(pairs, (total / 10) as usize);
     let st = session.stats();
     assert_eq!(
