@@ -105,6 +105,45 @@ def test_parallel_frames_give_the_sequential_records(
         next(Pipeline(models, synth_landmarks(), K).run([], workers=0))
 
 
+def test_live_on_a_capture_session_matches_the_offline_run(
+    tiny_sequence: Path, models: PipelineModels
+) -> None:
+    """The same pipeline fed by a capture session replaying the sequence's events and
+    RGB frames: its event frames are the dataset's, so the records are the offline ones."""
+    from fresh.capture import Session
+    from fresh.dataset import Sequence
+
+    seq = Sequence(tiny_sequence)
+    methods = ["rgb-only", "ransac-fusion-prime"]
+    opts = PipelineOptions(preset="fast")
+
+    def pipe() -> Pipeline:
+        return Pipeline(
+            models, seq.labels.landmarks_3d, seq.labels.K, options=opts, methods=methods
+        )
+
+    offline = list(
+        pipe().run(FrameInputs(seq.rgb(i), seq.event(i), index=i) for i in range(FRAMES))
+    )
+    events = tiny_sequence / "events" / "events.txt"
+    with Session.replay(events, tiny_sequence, width=800, height=720, window_us=33_333) as s:
+        live = list(pipe().run_live(s, workers=2))
+    assert len(live) >= FRAMES  # plus the window after the last RGB frame
+    for i in range(FRAMES):
+        for m in methods:
+            a, b = offline[i][m], live[i][m]
+            assert b.frame == i and b.t_us == 33_333 * (i + 1)
+            assert (a.status, a.rotation, a.translation, a.bbox) == (
+                b.status,
+                b.rotation,
+                b.translation,
+                b.bbox,
+            )
+    no_rgb = type("P", (), {"rgb": None, "index": 3, "t_us": 5, "event_frame": None})()
+    with pytest.raises(FreshValueError, match="no RGB frame"):
+        FrameInputs.from_pair(no_rgb)
+
+
 def test_the_cli_runs_one_method(tiny_sequence: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     code = main(

@@ -57,7 +57,8 @@ class Pair:
     window_us: tuple[int, int]
     """``(start_us, end_us)`` of the window (end exclusive)."""
     rgb: npt.NDArray[np.uint8] | None
-    """H×W×C uint8 RGB frame nearest to τ_n among the newest seen; None without RGB."""
+    """H×W×C uint8 RGB frame nearest to τ_n among the last eight pushed before the event
+    that completed the window (docs/capture.md); None without RGB."""
     rgb_t_us: int | None
     """Exposure time of :attr:`rgb` in µs (None without RGB)."""
     event_frame: npt.NDArray[Any]

@@ -196,6 +196,27 @@ class FrameInputs:
     index: int = 0
     t_us: int | None = None
 
+    @classmethod
+    def from_pair(cls, pair: Any) -> FrameInputs:
+        """The inputs of a :class:`fresh.capture.Pair` (index = window number, t_us =
+        τ_n). The session must make uint8 event frames (mode ``fresh`` or ``folded``, as
+        the models expect) and carry RGB."""
+        if pair.rgb is None:
+            raise FreshValueError(
+                f"pair {pair.index} (t = {pair.t_us} µs) has no RGB frame: attach an RGB "
+                "source, or skip the windows before the first frame"
+            )
+        ev = np.asarray(pair.event_frame)
+        if ev.dtype != np.uint8 or ev.ndim != 2:
+            raise FreshValueError(
+                f"pair {pair.index}: the pipeline needs (H, W) uint8 event frames (capture "
+                f'mode "fresh" or "folded"), got {ev.dtype} {ev.shape}'
+            )
+        rgb = np.asarray(pair.rgb)
+        if rgb.ndim == 2:
+            rgb = np.repeat(rgb[..., None], 3, axis=2)
+        return cls(rgb, ev, index=int(pair.index), t_us=int(pair.t_us))
+
 
 @dataclass
 class FrameRecord:
@@ -434,6 +455,16 @@ class Pipeline:
                 **common,  # type: ignore[arg-type]
             )
         return out
+
+    def run_live(
+        self, session: Iterable[Any], *, workers: int = 1, skip_without_rgb: bool = True
+    ) -> Iterator[dict[str, FrameRecord]]:
+        """Runs on the pairs of a :class:`fresh.capture.Session` as they arrive (live
+        push, replay or synthetic); records carry the window number as ``frame`` and τ_n
+        as ``t_us``. Windows before the first RGB frame are skipped (or an error with
+        ``skip_without_rgb=False``)."""
+        pairs = (p for p in session if p.rgb is not None or not skip_without_rgb)
+        yield from self.run((FrameInputs.from_pair(p) for p in pairs), workers=workers)
 
     def run(
         self, frames: Iterable[FrameInputs], *, workers: int = 1
