@@ -23,7 +23,7 @@ use crate::output::{self, McapFrameWriter, NpyStackWriter, OutputKind};
 /// FRESH dataset's `events/events.txt`) and NumPy `.npy`/`.npz` files; the format is
 /// detected from the file's first bytes.
 #[derive(Debug, Parser)]
-#[command(name = "fresh-events", version, about, long_about = None)]
+#[command(name = "fresh-events", version)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -665,6 +665,25 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `--help` opens with what the tool does (the doc comment), not the crate's
+    /// description, and the command definition is consistent.
+    #[test]
+    fn help_says_what_the_tool_does() {
+        use clap::CommandFactory;
+        let cmd = Cli::command();
+        cmd.clone().debug_assert();
+        let about = cmd.get_about().map(|a| a.to_string()).unwrap_or_default();
+        assert_eq!(about, "Event-camera files and event frames, fast");
+        let long = cmd
+            .get_long_about()
+            .map(|a| a.to_string())
+            .unwrap_or_default();
+        assert!(
+            long.contains("detected from the file's first bytes"),
+            "{long}"
+        );
+    }
 
     #[test]
     fn calibration_files_give_warp_and_size() {
