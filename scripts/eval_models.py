@@ -37,14 +37,7 @@ sys.path.insert(0, str(REPO / "python"))
 
 import fresh.models as fm  # noqa: E402
 from fresh.dataset import Sequence  # noqa: E402
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
-    x2, y2 = min(a[2], b[2]), min(a[3], b[3])
-    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
+from fresh.geometry import iou as box_iou  # noqa: E402
 
 
 def pose_errors(
@@ -132,7 +125,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                     d = det.detect(img)
                     t_det.append(time.perf_counter() - t0)
                     if d.box is not None:
-                        ious.append(iou(d.box, box_gt))
+                        ious.append(float(box_iou(d.box, box_gt)))
                         box = d.box
                     else:
                         ious.append(0.0)

@@ -148,68 +148,54 @@ fn ring_benches(c: &mut Criterion) {
     g.finish();
 }
 
+/// Where a pipeline bench's events come from.
+#[derive(Clone, Copy)]
+enum Source {
+    /// The synthetic sensor, generating (hashing) each event on the source thread.
+    Synthetic,
+    /// The same events generated beforehand, replayed from memory.
+    Replay,
+}
+
 fn pipeline_benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("pipeline");
     g.sample_size(10)
         .warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_secs(5));
-    for (w, h) in [(320u16, 240u16), (800, 720)] {
-        let sensor = SyntheticSensor::new(w, h, 100_000_000, 300_000, 5);
-        let total = sensor.event_count();
-        g.throughput(Throughput::Elements(total));
-        g.bench_function(
-            BenchmarkId::new("synthetic_30hz_count", format!("{w}x{h}")),
-            |bench| {
+    for (source, name) in [
+        (Source::Synthetic, "synthetic_30hz_count"),
+        (Source::Replay, "replay_30hz_count"),
+    ] {
+        for (w, h) in [(320u16, 240u16), (800, 720)] {
+            let sensor = SyntheticSensor::new(w, h, 100_000_000, 300_000, 5);
+            let total = sensor.event_count();
+            let events = match source {
+                Source::Replay => sensor.events(0..total),
+                Source::Synthetic => Vec::new(),
+            };
+            g.throughput(Throughput::Elements(total));
+            g.bench_function(BenchmarkId::new(name, format!("{w}x{h}")), |bench| {
                 bench.iter_custom(|iters| {
                     let mut spent = Duration::ZERO;
                     for _ in 0..iters {
                         let mut cfg = CaptureConfig::new(SensorSize::new(w, h));
                         cfg.ring_capacity = 1 << 20;
+                        // Outside the timing: the replay owns its events.
+                        let copy = matches!(source, Source::Replay).then(|| events.clone());
                         let t = Instant::now();
-                        let s = Session::synthetic(cfg, sensor.clone(), Pace::AsFastAsPossible)
-                            .expect("session");
+                        let s = match copy {
+                            Some(ev) => Session::replay(cfg, ev, vec![], Pace::AsFastAsPossible),
+                            None => Session::synthetic(cfg, sensor.clone(), Pace::AsFastAsPossible),
+                        }
+                        .expect("session");
                         let n: u64 = s.pairs().map(|p| p.expect("pair").event_count).sum();
                         spent += t.elapsed();
                         assert_eq!(n, total);
                     }
                     spent
                 })
-            },
-        );
-    }
-    g.finish();
-}
-
-fn replay_benches(c: &mut Criterion) {
-    let mut g = c.benchmark_group("pipeline");
-    g.sample_size(10)
-        .warm_up_time(Duration::from_millis(500))
-        .measurement_time(Duration::from_secs(5));
-    for (w, h) in [(320u16, 240u16), (800, 720)] {
-        let sensor = SyntheticSensor::new(w, h, 100_000_000, 300_000, 5);
-        let events = sensor.events(0..sensor.event_count());
-        let total = events.len() as u64;
-        g.throughput(Throughput::Elements(total));
-        g.bench_function(
-            BenchmarkId::new("replay_30hz_count", format!("{w}x{h}")),
-            |bench| {
-                bench.iter_custom(|iters| {
-                    let mut spent = Duration::ZERO;
-                    for _ in 0..iters {
-                        let mut cfg = CaptureConfig::new(SensorSize::new(w, h));
-                        cfg.ring_capacity = 1 << 20;
-                        let copy = events.clone(); // outside the timing: the replay owns its events
-                        let t = Instant::now();
-                        let s = Session::replay(cfg, copy, vec![], Pace::AsFastAsPossible)
-                            .expect("session");
-                        let n: u64 = s.pairs().map(|p| p.expect("pair").event_count).sum();
-                        spent += t.elapsed();
-                        assert_eq!(n, total);
-                    }
-                    spent
-                })
-            },
-        );
+            });
+        }
     }
     g.finish();
 }
@@ -242,7 +228,6 @@ fn main() {
     let mut c = Criterion::default().configure_from_args();
     ring_benches(&mut c);
     pipeline_benches(&mut c);
-    replay_benches(&mut c);
     latency_report();
     c.final_summary();
 }

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from fresh.geometry import iou as box_iou
 from fresh.models import (
     crop_transform,
     decode_heatmaps,
@@ -177,14 +178,6 @@ def detector_loss(
     return focal_loss(out_hm, hm) + 1.0 * l_wh + 1.0 * l_off
 
 
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
-    x2, y2 = min(a[2], b[2]), min(a[3], b[3])
-    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
-    ua = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / ua) if ua > 0 else 0.0
-
-
 @torch.no_grad()
 def validate(
     model: torch.nn.Module, cfg: TrainConfig, val_seqs: list[Any], size: int, device: torch.device
@@ -218,7 +211,7 @@ def validate(
             b = transform_points(invert_affine(A), boxes[0, 0].cpu().numpy().reshape(2, 2)).reshape(
                 4
             )
-            ious.append(iou(b, lab.bbox[i].astype(np.float64)))
+            ious.append(float(box_iou(b, lab.bbox[i].astype(np.float64))))
     model.train()
     if cfg.kind == "landmarks":
         e = np.asarray(errs)

@@ -464,45 +464,20 @@ impl NpyStream {
         })
     }
 
-    /// Calls `f` on up to `max` whole elements; returns how many.
+    /// Calls `f` on up to `max` whole elements, each with its absolute offset; returns
+    /// how many.
     fn read_elements(
         &mut self,
         max: usize,
         mut f: impl FnMut(&[u8], u64) -> Result<()>,
     ) -> Result<usize> {
         let size = self.header.itemsize();
-        let want = (max as u64).min(self.remaining) as usize;
-        let mut done = 0;
-        while done < want {
-            let avail = self.reader.fill_at_least(size)?;
-            if avail < size {
-                return Err(malformed(
-                    &self.reader,
-                    self.reader.offset(),
-                    format!(
-                        "the file ends {} elements early (truncated file)",
-                        self.remaining
-                    ),
-                ));
-            }
-            let offset = self.reader.offset();
-            let buf = self.reader.buffer();
-            let n = (buf.len() / size).min(want - done);
-            for (k, rec) in buf[..n * size].chunks_exact(size).enumerate() {
+        self.read_runs(max, |run, offset| {
+            for (k, rec) in run.chunks_exact(size).enumerate() {
                 f(rec, offset + (k * size) as u64)?;
             }
-            self.reader.consume(n * size);
-            self.remaining -= n as u64;
-            done += n;
-        }
-        if self.remaining == 0 && !self.reader.at_end()? {
-            return Err(malformed(
-                &self.reader,
-                self.reader.offset(),
-                "bytes after the last element",
-            ));
-        }
-        Ok(done)
+            Ok(())
+        })
     }
 }
 
