@@ -24,6 +24,7 @@ use rayon::prelude::*;
 
 use crate::error::{EventError, Result};
 use crate::event::Event;
+use crate::mem::zeroed;
 
 /// Default window: one RGB frame period at 30 fps, in microseconds.
 pub const DEFAULT_WINDOW_US: i64 = 33_333;
@@ -343,42 +344,6 @@ impl WarpTable {
         self.dest[e.y as usize * self.src_width + e.x as usize]
     }
 }
-
-/// A zeroed buffer of `n` elements. Large buffers come from `calloc` (untouched, lazily
-/// zeroed pages); on Linux they are marked for transparent huge pages first, so that the
-/// first write to each 2 MiB costs one page fault instead of 512.
-fn zeroed<T: Clone + Default>(n: usize) -> Vec<T> {
-    let v = vec![T::default(); n];
-    advise_huge(&v);
-    v
-}
-
-#[cfg(target_os = "linux")]
-fn advise_huge<T>(v: &[T]) {
-    const PAGE: usize = 4096;
-    let bytes = std::mem::size_of_val(v);
-    if bytes < 4 << 20 {
-        return;
-    }
-    let start = v.as_ptr() as usize;
-    let aligned = start.next_multiple_of(PAGE);
-    let end = (start + bytes) & !(PAGE - 1);
-    if end > aligned {
-        // SAFETY: the range lies inside the allocation of `v` and is page-aligned;
-        // MADV_HUGEPAGE is a hint that changes no contents, and its failure (a kernel
-        // without THP) is harmless and ignored.
-        unsafe {
-            libc::madvise(
-                aligned as *mut libc::c_void,
-                end - aligned,
-                libc::MADV_HUGEPAGE,
-            );
-        }
-    }
-}
-
-#[cfg(not(target_os = "linux"))]
-fn advise_huge<T>(_v: &[T]) {}
 
 /// Builds one frame per window.
 pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {

@@ -13,6 +13,7 @@ pub mod error;
 pub mod event;
 pub mod frames;
 pub mod io;
+mod mem;
 pub mod output;
 
 pub use error::{EventError, Result};

@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{EventError, Result};
 use crate::event::{Event, SensorSize, Trigger};
+use crate::mem::{Pages, prefault_while, reserve_geometric};
 
 pub use evt3::EVT3_MAX_T_US;
 pub use reader::ByteReader;
@@ -300,8 +301,36 @@ pub fn open_bytes(
 pub fn read(path: &Path, options: &ReadOptions) -> Result<(Option<SensorSize>, Format, Chunk)> {
     let mut decoder = open(path, options)?;
     let mut chunk = Chunk::default();
-    while decoder.decode(1 << 20, &mut chunk)? {}
+    // The binary formats hold about 4 bytes per event or more (EVT2 exactly 4, DAT 8,
+    // EVT3 4–5 without vectors): the file size gives the first reservation, so that the
+    // array is allocated once, and it still grows geometrically when EVT3 vectors pack
+    // events more densely. Another thread maps the array's pages while the decoder fills
+    // them: on these VMs page faults cost as much as decoding (measured: 55 % of an EVT2
+    // read was the kernel's fault path).
+    if matches!(decoder.format(), Format::Evt2 | Format::Evt3 | Format::Dat)
+        && let Ok(meta) = std::fs::metadata(path)
+    {
+        let estimate = usize::try_from(meta.len() / 4).unwrap_or(usize::MAX);
+        reserve_geometric(&mut chunk.events, estimate);
+    }
+    let spare = Pages::spare(&mut chunk.events);
+    prefault_while(spare, || decode_all(decoder.as_mut(), &mut chunk))?;
     Ok((decoder.sensor(), decoder.format(), chunk))
+}
+
+/// Decodes the rest of a stream into `chunk`, growing its event array only when full so
+/// that a good first reservation means one allocation and no copy.
+fn decode_all(decoder: &mut dyn Decoder, chunk: &mut Chunk) -> Result<()> {
+    const BATCH: usize = 1 << 20;
+    loop {
+        if chunk.events.len() == chunk.events.capacity() {
+            reserve_geometric(&mut chunk.events, BATCH);
+        }
+        let room = chunk.events.capacity() - chunk.events.len();
+        if !decoder.decode(room.min(BATCH), chunk)? {
+            return Ok(());
+        }
+    }
 }
 
 /// How [`ChunkIter`] cuts a stream.

@@ -1,0 +1,166 @@
+//! Large output buffers: event arrays and frame stacks of hundreds of megabytes.
+//!
+//! Fresh anonymous memory costs one page fault per page on first write. With 4 KiB pages
+//! a 500 MB event array takes 120,000 faults, and on these VMs that costs more than the
+//! work that fills it (measured: 55 % of an EVT2 read was the kernel's fault path). Two
+//! remedies, each used where it measured faster on this project's 2-core Firecracker VMs:
+//! - frame stacks (written in parallel, all over) are marked for transparent huge pages
+//!   ([`zeroed`]), so that each 2 MiB costs one fault instead of 512;
+//! - decoded event arrays (written front to back by one thread) keep 4 KiB pages and get
+//!   their pages mapped by a second thread ahead of the decoder ([`prefault_while`]).
+//!   Huge pages there were slower on the first read of a process (the VM backs freshly
+//!   reported 2 MiB blocks lazily) and no faster afterwards.
+
+/// Buffers below this size are left to the allocator as they are.
+const HUGE_MIN_BYTES: usize = 4 << 20;
+
+/// A zeroed buffer of `n` elements. Large buffers come from `calloc` (untouched, lazily
+/// zeroed pages) and are marked for huge pages before anything touches them.
+pub(crate) fn zeroed<T: Clone + Default>(n: usize) -> Vec<T> {
+    let v = vec![T::default(); n];
+    advise_huge(v.as_ptr().cast(), std::mem::size_of_val(v.as_slice()));
+    v
+}
+
+/// Makes room for at least `additional` more elements, growing geometrically.
+pub(crate) fn reserve_geometric<T>(v: &mut Vec<T>, additional: usize) {
+    if v.capacity() - v.len() >= additional {
+        return;
+    }
+    let wanted = v.len().saturating_add(additional).max(v.capacity() * 2);
+    v.reserve_exact(wanted - v.len());
+}
+
+/// Part of a buffer as an address range. It borrows nothing, so that the buffer's owner
+/// can go on filling the buffer while another thread prefaults the range.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Pages {
+    start: usize,
+    bytes: usize,
+}
+
+impl Pages {
+    /// The spare capacity of `v` (where its next elements will be written).
+    pub(crate) fn spare<T>(v: &mut Vec<T>) -> Self {
+        let spare = v.spare_capacity_mut();
+        Self {
+            start: spare.as_ptr() as usize,
+            bytes: std::mem::size_of_val(spare),
+        }
+    }
+}
+
+/// Runs `fill` while another thread faults in `pages` ahead of it
+/// (`MADV_POPULATE_WRITE`, which maps zeroed pages and never changes the contents of a
+/// mapped one), so that the kernel's page-fault work overlaps the producer's instead of
+/// adding to it. Small regions, and systems without the advice, just run `fill`.
+pub(crate) fn prefault_while<R>(pages: Pages, fill: impl FnOnce() -> R) -> R {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if pages.bytes < PREFAULT_MIN_BYTES || cores < 2 || !cfg!(target_os = "linux") {
+        return fill();
+    }
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| populate(pages.start, pages.bytes, &stop));
+        let r = fill();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        r
+    })
+}
+
+/// Buffers below this size are not worth a prefault thread.
+const PREFAULT_MIN_BYTES: usize = 16 << 20;
+
+#[cfg(target_os = "linux")]
+fn populate(start: usize, bytes: usize, stop: &std::sync::atomic::AtomicBool) {
+    const PAGE: usize = 4096;
+    const STEP: usize = 2 << 20;
+    let mut at = start.next_multiple_of(PAGE);
+    let end = (start + bytes) & !(PAGE - 1);
+    while at < end && !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let len = STEP.min(end - at);
+        // SAFETY: the range is page-aligned and was spare capacity of a live allocation
+        // when the thread started. MADV_POPULATE_WRITE only maps pages (zero pages where
+        // none were present) and never changes the contents of a mapped page, so it
+        // cannot disturb what the producer writes; if the allocation has moved in the
+        // meantime the call fails (ENOMEM) or maps pages that hold nothing, and the loop
+        // ends on the first failure.
+        let rc = unsafe { libc::madvise(at as *mut libc::c_void, len, libc::MADV_POPULATE_WRITE) };
+        if rc != 0 {
+            return;
+        }
+        at += len;
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn populate(_start: usize, _bytes: usize, _stop: &std::sync::atomic::AtomicBool) {}
+
+#[cfg(target_os = "linux")]
+fn advise_huge(ptr: *const u8, bytes: usize) {
+    const PAGE: usize = 4096;
+    if bytes < HUGE_MIN_BYTES {
+        return;
+    }
+    let start = ptr as usize;
+    let aligned = start.next_multiple_of(PAGE);
+    let end = (start + bytes) & !(PAGE - 1);
+    if end > aligned {
+        // SAFETY: the range lies inside one live allocation and is page-aligned;
+        // MADV_HUGEPAGE is a hint that changes no contents, and its failure (a kernel
+        // without THP) is harmless and ignored.
+        unsafe {
+            libc::madvise(
+                aligned as *mut libc::c_void,
+                end - aligned,
+                libc::MADV_HUGEPAGE,
+            );
+        }
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn advise_huge(_ptr: *const u8, _bytes: usize) {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zeroed_is_zero_and_sized() {
+        let v: Vec<u16> = zeroed(5 << 20);
+        assert_eq!(v.len(), 5 << 20);
+        assert!(v.iter().all(|&x| x == 0));
+    }
+
+    #[test]
+    fn reserve_grows_geometrically_and_keeps_contents() {
+        let mut v: Vec<u64> = (0..1000).collect();
+        reserve_geometric(&mut v, 1 << 20);
+        assert!(v.capacity() >= 1000 + (1 << 20));
+        let cap = v.capacity();
+        reserve_geometric(&mut v, 10);
+        assert_eq!(v.capacity(), cap, "enough room: no reallocation");
+        v.resize(cap, 7);
+        reserve_geometric(&mut v, 1);
+        assert!(v.capacity() >= 2 * cap);
+        assert!(v[..1000].iter().copied().eq(0..1000));
+    }
+
+    #[test]
+    fn prefault_never_disturbs_what_the_filler_writes() {
+        let n = 12 << 20; // 96 MB of u64: well above the prefault threshold
+        let mut v: Vec<u64> = Vec::with_capacity(n);
+        let pages = Pages::spare(&mut v);
+        let filled = prefault_while(pages, || {
+            v.extend((0..n as u64).map(|i| i.wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+            v.len()
+        });
+        assert_eq!(filled, n);
+        assert!(
+            v.iter()
+                .enumerate()
+                .all(|(i, &x)| x == (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        );
+    }
+}
