@@ -321,6 +321,7 @@ fn window_ranges(events: &[Event], bounds: &[(i64, i64)]) -> Vec<(usize, usize)>
 /// Destination pixel index of every source pixel under a warp, `u32::MAX` if outside.
 struct WarpTable {
     src_width: usize,
+    src_height: usize,
     dest: Vec<u32>,
 }
 
@@ -336,7 +337,11 @@ impl WarpTable {
                 }
             }
         }
-        Self { src_width, dest }
+        Self {
+            src_width,
+            src_height,
+            dest,
+        }
     }
 
     #[inline]
@@ -359,41 +364,46 @@ struct Indexer<'a> {
 
 impl Indexer<'_> {
     /// Calls `bin(indices, events)` on consecutive blocks of `events[a..b]` and returns
-    /// whether every check passed: each event no earlier than the one before it (also
-    /// across `a`), and, without a warp, inside the frame. An event that fails the frame
-    /// check gets an index inside the frame, so binning stays in bounds; the caller then
-    /// reports the error and discards the result.
+    /// the checks that failed ([`UNSORTED`]: an event earlier than the one before it, also
+    /// across `a`; [`OUTSIDE`]: without a warp, an event outside the frame). An event
+    /// outside the frame gets an index inside it, so binning stays in bounds; the caller
+    /// then reports the error and discards the result.
     #[inline]
     fn for_blocks(
         &self,
         events: &[Event],
         (a, b): (usize, usize),
         mut bin: impl FnMut(&[u32], &[Event]),
-    ) -> bool {
+    ) -> u8 {
         let mut idx = [0u32; BLOCK];
         let mut prev_t = match a.checked_sub(1).and_then(|i| events.get(i)) {
             Some(e) => e.t_us,
             None => i64::MIN,
         };
-        let mut clean = true;
+        let mut faults = 0;
         for block in events[a..b].chunks(BLOCK) {
             let idx = &mut idx[..block.len()];
-            clean &= match self.table {
+            faults |= match self.table {
                 None => index_direct(block, prev_t, self.w, self.h, idx),
                 Some(t) => index_warped(block, prev_t, t, idx),
             };
             prev_t = block[block.len() - 1].t_us;
             bin(idx, block);
         }
-        clean
+        faults
     }
 }
 
-/// Indices of events without a warp; false if one is out of order or outside the frame.
+/// A check of [`Indexer::for_blocks`] failed: an event earlier than the one before it.
+const UNSORTED: u8 = 1;
+/// A check of [`Indexer::for_blocks`] failed: an event outside the frame (no warp).
+const OUTSIDE: u8 = 2;
+
+/// Indices of events without a warp, and the checks that failed.
 /// Written as flat loops without early exits so that they vectorise (AVX2 where the CPU
 /// has it: measured 1.5× faster binning than SSE2 on a stream of random events).
 #[inline]
-fn index_direct(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u32]) -> bool {
+fn index_direct(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u32]) -> u8 {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") {
@@ -406,42 +416,43 @@ fn index_direct(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u32]) 
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn index_direct_avx2(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u32]) -> bool {
+fn index_direct_avx2(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u32]) -> u8 {
     index_direct_body(events, prev_t, w, h, idx)
 }
 
 #[inline(always)]
-fn index_direct_body(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u32]) -> bool {
+fn index_direct_body(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u32]) -> u8 {
     let last = (w * h).saturating_sub(1);
-    let mut bad = match events.first() {
+    let mut unsorted = match events.first() {
         Some(e) => (e.t_us < prev_t) as u8,
         None => 0,
     };
     for pair in events.windows(2) {
-        bad |= (pair[1].t_us < pair[0].t_us) as u8;
+        unsorted |= (pair[1].t_us < pair[0].t_us) as u8;
     }
+    let mut outside = 0u8;
     for (o, e) in idx.iter_mut().zip(events) {
         let (x, y) = (e.x as u32, e.y as u32);
-        bad |= ((x >= w) | (y >= h)) as u8;
+        outside |= ((x >= w) | (y >= h)) as u8;
         *o = (y * w + x).min(last);
     }
-    bad == 0
+    (unsorted * UNSORTED) | (outside * OUTSIDE)
 }
 
-/// Indices of events through a warp table; false if one is out of order.
+/// Indices of events through a warp table, and the checks that failed.
 #[inline]
-fn index_warped(events: &[Event], prev_t: i64, table: &WarpTable, idx: &mut [u32]) -> bool {
-    let mut bad = match events.first() {
+fn index_warped(events: &[Event], prev_t: i64, table: &WarpTable, idx: &mut [u32]) -> u8 {
+    let mut unsorted = match events.first() {
         Some(e) => (e.t_us < prev_t) as u8,
         None => 0,
     };
     for pair in events.windows(2) {
-        bad |= (pair[1].t_us < pair[0].t_us) as u8;
+        unsorted |= (pair[1].t_us < pair[0].t_us) as u8;
     }
     for (o, e) in idx.iter_mut().zip(events) {
         *o = table.map(e);
     }
-    bad == 0
+    unsorted * UNSORTED
 }
 
 /// The checks of [`validate`] on the events that no window covers (before, between and
@@ -471,18 +482,15 @@ fn validate_outside(
     clean
 }
 
-/// Builds one frame per window.
-pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
-    if spec.width == 0 || spec.height == 0 {
+/// Rejects an empty frame size or a percentile outside (0, 100].
+fn check_spec(width: u16, height: u16, mode: FrameMode) -> Result<()> {
+    if width == 0 || height == 0 {
         return Err(EventError::invalid(
             "size",
-            format!(
-                "frame size must be positive, got {}x{}",
-                spec.width, spec.height
-            ),
+            format!("frame size must be positive, got {width}x{height}"),
         ));
     }
-    if let FrameMode::Normalized(Normalization::Percentile(p)) = spec.mode
+    if let FrameMode::Normalized(Normalization::Percentile(p)) = mode
         && !(p > 0.0 && p <= 100.0)
     {
         return Err(EventError::invalid(
@@ -490,6 +498,12 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
             format!("must be in (0, 100], got {p}"),
         ));
     }
+    Ok(())
+}
+
+/// Builds one frame per window.
+pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
+    check_spec(spec.width, spec.height, spec.mode)?;
     // The stream checks (time order, and coordinates inside the frame when there is no
     // warp) ride along with the binning instead of costing a pass of their own: the
     // events of each window are checked as they are indexed, the events outside every
@@ -551,15 +565,7 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
             let mut out = vec![GREY; n * plane];
             binned = par_frames_scratch(&mut out, plane, &ranges, pixels, |frame, r, scratch| {
                 let d = scratch.accumulate_net(events, r, ix);
-                for &i in &scratch.touched {
-                    let i = i as usize;
-                    let v = scratch.net[i];
-                    frame[i] = if folded {
-                        (127 + step.saturating_mul(v.abs())).clamp(127, 255) as u8
-                    } else {
-                        (127 + step.saturating_mul(v)).clamp(0, 255) as u8
-                    };
-                }
+                scratch.write_net(frame, folded, step);
                 scratch.reset();
                 d
             });
@@ -576,7 +582,7 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
             FrameData::F32(out)
         }
     };
-    if !(binned.clean && outside_clean) {
+    if binned.faults != 0 || !outside_clean {
         validate(events, spec.width, spec.height, spec.warp.is_some())?;
     }
     Ok(Frames {
@@ -591,24 +597,224 @@ pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
     })
 }
 
+/// One frame built from events fed in batches, in any order: the streaming form of
+/// [`build`] for one window, with the same pixel rules and the same binning code. The
+/// capture consumer feeds each window's events as they leave the ring, so that a window
+/// is never buffered nor sorted.
+pub struct Accumulator {
+    width: u16,
+    height: u16,
+    mode: FrameMode,
+    table: Option<WarpTable>,
+    acc: Acc,
+    events: u64,
+    dropped: u64,
+}
+
+/// What an [`Accumulator`] adds into: the output plane itself, or a [`Scratch`] that is
+/// turned into the frame at the end.
+enum Acc {
+    Count16(Vec<u16>),
+    Count32(Vec<u32>),
+    Polarity(Vec<u16>),
+    Net {
+        scratch: Box<Scratch>,
+        folded: bool,
+        step: i32,
+    },
+    Counts {
+        scratch: Box<Scratch>,
+        norm: Normalization,
+    },
+}
+
+impl std::fmt::Debug for Accumulator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Accumulator")
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("mode", &self.mode)
+            .field("events", &self.events)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Accumulator {
+    /// An empty frame of `width × height` pixels in `mode`. With a warp, events come
+    /// from a sensor of `sensor` size (their coordinates must lie inside it).
+    pub fn new(
+        width: u16,
+        height: u16,
+        mode: FrameMode,
+        warp: Option<Affine2>,
+        sensor: crate::event::SensorSize,
+    ) -> Result<Self> {
+        check_spec(width, height, mode)?;
+        let table = warp.map(|warp| {
+            WarpTable::new(
+                &warp,
+                sensor.width as usize,
+                sensor.height as usize,
+                width,
+                height,
+            )
+        });
+        let mut a = Self {
+            width,
+            height,
+            mode,
+            table,
+            acc: Acc::Count16(Vec::new()),
+            events: 0,
+            dropped: 0,
+        };
+        a.acc = a.fresh_acc();
+        Ok(a)
+    }
+
+    fn pixels(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    fn fresh_acc(&self) -> Acc {
+        let pixels = self.pixels();
+        let scratch = || Box::new(Scratch::new(pixels));
+        match self.mode {
+            FrameMode::Count { wide: false } => Acc::Count16(zeroed(pixels)),
+            FrameMode::Count { wide: true } => Acc::Count32(zeroed(pixels)),
+            FrameMode::Polarity => Acc::Polarity(zeroed(2 * pixels)),
+            FrameMode::Fresh { contrast } | FrameMode::Folded { contrast } => Acc::Net {
+                scratch: scratch(),
+                folded: matches!(self.mode, FrameMode::Folded { .. }),
+                step: contrast as i32,
+            },
+            FrameMode::Normalized(norm) => Acc::Counts {
+                scratch: scratch(),
+                norm,
+            },
+        }
+    }
+
+    /// Events added since the last [`Accumulator::finish`].
+    pub fn events(&self) -> u64 {
+        self.events
+    }
+
+    /// Bins `events` (in any order). An event outside the frame (without a warp) or,
+    /// with a warp, outside the sensor is an error that names it; the frame under
+    /// construction is then wrong and must be discarded (the capture session ends).
+    pub fn add(&mut self, events: &[Event]) -> Result<()> {
+        if let Some(t) = &self.table
+            && let Some((i, e)) = events
+                .iter()
+                .enumerate()
+                .find(|(_, e)| e.x as usize >= t.src_width || e.y as usize >= t.src_height)
+        {
+            return Err(EventError::OutOfBounds {
+                index: self.events + i as u64,
+                x: e.x,
+                y: e.y,
+                width: t.src_width as u16,
+                height: t.src_height as u16,
+                location: None,
+            });
+        }
+        let ix = Indexer {
+            w: self.width as u32,
+            h: self.height as u32,
+            table: self.table.as_ref(),
+        };
+        let all = (0, events.len());
+        let pixels = self.pixels();
+        let binned = match &mut self.acc {
+            Acc::Count16(frame) => count(events, all, &ix, frame),
+            Acc::Count32(frame) => count(events, all, &ix, frame),
+            Acc::Polarity(frame) => polarity_u16(events, all, &ix, frame, pixels),
+            Acc::Net { scratch, .. } => scratch.accumulate_net(events, all, &ix),
+            Acc::Counts { scratch, .. } => scratch.accumulate_counts(events, all, &ix),
+        };
+        if binned.faults & OUTSIDE != 0 {
+            // Name the first offender (the binned counts are discarded with the frame).
+            let (i, e) = events
+                .iter()
+                .enumerate()
+                .find(|(_, e)| e.x >= self.width || e.y >= self.height)
+                .ok_or_else(|| EventError::invalid("events", "inconsistent frame check"))?;
+            return Err(EventError::OutOfBounds {
+                index: self.events + i as u64,
+                x: e.x,
+                y: e.y,
+                width: self.width,
+                height: self.height,
+                location: None,
+            });
+        }
+        self.events += events.len() as u64;
+        self.dropped += binned.dropped;
+        Ok(())
+    }
+
+    /// The frame of everything added, as a one-frame [`Frames`] for `window_us`; the
+    /// accumulator starts over empty.
+    pub fn finish(&mut self, window_us: (i64, i64)) -> Frames {
+        let pixels = self.pixels();
+        let data = match &mut self.acc {
+            Acc::Count16(v) | Acc::Polarity(v) => {
+                FrameData::U16(std::mem::replace(v, zeroed(v.len())))
+            }
+            Acc::Count32(v) => FrameData::U32(std::mem::replace(v, zeroed(v.len()))),
+            Acc::Net {
+                scratch,
+                folded,
+                step,
+            } => {
+                let mut frame = vec![GREY; pixels];
+                scratch.write_net(&mut frame, *folded, *step);
+                // The (large) scratch stays: its reset costs O(touched pixels).
+                scratch.reset();
+                FrameData::U8(frame)
+            }
+            Acc::Counts { scratch, norm } => {
+                let mut frame = zeroed::<f32>(pixels);
+                normalize(scratch, &mut frame, *norm);
+                scratch.reset();
+                FrameData::F32(frame)
+            }
+        };
+        let frames = Frames {
+            data,
+            count: 1,
+            channels: self.mode.channels(),
+            height: self.height as usize,
+            width: self.width as usize,
+            windows_us: vec![window_us],
+            events_per_frame: vec![self.events],
+            dropped_outside: self.dropped,
+        };
+        self.events = 0;
+        self.dropped = 0;
+        frames
+    }
+}
+
 /// What binning one or more windows found: events the warp moved outside the frame,
-/// and whether every stream check passed.
+/// and the stream checks that failed ([`UNSORTED`], [`OUTSIDE`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Binned {
     dropped: u64,
-    clean: bool,
+    faults: u8,
 }
 
 impl Binned {
     const EMPTY: Binned = Binned {
         dropped: 0,
-        clean: true,
+        faults: 0,
     };
 
     fn merge(self, other: Binned) -> Binned {
         Binned {
             dropped: self.dropped + other.dropped,
-            clean: self.clean && other.clean,
+            faults: self.faults | other.faults,
         }
     }
 }
@@ -651,7 +857,7 @@ impl Scratch {
     #[inline]
     fn accumulate_net(&mut self, events: &[Event], range: (usize, usize), ix: &Indexer) -> Binned {
         let mut dropped = 0;
-        let clean = ix.for_blocks(events, range, |idx, block| {
+        let faults = ix.for_blocks(events, range, |idx, block| {
             for (&i, e) in idx.iter().zip(block) {
                 let i = i as usize;
                 let (Some(v), Some(c)) = (self.net.get_mut(i), self.counts.get_mut(i)) else {
@@ -665,7 +871,7 @@ impl Scratch {
                 *v += if e.p != 0 { 1 } else { -1 };
             }
         });
-        Binned { dropped, clean }
+        Binned { dropped, faults }
     }
 
     /// Total counts; a pixel is listed in `touched` once.
@@ -677,7 +883,7 @@ impl Scratch {
         ix: &Indexer,
     ) -> Binned {
         let mut dropped = 0;
-        let clean = ix.for_blocks(events, range, |idx, _| {
+        let faults = ix.for_blocks(events, range, |idx, _| {
             for &i in idx {
                 match self.counts.get_mut(i as usize) {
                     Some(c) => {
@@ -690,7 +896,21 @@ impl Scratch {
                 }
             }
         });
-        Binned { dropped, clean }
+        Binned { dropped, faults }
+    }
+
+    /// Writes the 8-bit `Fresh` (or `Folded`) value of every touched pixel into `frame`,
+    /// which holds [`GREY`] everywhere else.
+    fn write_net(&self, frame: &mut [u8], folded: bool, step: i32) {
+        for &i in &self.touched {
+            let i = i as usize;
+            let v = self.net[i];
+            frame[i] = if folded {
+                (127 + step.saturating_mul(v.abs())).clamp(127, 255) as u8
+            } else {
+                (127 + step.saturating_mul(v)).clamp(0, 255) as u8
+            };
+        }
     }
 
     fn reset(&mut self) {
@@ -750,7 +970,7 @@ fn count<T: Counter>(
     frame: &mut [T],
 ) -> Binned {
     let mut dropped = 0;
-    let clean = ix.for_blocks(events, range, |idx, _| {
+    let faults = ix.for_blocks(events, range, |idx, _| {
         for &i in idx {
             match frame.get_mut(i as usize) {
                 Some(c) => *c = c.incremented(),
@@ -758,7 +978,7 @@ fn count<T: Counter>(
             }
         }
     });
-    Binned { dropped, clean }
+    Binned { dropped, faults }
 }
 
 /// Counts the events of `range` per pixel and polarity: OFF plane, then ON plane.
@@ -771,7 +991,7 @@ fn polarity_u16(
     pixels: usize,
 ) -> Binned {
     let mut dropped = 0;
-    let clean = ix.for_blocks(events, range, |idx, block| {
+    let faults = ix.for_blocks(events, range, |idx, block| {
         for (&i, e) in idx.iter().zip(block) {
             let i = i as usize;
             if i >= pixels {
@@ -782,7 +1002,7 @@ fn polarity_u16(
             *c = c.saturating_add(1);
         }
     });
-    Binned { dropped, clean }
+    Binned { dropped, faults }
 }
 
 fn normalize(scratch: &Scratch, frame: &mut [f32], norm: Normalization) {
@@ -967,6 +1187,82 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn accumulator_in_shuffled_batches_equals_build_in_every_mode() {
+        use rand::seq::SliceRandom;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (w, h) = (37u16, 23u16);
+        let mut events: Vec<Event> = (0..5000)
+            .map(|_| {
+                ev(
+                    rng.random_range(0..1000),
+                    rng.random_range(0..w),
+                    rng.random_range(0..h),
+                    rng.random_range(0..2),
+                )
+            })
+            .collect();
+        events.sort_by_key(|e| e.t_us);
+        let warps = [
+            None,
+            Some(Affine2::new([1.1, 0.05, -2.0, -0.03, 0.9, 1.5]).unwrap()),
+        ];
+        for warp in warps {
+            for mode in [
+                FrameMode::Count { wide: false },
+                FrameMode::Count { wide: true },
+                FrameMode::Polarity,
+                FrameMode::Fresh { contrast: 40 },
+                FrameMode::Folded { contrast: 40 },
+                FrameMode::Normalized(Normalization::Max),
+                FrameMode::Normalized(Normalization::Percentile(90.0)),
+            ] {
+                let spec = FrameSpec {
+                    width: w,
+                    height: h,
+                    windows: Windows::Regular {
+                        t0_us: 0,
+                        window_us: 1000,
+                        count: Some(1),
+                    },
+                    mode,
+                    warp,
+                };
+                let direct = build(&events, &spec).unwrap();
+                let mut acc =
+                    Accumulator::new(w, h, mode, warp, crate::event::SensorSize::new(w, h))
+                        .unwrap();
+                let mut shuffled = events.clone();
+                shuffled.shuffle(&mut rng);
+                for part in shuffled.chunks(1700) {
+                    acc.add(part).unwrap();
+                }
+                assert_eq!(acc.events(), events.len() as u64);
+                let streamed = acc.finish((0, 1000));
+                assert_eq!(streamed, direct, "{mode:?} warp {warp:?}");
+                // It starts over empty.
+                acc.add(&events[..10]).unwrap();
+                let again = acc.finish((0, 1000));
+                assert_eq!(again.events_per_frame, vec![10]);
+            }
+        }
+        let mut acc = Accumulator::new(
+            w,
+            h,
+            FrameMode::Polarity,
+            None,
+            crate::event::SensorSize::new(w, h),
+        )
+        .unwrap();
+        acc.add(&events[..3]).unwrap();
+        let e = acc.add(&[ev(0, 1, 1, 1), ev(0, w, 0, 1)]).unwrap_err();
+        assert!(
+            matches!(e, EventError::OutOfBounds { index: 4, .. }),
+            "{e:?}"
+        );
     }
 
     #[test]

@@ -9,7 +9,7 @@ use std::time::Instant;
 use super::error::{CaptureError, CaptureResult};
 use super::{CaptureConfig, LatePolicy, RgbFrame};
 use crate::event::Event;
-use crate::frames::{self, FrameSpec, Frames, Windows};
+use crate::frames::{Accumulator, Frames};
 
 /// RGB frames kept to choose the one nearest to a window's end.
 const RGB_HISTORY: usize = 8;
@@ -44,17 +44,14 @@ pub(crate) type Emit<'a> = dyn FnMut(Closed) -> bool + 'a;
 
 #[derive(Debug)]
 pub(crate) struct Windower {
-    spec: FrameSpec,
+    /// The current window's frame, binned as its events arrive (never buffered).
+    acc: Accumulator,
     window_us: i64,
     late_policy: LatePolicy,
     max_gap_windows: u64,
     index: u64,
     start_us: i64,
     end_us: i64,
-    buf: Vec<Event>,
-    late_buf: Vec<Event>,
-    sorted: bool,
-    last_t_us: i64,
     late: u64,
     late_dropped: u64,
     started: bool,
@@ -69,27 +66,19 @@ impl Windower {
             CaptureError::config("t0_us", format!("{} + window_us overflows", config.t0_us))
         })?;
         Ok(Self {
-            spec: FrameSpec {
-                width: size.width,
-                height: size.height,
-                windows: Windows::Regular {
-                    t0_us: config.t0_us,
-                    window_us: config.window_us,
-                    count: Some(1),
-                },
-                mode: config.mode,
-                warp: config.warp,
-            },
+            acc: Accumulator::new(
+                size.width,
+                size.height,
+                config.mode,
+                config.warp,
+                config.sensor,
+            )?,
             window_us: config.window_us,
             late_policy: config.late_policy,
             max_gap_windows: config.max_gap_windows,
             index: 0,
             start_us: config.t0_us,
             end_us,
-            buf: Vec::new(),
-            late_buf: Vec::new(),
-            sorted: true,
-            last_t_us: i64::MIN,
             late: 0,
             late_dropped: 0,
             started: false,
@@ -116,27 +105,20 @@ impl Windower {
             self.started = true;
         }
         while i < events.len() {
-            // Fast path: the run of events inside the current window.
+            // Fast path: the run of events inside the current window, binned at once.
             let run = i;
             let (start, end) = (self.start_us, self.end_us);
-            let mut last = self.last_t_us;
-            let mut sorted = self.sorted;
-            while let Some(e) = events.get(i) {
-                if e.t_us < start || e.t_us >= end {
-                    break;
-                }
-                sorted &= e.t_us >= last;
-                last = e.t_us;
-                i += 1;
-            }
-            self.last_t_us = last;
-            self.sorted = sorted;
-            self.buf.extend_from_slice(&events[run..i]);
+            i += events[i..]
+                .iter()
+                .position(|e| e.t_us < start || e.t_us >= end)
+                .unwrap_or(events.len() - i);
+            self.acc.add(&events[run..i])?;
             let Some(&e) = events.get(i) else { break };
             if e.t_us < start {
                 self.late += 1;
                 match self.late_policy {
-                    LatePolicy::FoldIntoNext => self.late_buf.push(Event { t_us: start, ..e }),
+                    // Binned into the open window (as if it happened at its start).
+                    LatePolicy::FoldIntoNext => self.acc.add(&[Event { t_us: start, ..e }])?,
                     LatePolicy::Drop => self.late_dropped += 1,
                 }
                 i += 1;
@@ -178,28 +160,11 @@ impl Windower {
         Ok(emit(closed))
     }
 
-    /// Builds the current window's frame and moves to the next window.
+    /// Finishes the current window's frame and moves to the next window.
     fn close_current(&mut self) -> CaptureResult<Closed> {
         let closed_at = Instant::now();
-        // Folded late events all carry t = start, so they sort before the window's own.
-        let events = if self.late_buf.is_empty() {
-            &mut self.buf
-        } else {
-            self.late_buf.extend_from_slice(&self.buf);
-            &mut self.late_buf
-        };
-        if !self.sorted {
-            // frames::build wants time order; within a window order does not change the
-            // histogram.
-            events.sort_by_key(|e| e.t_us);
-        }
-        self.spec.windows = Windows::Regular {
-            t0_us: self.start_us,
-            window_us: self.window_us,
-            count: Some(1),
-        };
-        let frames = frames::build(events, &self.spec)?;
-        let event_count = events.len() as u64;
+        let event_count = self.acc.events();
+        let frames = self.acc.finish((self.start_us, self.end_us));
         let end_us = self.end_us;
         let rgb = self
             .rgb
@@ -218,10 +183,6 @@ impl Windower {
             closed_at,
             ring_dropped: 0,
         };
-        self.buf.clear();
-        self.late_buf.clear();
-        self.sorted = true;
-        self.last_t_us = i64::MIN;
         self.late = 0;
         self.late_dropped = 0;
         self.index += 1;
@@ -244,7 +205,7 @@ impl Windower {
 mod tests {
     use super::*;
     use crate::event::SensorSize;
-    use crate::frames::FrameData;
+    use crate::frames::{self, FrameData, FrameSpec, Windows};
 
     fn cfg() -> CaptureConfig {
         let mut c = CaptureConfig::new(SensorSize::new(4, 2));
