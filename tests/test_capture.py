@@ -132,6 +132,35 @@ def test_replay_from_file_and_rgb_folder(rng, tmp_path: Path) -> None:
     assert all(np.array_equal(p.event_frame, e) for p, e in zip(pairs, expect, strict=True))
 
 
+def test_replay_with_rgb_video(rng, tmp_path: Path) -> None:
+    cv2 = pytest.importorskip("cv2")
+    from fresh.capture import load_rgb_video
+    from fresh.dataset import DatasetError
+
+    ev = random_events(rng, 20_000, W, H, 0, 200_000)
+    video = tmp_path / "rgb.avi"
+    out = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (W, H))
+    assert out.isOpened()
+    levels = [30, 90, 150, 210]
+    for v in levels:
+        out.write(np.full((H, W, 3), (0, 0, v), np.uint8))  # BGR: red = v
+    out.release()
+    frames, t_us = load_rgb_video(video)
+    assert t_us == [0, 40_000, 80_000, 120_000]  # 25 fps presentation times
+    assert all(abs(int(f[..., 0].mean()) - v) <= 3 for f, v in zip(frames, levels, strict=True))
+    assert all(f[..., 2].mean() < 5 for f in frames)  # RGB order, not BGR
+    # Times from a side file win over the container's; a wrong count is an error.
+    (tmp_path / "rgb.txt").write_text("".join(f"{k}, {10_000 + k * 50_000}\n" for k in range(4)))
+    with Session.replay(ev, video, realtime=True, width=W, height=H, window_us=50_000) as s:
+        pairs = list(s)
+    assert [p.rgb_t_us for p in pairs] == [10_000, 60_000, 110_000, 160_000]
+    assert abs(int(pairs[2].rgb[..., 0].mean()) - 150) <= 3
+    with pytest.raises(DatasetError, match="4 frames but 2 timestamps"):
+        load_rgb_video(video, [0, 1])
+    with pytest.raises(DatasetError, match="cannot open"):
+        load_rgb_video(tmp_path / "missing.avi")
+
+
 def test_realtime_replay_is_paced(rng) -> None:
     ev = random_events(rng, 40_000, W, H, 0, 200_000)  # 10 source batches
     t = time.perf_counter()

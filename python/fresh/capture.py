@@ -25,6 +25,7 @@ between them: a ``KeyboardInterrupt`` stops the session and joins its threads.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 from collections.abc import Iterator, Sequence
@@ -217,6 +218,85 @@ def load_rgb_folder(path: PathLike) -> tuple[list[npt.NDArray[np.uint8]], list[i
     return frames, [int(t) for t in t_us]
 
 
+#: File name endings read as videos by :func:`load_rgb`.
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v", ".mpg", ".mpeg")
+
+
+def load_rgb_video(
+    path: PathLike, t_us: Sequence[int] | None = None
+) -> tuple[list[npt.NDArray[np.uint8]], list[int]]:
+    """Loads the frames of a video file (OpenCV's FFmpeg backend) with their times.
+
+    Times come from ``t_us`` if given (one per frame), else from a ``timestamps.txt``
+    (or ``<video stem>.txt``) beside the video, else from the container's presentation
+    times (``CAP_PROP_POS_MSEC``) on a clock starting at 0.
+
+    Returns
+    -------
+    frames : list of (H, W, 3) uint8
+        RGB channel order.
+    t_us : list of int
+        Frame times in µs.
+    """
+    import cv2
+
+    from fresh.dataset import DatasetError, read_timestamps
+
+    p = Path(path)
+    cap = cv2.VideoCapture(str(p))
+    if not cap.isOpened():
+        raise DatasetError(f"{p}: cannot open the video")
+    fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
+    frames: list[npt.NDArray[np.uint8]] = []
+    pts_us: list[int] = []
+    try:
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            pts_us.append(round(cap.get(cv2.CAP_PROP_POS_MSEC) * 1000.0))
+            frames.append(np.ascontiguousarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)))
+    finally:
+        cap.release()
+    if not frames:
+        raise DatasetError(f"{p}: the video has no frames that OpenCV can decode")
+    if t_us is None:
+        side = next(
+            (q for q in (p.with_suffix(".txt"), p.parent / "timestamps.txt") if q.is_file()),
+            None,
+        )
+        if side is not None:
+            t_us = [int(t) for t in read_timestamps(side)[1]]
+            source = str(side)
+        elif len(pts_us) > 1 and all(b > a for a, b in itertools.pairwise(pts_us)):
+            # Presentation times, on a clock that starts at the first frame.
+            t_us = [t - pts_us[0] for t in pts_us]
+            source = "the container"
+        else:
+            # No usable presentation times: the nominal frame rate.
+            t_us = [round(i * 1e6 / fps) for i in range(len(frames))]
+            source = "the frame rate"
+    else:
+        source = "t_us"
+    times = [int(t) for t in t_us]
+    if len(times) != len(frames):
+        raise DatasetError(f"{p}: {len(frames)} frames but {len(times)} timestamps (from {source})")
+    return frames, times
+
+
+def load_rgb(
+    path: PathLike, t_us: Sequence[int] | None = None
+) -> tuple[list[npt.NDArray[np.uint8]], list[int]]:
+    """RGB frames and times from a FRESH-layout folder (:func:`load_rgb_folder`) or a
+    video file (:func:`load_rgb_video`)."""
+    p = Path(path)
+    if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES:
+        return load_rgb_video(p, t_us)
+    if t_us is not None:
+        raise FreshValueError("rgb_t_us applies to a video; a folder has its timestamps.txt")
+    return load_rgb_folder(p)
+
+
 class Session:
     """A capture session; iterate over it to get :class:`Pair` objects.
 
@@ -325,9 +405,10 @@ class Session:
         events : path or EVENT_DTYPE array
             The events, sorted or nearly so.
         rgb_dir : path, optional
-            A FRESH-layout folder of RGB frames (:func:`load_rgb_folder`).
+            A FRESH-layout folder of RGB frames, or a video file (:func:`load_rgb`).
         rgb_frames, rgb_t_us : optional
             RGB frames (H×W×3 uint8) and their exposure times in µs, instead of a folder.
+            With a video, ``rgb_t_us`` alone gives its frame times.
         realtime : bool
             Pace the events on the wall clock (``speed`` sensor seconds per second);
             otherwise as fast as the ring takes them.
@@ -355,7 +436,7 @@ class Session:
         if rgb_dir is not None:
             if rgb_frames is not None:
                 raise FreshValueError("pass rgb_dir or rgb_frames, not both")
-            f, t = load_rgb_folder(rgb_dir)
+            f, t = load_rgb(rgb_dir, rgb_t_us)
             frames, times = list(f), t
         elif rgb_frames is not None:
             if rgb_t_us is None:
