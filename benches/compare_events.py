@@ -16,10 +16,15 @@ Prints events/s and the ratio fresh / peer. Run: ``python benches/compare_events
 
 from __future__ import annotations
 
+import os
+
+# NumPy's OpenBLAS threads spin after a call and took 4-10 % of a core from the code
+# under test on these 2-core machines; nothing timed here uses BLAS.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import datetime
 import json
-import os
 import subprocess
 import sys
 import tempfile

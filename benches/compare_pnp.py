@@ -8,10 +8,18 @@ correspondences), outliers replaced by random points of the object's image box, 
 projection under a pose moved sideways).
 
 Prints median and p95 time per problem, success rate at 10 mm / 10°, and the ratios
-against the peers. Run: ``python benches/compare_pnp.py [--problems 30]``.
+against the peers. Run: ``python benches/compare_pnp.py [--problems 30] [--repeat 5]``
+(each problem is timed ``--repeat`` times and its median counts, for every method alike;
+the fixed 10,000-sample runs once per problem).
 """
 
 from __future__ import annotations
+
+import os
+
+# NumPy's OpenBLAS threads spin after a call and took 4-10 % of a core from the code
+# under test on these 2-core machines; nothing timed here uses BLAS.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import time
@@ -109,12 +117,18 @@ def run_poselib(K, p2, p3, seed):
     return pose.R, pose.t
 
 
-def bench(name, fn, problems):
+def bench(name, fn, problems, repeat=1):
+    """Per problem: the median of ``repeat`` timed calls (the same seed, so the same
+    work each time); then the median and p95 over problems. Success is judged on the
+    last call."""
     times, succ = [], 0
     for seed, (K, R, t, p2, p3) in enumerate(problems):
-        t0 = time.perf_counter()
-        Rh, th = fn(K, p2, p3, seed)
-        times.append(time.perf_counter() - t0)
+        calls = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            Rh, th = fn(K, p2, p3, seed)
+            calls.append(time.perf_counter() - t0)
+        times.append(float(np.median(calls)))
         succ += ok(R, t, Rh, th)
     ms = np.array(times) * 1e3
     return {
@@ -130,6 +144,9 @@ def main() -> None:
     ap.add_argument("--problems", type=int, default=30)
     ap.add_argument(
         "--slow-problems", type=int, default=8, help="problems for the 10,000-sample runs"
+    )
+    ap.add_argument(
+        "--repeat", type=int, default=5, help="timed calls per problem (their median counts)"
     )
     args = ap.parse_args()
     methods = [
@@ -151,7 +168,7 @@ def main() -> None:
         problems = [make(1000 * i + 7, frac, clustered) for i in range(args.problems)]
         for name, fn, slow in methods:
             subset = problems[: args.slow_problems] if slow else problems
-            r = bench(name, fn, subset)
+            r = bench(name, fn, subset, 1 if slow else args.repeat)
             r["cond"] = cond
             rows.append(r)
             print(

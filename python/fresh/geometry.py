@@ -81,7 +81,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         solver="p3p",
         sample_size=5,
         local_optimisation=True,
-        final_refit="epnp_lm",
+        final_refit="lm",
         zero_pose_on_failure=False,
     ),
     "opencv": dict(
@@ -102,18 +102,23 @@ _CHANNEL_NAMES = {"rgb": 0, "event": 1}
 
 def _array(name: str, value: ArrayLike, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a C-contiguous float64 array of the given shape (``None`` = any)."""
-    try:
-        a = np.ascontiguousarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise FreshValueError(f"{name}: cannot be read as a float64 array ({e})") from None
+    # The checks run per call of the per-frame solvers, so the common case (a float64
+    # C-contiguous array) takes no conversion and two cheap tests; the messages are
+    # built only on failure.
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.flags.c_contiguous:
+        a = value
+    else:
+        try:
+            a = np.ascontiguousarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise FreshValueError(f"{name}: cannot be read as a float64 array ({e})") from None
     if a.ndim != len(shape) or any(
         s is not None and s != d for s, d in zip(shape, a.shape, strict=False)
     ):
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise FreshValueError(f"{name}: shape {a.shape}, expected {want}")
-    bad = ~np.isfinite(a)
-    if bad.any():
-        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+    if not np.isfinite(a).all():
+        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
         raise FreshValueError(f"{name}: element {idx} is not finite ({a[idx]})")
     return a
 
@@ -145,6 +150,10 @@ def _camera(K: ArrayLike, distortion: ArrayLike | None) -> tuple[np.ndarray, np.
 def _channels(channels: ArrayLike | Sequence[str] | None, n: int) -> np.ndarray | None:
     if channels is None:
         return None
+    if isinstance(channels, np.ndarray) and channels.dtype.kind in "iu" and channels.ndim == 1:
+        arr = np.ascontiguousarray(channels, dtype=np.int64)
+        if len(arr) == n and (len(arr) == 0 or arr.min() >= 0):
+            return arr
     seq: Any = list(channels) if not isinstance(channels, np.ndarray) else channels  # type: ignore[arg-type]
     if len(seq) and isinstance(seq[0], str):
         names = dict(_CHANNEL_NAMES)
@@ -288,7 +297,7 @@ def ransac_pnp(
     solver: Literal["p3p", "epnp"] | None = None,
     sample_size: int | None = None,
     local_optimisation: bool | None = None,
-    final_refit: Literal["none", "epnp", "epnp_lm"] | None = None,
+    final_refit: Literal["none", "epnp", "epnp_lm", "lm"] | None = None,
     min_inliers: int = 4,
     seed: int = 0,
     point_confidence: ArrayLike | None = None,
@@ -319,8 +328,9 @@ def ransac_pnp(
         Minimal solver: ``"p3p"`` or ``"epnp"`` on ``sample_size`` points.
     local_optimisation : bool
         LO-RANSAC: Levenberg-Marquardt on the inliers of each new best model.
-    final_refit : {"none", "epnp", "epnp_lm"}
-        Refit on the final inliers.
+    final_refit : {"none", "epnp", "epnp_lm", "lm"}
+        Refit on the final inliers: EPnP, EPnP then Levenberg-Marquardt (the better of
+        that and LM from the best hypothesis), or LM from the best hypothesis alone.
     min_inliers : int
         Fewest inliers for a success (≥ 4).
     seed : int

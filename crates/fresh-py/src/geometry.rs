@@ -106,11 +106,12 @@ fn ransac_options(
         "none" => FinalRefit::None,
         "epnp" => FinalRefit::Epnp,
         "epnp_lm" => FinalRefit::EpnpLm,
+        "lm" => FinalRefit::Lm,
         other => {
             return Err(bad(
                 "final_refit",
                 format!("{other:?}"),
-                "must be 'none', 'epnp' or 'epnp_lm'",
+                "must be 'none', 'epnp', 'epnp_lm' or 'lm'",
             ));
         }
     };
