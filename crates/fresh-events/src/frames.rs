@@ -423,13 +423,7 @@ fn index_direct_avx2(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u
 #[inline(always)]
 fn index_direct_body(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u32]) -> u8 {
     let last = (w * h).saturating_sub(1);
-    let mut unsorted = match events.first() {
-        Some(e) => (e.t_us < prev_t) as u8,
-        None => 0,
-    };
-    for pair in events.windows(2) {
-        unsorted |= (pair[1].t_us < pair[0].t_us) as u8;
-    }
+    let unsorted = unsorted(events, prev_t);
     let mut outside = 0u8;
     for (o, e) in idx.iter_mut().zip(events) {
         let (x, y) = (e.x as u32, e.y as u32);
@@ -442,6 +436,16 @@ fn index_direct_body(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u
 /// Indices of events through a warp table, and the checks that failed.
 #[inline]
 fn index_warped(events: &[Event], prev_t: i64, table: &WarpTable, idx: &mut [u32]) -> u8 {
+    for (o, e) in idx.iter_mut().zip(events) {
+        *o = table.map(e);
+    }
+    unsorted(events, prev_t) * UNSORTED
+}
+
+/// 1 if an event is earlier than the one before it (the first against `prev_t`), else 0;
+/// a flat loop without an early exit, so that it vectorises.
+#[inline(always)]
+fn unsorted(events: &[Event], prev_t: i64) -> u8 {
     let mut unsorted = match events.first() {
         Some(e) => (e.t_us < prev_t) as u8,
         None => 0,
@@ -449,10 +453,7 @@ fn index_warped(events: &[Event], prev_t: i64, table: &WarpTable, idx: &mut [u32
     for pair in events.windows(2) {
         unsorted |= (pair[1].t_us < pair[0].t_us) as u8;
     }
-    for (o, e) in idx.iter_mut().zip(events) {
-        *o = table.map(e);
-    }
-    unsorted * UNSORTED
+    unsorted
 }
 
 /// The checks of [`validate`] on the events that no window covers (before, between and
