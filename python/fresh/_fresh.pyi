@@ -1,7 +1,7 @@
 """Type stubs of the native module ``fresh._fresh`` (checked by ``mypy.stubtest``)."""
 
 from collections.abc import Iterator, Sequence
-from typing import Any, Literal, final
+from typing import Any, Literal, TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
@@ -113,6 +113,23 @@ _Bool = npt.NDArray[np.bool_]
 # inliers (bool N), inliers_per_channel (int64), iterations, rmse_px (float or None).
 _PnpDict = dict[str, Any]
 
+class _RansacSettings(TypedDict):
+    """The ``ransac`` dict of the RANSAC functions (``fresh.geometry._ransac_settings``)."""
+
+    threshold_px: float
+    iterations: int
+    adaptive: bool
+    confidence: float
+    min_iterations: int
+    solver: Literal["p3p", "epnp"]
+    sample_size: int
+    local_optimisation: bool
+    final_refit: Literal["none", "epnp", "epnp_lm", "lm"]
+    min_inliers: int
+    seed: int
+    prosac: bool
+    zero_pose_on_failure: bool
+
 def geometry_solve_pnp(
     points_2d: _F64, points_3d: _F64, k: _F64, distortion: _F64 | None = None, refine: bool = True
 ) -> _PnpDict: ...
@@ -123,19 +140,7 @@ def geometry_ransac_pnp(
     distortion: _F64 | None,
     channels: _I64 | None,
     point_confidence: _F64 | None,
-    threshold_px: float,
-    iterations: int,
-    adaptive: bool,
-    confidence: float,
-    min_iterations: int,
-    solver: Literal["p3p", "epnp"],
-    sample_size: int,
-    local_optimisation: bool,
-    final_refit: Literal["none", "epnp", "epnp_lm", "lm"],
-    min_inliers: int,
-    seed: int,
-    prosac: bool,
-    zero_pose_on_failure: bool,
+    ransac: _RansacSettings,
 ) -> _PnpDict: ...
 def geometry_ransac_pnp_batch(
     points_2d: _F64,
@@ -143,19 +148,7 @@ def geometry_ransac_pnp_batch(
     k: _F64,
     distortion: _F64 | None,
     channels: _I64 | None,
-    threshold_px: float,
-    iterations: int,
-    adaptive: bool,
-    confidence: float,
-    min_iterations: int,
-    solver: Literal["p3p", "epnp"],
-    sample_size: int,
-    local_optimisation: bool,
-    final_refit: Literal["none", "epnp", "epnp_lm", "lm"],
-    min_inliers: int,
-    seed: int,
-    prosac: bool,
-    zero_pose_on_failure: bool,
+    ransac: _RansacSettings,
 ) -> list[_PnpDict]: ...
 def geometry_cmkd(keypoints_rgb: _F64, keypoints_event: _F64) -> float: ...
 def geometry_cmkd_threshold(bbox: _F64, alpha: float) -> float: ...
@@ -173,18 +166,7 @@ def geometry_fuse(
     k: _F64,
     distortion: _F64 | None,
     alpha: float,
-    threshold_px: float,
-    iterations: int,
-    adaptive: bool,
-    confidence: float,
-    min_iterations: int,
-    solver: Literal["p3p", "epnp"],
-    sample_size: int,
-    local_optimisation: bool,
-    final_refit: Literal["none", "epnp", "epnp_lm", "lm"],
-    min_inliers: int,
-    seed: int,
-    zero_pose_on_failure: bool,
+    ransac: _RansacSettings,
 ) -> dict[str, Any]: ...  # branch, reason, cmkd_px, threshold_px, uncertainty_*_px, pnp
 def geometry_iou(boxes_a: _F64, boxes_b: _F64) -> _F64: ...
 def geometry_translation_errors(t_true: _F64, t_est: _F64, valid: _Bool | None = None) -> _F64: ...

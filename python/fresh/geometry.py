@@ -22,13 +22,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple, cast
 
 import numpy as np
 import numpy.typing as npt
 
 from fresh import _fresh
 from fresh.exceptions import FreshValueError
+
+if TYPE_CHECKING:
+    from fresh._fresh import _RansacSettings
 
 __all__ = [
     "BoxGate",
@@ -265,10 +268,23 @@ def solve_pnp(
     return PnpResult._from_native(_fresh.geometry_solve_pnp(p2, p3, k, d, bool(refine)))
 
 
-def _ransac_kwargs(preset: str, overrides: dict[str, Any]) -> dict[str, Any]:
+def _ransac_settings(
+    preset: str,
+    overrides: dict[str, Any],
+    *,
+    threshold_px: float,
+    min_inliers: int,
+    seed: int,
+    prosac: bool = False,
+) -> _RansacSettings:
+    """The native functions' ``ransac`` dict: the preset's options, the overrides that are
+    not ``None`` (an unknown name is an error), and the per-call values."""
     if preset not in PRESETS:
         raise FreshValueError(f"preset: {preset!r}, expected one of {sorted(PRESETS)}")
     kw = dict(PRESETS[preset])
+    unknown = set(overrides) - set(kw)
+    if unknown:
+        raise FreshValueError(f"options: unknown {sorted(unknown)}")
     for key, value in overrides.items():
         if value is not None:
             kw[key] = value
@@ -278,7 +294,16 @@ def _ransac_kwargs(preset: str, overrides: dict[str, Any]) -> dict[str, Any]:
         if int(kw[key]) < 0:
             raise FreshValueError(f"{key}: {kw[key]}, must be ≥ 0")
         kw[key] = int(kw[key])
-    return kw
+    for key in ("adaptive", "local_optimisation", "zero_pose_on_failure"):
+        kw[key] = bool(kw[key])
+    kw.update(
+        confidence=float(kw["confidence"]),
+        threshold_px=float(threshold_px),
+        min_inliers=int(min_inliers),
+        seed=int(seed),
+        prosac=bool(prosac),
+    )
+    return cast("_RansacSettings", kw)
 
 
 def ransac_pnp(
@@ -351,7 +376,7 @@ def ransac_pnp(
     pc = None
     if point_confidence is not None:
         pc = _array("point_confidence", point_confidence, (len(p2),))
-    kw = _ransac_kwargs(
+    settings = _ransac_settings(
         preset,
         dict(
             iterations=iterations,
@@ -364,28 +389,12 @@ def ransac_pnp(
             final_refit=final_refit,
             zero_pose_on_failure=zero_pose_on_failure,
         ),
+        threshold_px=threshold_px,
+        min_inliers=min_inliers,
+        seed=seed,
+        prosac=pc is not None,
     )
-    native = _fresh.geometry_ransac_pnp(
-        p2,
-        p3,
-        k,
-        d,
-        ch,
-        pc,
-        float(threshold_px),
-        kw["iterations"],
-        bool(kw["adaptive"]),
-        float(kw["confidence"]),
-        kw["min_iterations"],
-        kw["solver"],
-        kw["sample_size"],
-        bool(kw["local_optimisation"]),
-        kw["final_refit"],
-        int(min_inliers),
-        int(seed),
-        pc is not None,
-        bool(kw["zero_pose_on_failure"]),
-    )
+    native = _fresh.geometry_ransac_pnp(p2, p3, k, d, ch, pc, settings)
     return PnpResult._from_native(native)
 
 
@@ -425,40 +434,10 @@ def ransac_pnp_batch(
         raise FreshValueError(f"points_2d: {n} points per frame given, at least 4 are needed")
     k, d = _camera(K, distortion)
     ch = _channels(channels, n)
-    unknown = set(options) - {
-        "iterations",
-        "adaptive",
-        "confidence",
-        "min_iterations",
-        "solver",
-        "sample_size",
-        "local_optimisation",
-        "final_refit",
-        "zero_pose_on_failure",
-    }
-    if unknown:
-        raise FreshValueError(f"options: unknown {sorted(unknown)}")
-    kw = _ransac_kwargs(preset, options)
-    out = _fresh.geometry_ransac_pnp_batch(
-        p2,
-        p3,
-        k,
-        d,
-        ch,
-        float(threshold_px),
-        kw["iterations"],
-        bool(kw["adaptive"]),
-        float(kw["confidence"]),
-        kw["min_iterations"],
-        kw["solver"],
-        kw["sample_size"],
-        bool(kw["local_optimisation"]),
-        kw["final_refit"],
-        int(min_inliers),
-        int(seed),
-        False,
-        bool(kw["zero_pose_on_failure"]),
+    settings = _ransac_settings(
+        preset, options, threshold_px=threshold_px, min_inliers=min_inliers, seed=seed
     )
+    out = _fresh.geometry_ransac_pnp_batch(p2, p3, k, d, ch, settings)
     return [PnpResult._from_native(r) for r in out]
 
 
@@ -688,20 +667,9 @@ def fuse(
         ur = channel_uncertainty(samples_rgb, k_sigma=k_sigma, aggregation=aggregation)
     if ue is None and samples_event is not None:
         ue = channel_uncertainty(samples_event, k_sigma=k_sigma, aggregation=aggregation)
-    unknown = set(options) - {
-        "iterations",
-        "adaptive",
-        "confidence",
-        "min_iterations",
-        "solver",
-        "sample_size",
-        "local_optimisation",
-        "final_refit",
-        "zero_pose_on_failure",
-    }
-    if unknown:
-        raise FreshValueError(f"options: unknown {sorted(unknown)}")
-    kw = _ransac_kwargs(preset, options)
+    settings = _ransac_settings(
+        preset, options, threshold_px=threshold_px, min_inliers=min_inliers, seed=seed
+    )
     r = _fresh.geometry_fuse(
         l3,
         kr,
@@ -712,18 +680,7 @@ def fuse(
         k,
         d,
         float(alpha),
-        float(threshold_px),
-        kw["iterations"],
-        bool(kw["adaptive"]),
-        float(kw["confidence"]),
-        kw["min_iterations"],
-        kw["solver"],
-        kw["sample_size"],
-        bool(kw["local_optimisation"]),
-        kw["final_refit"],
-        int(min_inliers),
-        int(seed),
-        bool(kw["zero_pose_on_failure"]),
+        settings,
     )
     pnp = PnpResult._from_native(r.pop("pnp"))
     return FusionResult(pnp=pnp, **r)

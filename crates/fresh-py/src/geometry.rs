@@ -64,63 +64,72 @@ fn camera(
     PinholeCamera::with_distortion(m, d)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn ransac_options(
+/// The RANSAC settings as `fresh.geometry` passes them: one dict whose keys are the
+/// fields (one place for the option list of `ransac_pnp`, its batch and `fuse`).
+#[derive(Debug, FromPyObject)]
+#[pyo3(from_item_all)]
+struct RansacArgs {
     threshold_px: f64,
     iterations: usize,
     adaptive: bool,
     confidence: f64,
     min_iterations: usize,
-    solver: &str,
+    solver: String,
     sample_size: usize,
     local_optimisation: bool,
-    final_refit: &str,
+    final_refit: String,
     min_inliers: usize,
     seed: u64,
     prosac: bool,
     zero_pose_on_failure: bool,
-) -> Result<RansacOptions, GeometryError> {
-    let mut o = RansacOptions::default();
-    o.threshold_px = threshold_px;
-    o.iterations = if adaptive {
-        Iterations::Adaptive {
-            confidence,
-            min_iterations,
-            max_iterations: iterations,
-        }
-    } else {
-        Iterations::Fixed(iterations)
-    };
-    o.minimal_solver = match solver {
-        "p3p" => MinimalSolver::P3p,
-        "epnp" => MinimalSolver::Epnp { sample_size },
-        other => {
-            return Err(bad(
-                "solver",
-                format!("{other:?}"),
-                "must be 'p3p' or 'epnp'",
-            ));
-        }
-    };
-    o.final_refit = match final_refit {
-        "none" => FinalRefit::None,
-        "epnp" => FinalRefit::Epnp,
-        "epnp_lm" => FinalRefit::EpnpLm,
-        "lm" => FinalRefit::Lm,
-        other => {
-            return Err(bad(
-                "final_refit",
-                format!("{other:?}"),
-                "must be 'none', 'epnp', 'epnp_lm' or 'lm'",
-            ));
-        }
-    };
-    o.local_optimisation = local_optimisation;
-    o.min_inliers = min_inliers;
-    o.seed = seed;
-    o.prosac = prosac;
-    o.zero_pose_on_failure = zero_pose_on_failure;
-    Ok(o)
+}
+
+impl RansacArgs {
+    fn options(&self) -> Result<RansacOptions, GeometryError> {
+        let mut o = RansacOptions::default();
+        o.threshold_px = self.threshold_px;
+        o.iterations = if self.adaptive {
+            Iterations::Adaptive {
+                confidence: self.confidence,
+                min_iterations: self.min_iterations,
+                max_iterations: self.iterations,
+            }
+        } else {
+            Iterations::Fixed(self.iterations)
+        };
+        o.minimal_solver = match self.solver.as_str() {
+            "p3p" => MinimalSolver::P3p,
+            "epnp" => MinimalSolver::Epnp {
+                sample_size: self.sample_size,
+            },
+            other => {
+                return Err(bad(
+                    "solver",
+                    format!("{other:?}"),
+                    "must be 'p3p' or 'epnp'",
+                ));
+            }
+        };
+        o.final_refit = match self.final_refit.as_str() {
+            "none" => FinalRefit::None,
+            "epnp" => FinalRefit::Epnp,
+            "epnp_lm" => FinalRefit::EpnpLm,
+            "lm" => FinalRefit::Lm,
+            other => {
+                return Err(bad(
+                    "final_refit",
+                    format!("{other:?}"),
+                    "must be 'none', 'epnp', 'epnp_lm' or 'lm'",
+                ));
+            }
+        };
+        o.local_optimisation = self.local_optimisation;
+        o.min_inliers = self.min_inliers;
+        o.seed = self.seed;
+        o.prosac = self.prosac;
+        o.zero_pose_on_failure = self.zero_pose_on_failure;
+        Ok(o)
+    }
 }
 
 fn result_dict<'py>(py: Python<'py>, r: &PnpResult) -> PyResult<Bound<'py, PyDict>> {
@@ -200,9 +209,7 @@ fn channels_vec(
 
 /// RANSAC PnP over correspondences tagged by channel.
 #[pyfunction]
-#[pyo3(signature = (points_2d, points_3d, k, distortion, channels, point_confidence, threshold_px, iterations,
-    adaptive, confidence, min_iterations, solver, sample_size, local_optimisation, final_refit, min_inliers,
-    seed, prosac, zero_pose_on_failure))]
+#[pyo3(signature = (points_2d, points_3d, k, distortion, channels, point_confidence, ransac))]
 #[allow(clippy::too_many_arguments)]
 fn geometry_ransac_pnp<'py>(
     py: Python<'py>,
@@ -212,40 +219,14 @@ fn geometry_ransac_pnp<'py>(
     distortion: Option<PyReadonlyArray1<'py, f64>>,
     channels: Option<PyReadonlyArray1<'py, i64>>,
     point_confidence: Option<PyReadonlyArray1<'py, f64>>,
-    threshold_px: f64,
-    iterations: usize,
-    adaptive: bool,
-    confidence: f64,
-    min_iterations: usize,
-    solver: &str,
-    sample_size: usize,
-    local_optimisation: bool,
-    final_refit: &str,
-    min_inliers: usize,
-    seed: u64,
-    prosac: bool,
-    zero_pose_on_failure: bool,
+    ransac: RansacArgs,
 ) -> PyFreshResult<Bound<'py, PyDict>> {
     let p2 = rows::<2>("points_2d", &points_2d)?;
     let p3 = rows::<3>("points_3d", &points_3d)?;
     let cam = camera(&k, distortion.as_ref())?;
     let ch = channels_vec(channels.as_ref(), p2.len())?;
     let pc: Option<Vec<f64>> = point_confidence.map(|c| c.as_array().to_vec());
-    let o = ransac_options(
-        threshold_px,
-        iterations,
-        adaptive,
-        confidence,
-        min_iterations,
-        solver,
-        sample_size,
-        local_optimisation,
-        final_refit,
-        min_inliers,
-        seed,
-        prosac,
-        zero_pose_on_failure,
-    )?;
+    let o = ransac.options()?;
     let r =
         py.detach(|| fresh_geometry::ransac_pnp(&p2, &p3, &cam, ch.as_deref(), pc.as_deref(), &o))?;
     Ok(result_dict(py, &r)?)
@@ -253,10 +234,7 @@ fn geometry_ransac_pnp<'py>(
 
 /// RANSAC PnP on `F` frames (`points_2d` F×N×2, `points_3d` F×N×3) in parallel.
 #[pyfunction]
-#[pyo3(signature = (points_2d, points_3d, k, distortion, channels, threshold_px, iterations, adaptive,
-    confidence, min_iterations, solver, sample_size, local_optimisation, final_refit, min_inliers, seed, prosac,
-    zero_pose_on_failure))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (points_2d, points_3d, k, distortion, channels, ransac))]
 fn geometry_ransac_pnp_batch<'py>(
     py: Python<'py>,
     points_2d: PyReadonlyArray3<'py, f64>,
@@ -264,19 +242,7 @@ fn geometry_ransac_pnp_batch<'py>(
     k: PyReadonlyArray2<'py, f64>,
     distortion: Option<PyReadonlyArray1<'py, f64>>,
     channels: Option<PyReadonlyArray1<'py, i64>>,
-    threshold_px: f64,
-    iterations: usize,
-    adaptive: bool,
-    confidence: f64,
-    min_iterations: usize,
-    solver: &str,
-    sample_size: usize,
-    local_optimisation: bool,
-    final_refit: &str,
-    min_inliers: usize,
-    seed: u64,
-    prosac: bool,
-    zero_pose_on_failure: bool,
+    ransac: RansacArgs,
 ) -> PyFreshResult<Vec<Bound<'py, PyDict>>> {
     let a2 = points_2d.as_array();
     let a3 = points_3d.as_array();
@@ -318,21 +284,7 @@ fn geometry_ransac_pnp_batch<'py>(
             channels: ch.clone(),
         })
         .collect();
-    let o = ransac_options(
-        threshold_px,
-        iterations,
-        adaptive,
-        confidence,
-        min_iterations,
-        solver,
-        sample_size,
-        local_optimisation,
-        final_refit,
-        min_inliers,
-        seed,
-        prosac,
-        zero_pose_on_failure,
-    )?;
+    let o = ransac.options()?;
     let results = py.detach(|| fresh_geometry::ransac_pnp_batch(&problems, &cam, &o));
     let mut out = Vec::with_capacity(results.len());
     for r in results {
@@ -448,8 +400,7 @@ fn geometry_channel_uncertainty(
 /// The fusion decision for one frame.
 #[pyfunction]
 #[pyo3(signature = (landmarks_3d, keypoints_rgb, keypoints_event, bbox, uncertainty_rgb, uncertainty_event, k,
-    distortion, alpha, threshold_px, iterations, adaptive, confidence, min_iterations, solver, sample_size,
-    local_optimisation, final_refit, min_inliers, seed, zero_pose_on_failure))]
+    distortion, alpha, ransac))]
 #[allow(clippy::too_many_arguments)]
 fn geometry_fuse<'py>(
     py: Python<'py>,
@@ -462,18 +413,7 @@ fn geometry_fuse<'py>(
     k: PyReadonlyArray2<'py, f64>,
     distortion: Option<PyReadonlyArray1<'py, f64>>,
     alpha: f64,
-    threshold_px: f64,
-    iterations: usize,
-    adaptive: bool,
-    confidence: f64,
-    min_iterations: usize,
-    solver: &str,
-    sample_size: usize,
-    local_optimisation: bool,
-    final_refit: &str,
-    min_inliers: usize,
-    seed: u64,
-    zero_pose_on_failure: bool,
+    ransac: RansacArgs,
 ) -> PyFreshResult<Bound<'py, PyDict>> {
     let l3 = rows::<3>("landmarks_3d", &landmarks_3d)?;
     let kr = rows::<2>("keypoints_rgb", &keypoints_rgb)?;
@@ -482,21 +422,7 @@ fn geometry_fuse<'py>(
     let cam = camera(&k, distortion.as_ref())?;
     let mut o = FusionOptions::default();
     o.alpha = alpha;
-    o.ransac = ransac_options(
-        threshold_px,
-        iterations,
-        adaptive,
-        confidence,
-        min_iterations,
-        solver,
-        sample_size,
-        local_optimisation,
-        final_refit,
-        min_inliers,
-        seed,
-        false,
-        zero_pose_on_failure,
-    )?;
+    o.ransac = ransac.options()?;
     let r = py.detach(|| {
         fusion::fuse(
             &l3,
