@@ -11,6 +11,8 @@
 //!   Huge pages there were slower on the first read of a process (the VM backs freshly
 //!   reported 2 MiB blocks lazily) and no faster afterwards.
 
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
 /// Buffers below this size are left to the allocator as they are.
 const HUGE_MIN_BYTES: usize = 4 << 20;
 
@@ -50,20 +52,49 @@ impl Pages {
     }
 }
 
+/// How far the producer of [`prefault_while`] has written into its pages, so that the
+/// prefault thread stays a bounded distance ahead: a reservation larger than what gets
+/// written is then never faulted in beyond that distance.
+#[derive(Debug, Default)]
+pub(crate) struct Progress {
+    written_bytes: AtomicUsize,
+    stop: AtomicBool,
+}
+
+impl Progress {
+    /// The producer has written `bytes` from the start of the pages.
+    pub(crate) fn wrote(&self, bytes: usize) {
+        self.written_bytes.store(bytes, Ordering::Relaxed);
+    }
+
+    /// The producer no longer writes into these pages (it finished, or its buffer moved).
+    pub(crate) fn stop(&self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// How far ahead of the producer the prefault thread maps pages: it must start well
+/// ahead, because decoding outruns page faulting (measured on EVT2: 64 MB gave 130–155
+/// M events/s, 256 MB 180–200); what an over-estimated reservation can waste is bounded
+/// by this.
+const PREFAULT_LEAD_BYTES: usize = 256 << 20;
+
 /// Runs `fill` while another thread faults in `pages` ahead of it
 /// (`MADV_POPULATE_WRITE`, which maps zeroed pages and never changes the contents of a
 /// mapped one), so that the kernel's page-fault work overlaps the producer's instead of
-/// adding to it. Small regions, and systems without the advice, just run `fill`.
-pub(crate) fn prefault_while<R>(pages: Pages, fill: impl FnOnce() -> R) -> R {
+/// adding to it. `fill` reports its progress (and a move of its buffer) through the
+/// [`Progress`] it gets. Small regions, one-core machines and systems without the advice
+/// just run `fill`.
+pub(crate) fn prefault_while<R>(pages: Pages, fill: impl FnOnce(&Progress) -> R) -> R {
+    let progress = Progress::default();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     if pages.bytes < PREFAULT_MIN_BYTES || cores < 2 || !cfg!(target_os = "linux") {
-        return fill();
+        return fill(&progress);
     }
-    let stop = std::sync::atomic::AtomicBool::new(false);
     std::thread::scope(|s| {
-        s.spawn(|| populate(pages.start, pages.bytes, &stop));
-        let r = fill();
-        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        s.spawn(|| populate(pages, &progress));
+        let r = fill(&progress);
+        progress.stop();
         r
     })
 }
@@ -72,19 +103,28 @@ pub(crate) fn prefault_while<R>(pages: Pages, fill: impl FnOnce() -> R) -> R {
 const PREFAULT_MIN_BYTES: usize = 16 << 20;
 
 #[cfg(target_os = "linux")]
-fn populate(start: usize, bytes: usize, stop: &std::sync::atomic::AtomicBool) {
+fn populate(pages: Pages, progress: &Progress) {
     const PAGE: usize = 4096;
     const STEP: usize = 2 << 20;
-    let mut at = start.next_multiple_of(PAGE);
-    let end = (start + bytes) & !(PAGE - 1);
-    while at < end && !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let len = STEP.min(end - at);
-        // SAFETY: the range is page-aligned and was spare capacity of a live allocation
-        // when the thread started. MADV_POPULATE_WRITE only maps pages (zero pages where
-        // none were present) and never changes the contents of a mapped page, so it
-        // cannot disturb what the producer writes; if the allocation has moved in the
-        // meantime the call fails (ENOMEM) or maps pages that hold nothing, and the loop
-        // ends on the first failure.
+    let mut at = pages.start.next_multiple_of(PAGE);
+    let end = (pages.start + pages.bytes) & !(PAGE - 1);
+    while at < end && !progress.stop.load(Ordering::Relaxed) {
+        let limit = pages.start
+            + progress
+                .written_bytes
+                .load(Ordering::Relaxed)
+                .saturating_add(PREFAULT_LEAD_BYTES);
+        if at >= limit {
+            std::thread::sleep(std::time::Duration::from_micros(50));
+            continue;
+        }
+        let len = STEP.min(end - at).min(limit - at).next_multiple_of(PAGE);
+        let len = len.min(end - at);
+        // SAFETY: the range is page-aligned and lies in the spare capacity of a live
+        // allocation (the producer stops us before its buffer moves).
+        // MADV_POPULATE_WRITE only maps pages (zero pages where none were present) and
+        // never changes the contents of a mapped page, so it cannot disturb what the
+        // producer writes; on failure (an old kernel) the loop ends.
         let rc = unsafe { libc::madvise(at as *mut libc::c_void, len, libc::MADV_POPULATE_WRITE) };
         if rc != 0 {
             return;
@@ -94,7 +134,7 @@ fn populate(start: usize, bytes: usize, stop: &std::sync::atomic::AtomicBool) {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn populate(_start: usize, _bytes: usize, _stop: &std::sync::atomic::AtomicBool) {}
+fn populate(_pages: Pages, _progress: &Progress) {}
 
 #[cfg(target_os = "linux")]
 fn advise_huge(ptr: *const u8, bytes: usize) {
@@ -152,8 +192,13 @@ mod tests {
         let n = 12 << 20; // 96 MB of u64: well above the prefault threshold
         let mut v: Vec<u64> = Vec::with_capacity(n);
         let pages = Pages::spare(&mut v);
-        let filled = prefault_while(pages, || {
-            v.extend((0..n as u64).map(|i| i.wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+        let filled = prefault_while(pages, |progress| {
+            for part in 0..12u64 {
+                v.extend(
+                    (part << 20..(part + 1) << 20).map(|i| i.wrapping_mul(0x9E37_79B9_7F4A_7C15)),
+                );
+                progress.wrote(v.len() * 8);
+            }
             v.len()
         });
         assert_eq!(filled, n);

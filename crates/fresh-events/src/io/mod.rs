@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{EventError, Result};
 use crate::event::{Event, SensorSize, Trigger};
-use crate::mem::{Pages, prefault_while, reserve_geometric};
+use crate::mem::{Pages, Progress, prefault_while, reserve_geometric};
 
 pub use evt3::EVT3_MAX_T_US;
 pub use reader::ByteReader;
@@ -301,33 +301,44 @@ pub fn open_bytes(
 pub fn read(path: &Path, options: &ReadOptions) -> Result<(Option<SensorSize>, Format, Chunk)> {
     let mut decoder = open(path, options)?;
     let mut chunk = Chunk::default();
-    // The binary formats hold about 4 bytes per event or more (EVT2 exactly 4, DAT 8,
-    // EVT3 4–5 without vectors): the file size gives the first reservation, so that the
-    // array is allocated once, and it still grows geometrically when EVT3 vectors pack
-    // events more densely. Another thread maps the array's pages while the decoder fills
-    // them: on these VMs page faults cost as much as decoding (measured: 55 % of an EVT2
-    // read was the kernel's fault path).
-    if matches!(decoder.format(), Format::Evt2 | Format::Evt3 | Format::Dat)
-        && let Ok(meta) = std::fs::metadata(path)
-    {
-        let estimate = usize::try_from(meta.len() / 4).unwrap_or(usize::MAX);
+    // The binary formats give an estimate of the event count from the file size (EVT2
+    // exactly 4 bytes per event, DAT 8, EVT3 4–6 without vectors and less with them): the
+    // first reservation, so that the array is usually allocated once, and it still grows
+    // geometrically when EVT3 vectors pack events more densely. Another thread maps the
+    // array's pages a bounded distance ahead of the decoder: on these VMs page faults
+    // cost as much as decoding (measured: 55 % of an EVT2 read was the kernel's fault
+    // path), and an over-estimate is never faulted in.
+    let bytes_per_event = match decoder.format() {
+        Format::Evt2 | Format::Evt3 => Some(4),
+        Format::Dat => Some(8),
+        _ => None,
+    };
+    if let (Some(b), Ok(meta)) = (bytes_per_event, std::fs::metadata(path)) {
+        let estimate = usize::try_from(meta.len() / b).unwrap_or(usize::MAX);
         reserve_geometric(&mut chunk.events, estimate);
     }
     let spare = Pages::spare(&mut chunk.events);
-    prefault_while(spare, || decode_all(decoder.as_mut(), &mut chunk))?;
+    prefault_while(spare, |progress| {
+        decode_all(decoder.as_mut(), &mut chunk, progress)
+    })?;
     Ok((decoder.sensor(), decoder.format(), chunk))
 }
 
 /// Decodes the rest of a stream into `chunk`, growing its event array only when full so
 /// that a good first reservation means one allocation and no copy.
-fn decode_all(decoder: &mut dyn Decoder, chunk: &mut Chunk) -> Result<()> {
+fn decode_all(decoder: &mut dyn Decoder, chunk: &mut Chunk, progress: &Progress) -> Result<()> {
     const BATCH: usize = 1 << 20;
+    let start = chunk.events.len();
     loop {
         if chunk.events.len() == chunk.events.capacity() {
+            // The array moves: the prefaulted range is no longer ours.
+            progress.stop();
             reserve_geometric(&mut chunk.events, BATCH);
         }
         let room = chunk.events.capacity() - chunk.events.len();
-        if !decoder.decode(room.min(BATCH), chunk)? {
+        let more = decoder.decode(room.min(BATCH), chunk)?;
+        progress.wrote((chunk.events.len() - start) * std::mem::size_of::<Event>());
+        if !more {
             return Ok(());
         }
     }
