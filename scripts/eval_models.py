@@ -162,6 +162,13 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 "median_px_detector_box": round(float(np.median(err_det)), 3),
                 "median_px_label_box": round(float(np.median(err_lab)), 3) if err_lab else None,
                 "p90_px_detector_box": round(float(np.percentile(err_det, 90)), 3),
+                # Precision against gross misplacement (label boxes, per landmark).
+                "share_within_10px_label_box": (
+                    round(float(np.mean(np.asarray(err_lab) <= 10.0)), 4) if err_lab else None
+                ),
+                "share_beyond_50px_label_box": (
+                    round(float(np.mean(np.asarray(err_lab) > 50.0)), 4) if err_lab else None
+                ),
                 "pnp_success_10mm_10deg": round(float(np.mean(pose_ok)), 4),
                 "latency_ms_per_crop": round(1000 * float(np.median(t_lm)), 2),
             }
