@@ -344,9 +344,15 @@ impl WarpTable {
         }
     }
 
+    /// The destination of `e`; `None` if `e` lies outside the table's source area.
     #[inline]
-    fn map(&self, e: &Event) -> u32 {
-        self.dest[e.y as usize * self.src_width + e.x as usize]
+    fn map(&self, e: &Event) -> Option<u32> {
+        let (x, y) = (e.x as usize, e.y as usize);
+        if x < self.src_width && y < self.src_height {
+            self.dest.get(y * self.src_width + x).copied()
+        } else {
+            None
+        }
     }
 }
 
@@ -433,13 +439,17 @@ fn index_direct_body(events: &[Event], prev_t: i64, w: u32, h: u32, idx: &mut [u
     (unsorted * UNSORTED) | (outside * OUTSIDE)
 }
 
-/// Indices of events through a warp table, and the checks that failed.
+/// Indices of events through a warp table, and the checks that failed ([`OUTSIDE`]
+/// here: outside the table's source area, the sensor).
 #[inline]
 fn index_warped(events: &[Event], prev_t: i64, table: &WarpTable, idx: &mut [u32]) -> u8 {
+    let mut outside = 0u8;
     for (o, e) in idx.iter_mut().zip(events) {
-        *o = table.map(e);
+        let d = table.map(e);
+        outside |= d.is_none() as u8;
+        *o = d.unwrap_or(u32::MAX);
     }
-    unsorted(events, prev_t) * UNSORTED
+    (unsorted(events, prev_t) * UNSORTED) | (outside * OUTSIDE)
 }
 
 /// 1 if an event is earlier than the one before it (the first against `prev_t`), else 0;
@@ -705,21 +715,6 @@ impl Accumulator {
     /// with a warp, outside the sensor is an error that names it; the frame under
     /// construction is then wrong and must be discarded (the capture session ends).
     pub fn add(&mut self, events: &[Event]) -> Result<()> {
-        if let Some(t) = &self.table
-            && let Some((i, e)) = events
-                .iter()
-                .enumerate()
-                .find(|(_, e)| e.x as usize >= t.src_width || e.y as usize >= t.src_height)
-        {
-            return Err(EventError::OutOfBounds {
-                index: self.events + i as u64,
-                x: e.x,
-                y: e.y,
-                width: t.src_width as u16,
-                height: t.src_height as u16,
-                location: None,
-            });
-        }
         let ix = Indexer {
             w: self.width as u32,
             h: self.height as u32,
@@ -735,18 +730,23 @@ impl Accumulator {
             Acc::Counts { scratch, .. } => scratch.accumulate_counts(events, all, &ix),
         };
         if binned.faults & OUTSIDE != 0 {
-            // Name the first offender (the binned counts are discarded with the frame).
+            // Name the first offender (the binned counts are discarded with the frame):
+            // outside the sensor with a warp, outside the frame without one.
+            let (width, height) = match &self.table {
+                Some(t) => (t.src_width as u16, t.src_height as u16),
+                None => (self.width, self.height),
+            };
             let (i, e) = events
                 .iter()
                 .enumerate()
-                .find(|(_, e)| e.x >= self.width || e.y >= self.height)
+                .find(|(_, e)| e.x >= width || e.y >= height)
                 .ok_or_else(|| EventError::invalid("events", "inconsistent frame check"))?;
             return Err(EventError::OutOfBounds {
                 index: self.events + i as u64,
                 x: e.x,
                 y: e.y,
-                width: self.width,
-                height: self.height,
+                width,
+                height,
                 location: None,
             });
         }
@@ -1262,6 +1262,27 @@ mod tests {
         let e = acc.add(&[ev(0, 1, 1, 1), ev(0, w, 0, 1)]).unwrap_err();
         assert!(
             matches!(e, EventError::OutOfBounds { index: 4, .. }),
+            "{e:?}"
+        );
+        // With a warp the bound is the sensor, whatever the frame size.
+        let warp = Affine2::new([2.0, 0.0, 0.0, 0.0, 2.0, 0.0]).unwrap();
+        let sensor = crate::event::SensorSize::new(10, 8);
+        let mut acc =
+            Accumulator::new(w, h, FrameMode::Count { wide: false }, Some(warp), sensor).unwrap();
+        acc.add(&[ev(0, 9, 7, 1)]).unwrap();
+        let e = acc.add(&[ev(0, 3, 3, 1), ev(0, 3, 8, 1)]).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                EventError::OutOfBounds {
+                    index: 2,
+                    x: 3,
+                    y: 8,
+                    width: 10,
+                    height: 8,
+                    ..
+                }
+            ),
             "{e:?}"
         );
     }
