@@ -115,58 +115,87 @@ impl State {
         events.reserve(cap);
         let spare = &mut events.spare_capacity_mut()[..cap];
         let mut k = 0usize;
-        for w in words {
-            let word = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
-            let ty = word >> 28;
-            if ty <= CD_ON {
-                if k >= cap {
-                    break;
+        let n_bytes = bytes.len() & !3;
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::is_x86_feature_detected!("avx2");
+        'words: while consumed < n_bytes {
+            // Eight CD words at once where the CPU has AVX2: the common case of a stream,
+            // between two TIME_HIGH words. A block with any other word, or an event
+            // outside the sensor, falls through to the word-by-word loop below.
+            #[cfg(target_arch = "x86_64")]
+            if avx2 && consumed + 32 <= n_bytes && k + 8 <= cap {
+                let src = &bytes[consumed..consumed + 32];
+                let dst = &mut spare[k..k + 8];
+                // SAFETY: the CPU has AVX2; `src` holds 32 bytes and `dst` 8 slots.
+                if unsafe { cd_block_avx2(src, base, w_lim, h_lim, dst) } {
+                    k += 8;
+                    consumed += 32;
+                    continue;
                 }
-                let y = (word & 0x7FF) as u16;
-                let x = ((word >> 11) & 0x7FF) as u16;
-                let t = base + ((word >> 22) & 0x3F) as u64;
-                if (x >= w_lim) | (y >= h_lim) {
-                    // SAFETY: `spare` is the spare capacity of `events` from `start_len`
-                    // and its first `k` slots were written.
-                    unsafe { events.set_len(start_len + k) };
-                    let index = self.emitted + k as u64;
-                    let e = Event::new(t as i64, x, y, 0);
-                    let at = offset + consumed as u64;
-                    return Err(check_bounds(&e, sensor, index, || {
-                        format!("byte {at} of {}", path.display())
-                    })
-                    .err()
-                    .unwrap_or_else(|| {
-                        EventError::malformed(FORMAT, at, "event outside the sensor", path)
-                    }));
-                }
-                spare[k].write(Event::new(t as i64, x, y, ty as u8));
-                k += 1;
-                consumed += 4;
-                continue;
             }
-            match ty {
-                EVT_TIME_HIGH => {
-                    let new_raw = ((word & 0x0FFF_FFFF) as u64) << 6;
-                    if new_raw < self.raw_base
-                        && self.raw_base - new_raw >= MAX_TIMESTAMP - LOOP_THRESHOLD
-                    {
-                        self.loops += 1;
+            let block_end = (consumed + 32).min(n_bytes);
+            while consumed < block_end {
+                let Some(word) = bytes
+                    .get(consumed..consumed + 4)
+                    .and_then(|w| <[u8; 4]>::try_from(w).ok())
+                    .map(u32::from_le_bytes)
+                else {
+                    break 'words;
+                };
+                let ty = word >> 28;
+                if ty <= CD_ON {
+                    if k >= cap {
+                        // SAFETY: as below, the first `k` slots of `spare` were written.
+                        unsafe { events.set_len(start_len + k) };
+                        self.base = base;
+                        self.emitted += k as u64;
+                        return Ok(consumed);
                     }
-                    self.raw_base = new_raw;
-                    base = self.loops * TIME_LOOP + new_raw;
-                }
-                EXT_TRIGGER => {
+                    let y = (word & 0x7FF) as u16;
+                    let x = ((word >> 11) & 0x7FF) as u16;
                     let t = base + ((word >> 22) & 0x3F) as u64;
-                    triggers.push(Trigger::new(
-                        t as i64,
-                        ((word >> 8) & 0x1F) as u8,
-                        (word & 1) as u8,
-                    ));
+                    if (x >= w_lim) | (y >= h_lim) {
+                        // SAFETY: `spare` is the spare capacity of `events` from
+                        // `start_len` and its first `k` slots were written.
+                        unsafe { events.set_len(start_len + k) };
+                        let index = self.emitted + k as u64;
+                        let e = Event::new(t as i64, x, y, 0);
+                        let at = offset + consumed as u64;
+                        return Err(check_bounds(&e, sensor, index, || {
+                            format!("byte {at} of {}", path.display())
+                        })
+                        .err()
+                        .unwrap_or_else(|| {
+                            EventError::malformed(FORMAT, at, "event outside the sensor", path)
+                        }));
+                    }
+                    spare[k].write(Event::new(t as i64, x, y, ty as u8));
+                    k += 1;
+                } else {
+                    match ty {
+                        EVT_TIME_HIGH => {
+                            let new_raw = ((word & 0x0FFF_FFFF) as u64) << 6;
+                            if new_raw < self.raw_base
+                                && self.raw_base - new_raw >= MAX_TIMESTAMP - LOOP_THRESHOLD
+                            {
+                                self.loops += 1;
+                            }
+                            self.raw_base = new_raw;
+                            base = self.loops * TIME_LOOP + new_raw;
+                        }
+                        EXT_TRIGGER => {
+                            let t = base + ((word >> 22) & 0x3F) as u64;
+                            triggers.push(Trigger::new(
+                                t as i64,
+                                ((word >> 8) & 0x1F) as u8,
+                                (word & 1) as u8,
+                            ));
+                        }
+                        _ => {}
+                    }
                 }
-                _ => {}
+                consumed += 4;
             }
-            consumed += 4;
         }
         // SAFETY: as above, the first `k` slots of `spare` were written.
         unsafe { events.set_len(start_len + k) };
@@ -174,6 +203,76 @@ impl State {
         self.emitted += k as u64;
         Ok(consumed)
     }
+}
+
+/// Decodes eight EVT 2.0 words into `dst` if all eight are CD events inside
+/// `w_lim` × `h_lim` (the caller's time base `base_us` holds for all of them, as no
+/// TIME_HIGH is among them); otherwise writes nothing and returns false.
+///
+/// The events are built in registers and stored as four 32-byte writes of two events
+/// each, in the layout of [`Event`]: t (8 bytes: `base_us` with the word's six time bits
+/// in its low bits, which are zero in a time base), then x | y << 16, then p with its
+/// zero padding.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn cd_block_avx2(
+    src: &[u8],
+    base_us: u64,
+    w_lim: u16,
+    h_lim: u16,
+    dst: &mut [std::mem::MaybeUninit<Event>],
+) -> bool {
+    use std::arch::x86_64::*;
+    const { assert!(std::mem::size_of::<Event>() == 16) };
+    if src.len() < 32 || dst.len() < 8 {
+        return false;
+    }
+    // SAFETY: `src` holds at least 32 bytes (checked above); an unaligned load.
+    let w = unsafe { _mm256_loadu_si256(src.as_ptr().cast()) };
+    // Types 0 (CD_OFF) and 1 (CD_ON) only: the top three bits clear in every word.
+    if _mm256_testz_si256(w, _mm256_set1_epi32(0xE000_0000_u32 as i32)) == 0 {
+        return false;
+    }
+    let mask11 = _mm256_set1_epi32(0x7FF);
+    let y = _mm256_and_si256(w, mask11);
+    let x = _mm256_and_si256(_mm256_srli_epi32::<11>(w), mask11);
+    let inside = _mm256_and_si256(
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(i32::from(w_lim)), x),
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(i32::from(h_lim)), y),
+    );
+    if _mm256_movemask_epi8(inside) != -1 {
+        return false;
+    }
+    let t_lo = _mm256_or_si256(
+        _mm256_set1_epi32(base_us as u32 as i32),
+        _mm256_and_si256(_mm256_srli_epi32::<22>(w), _mm256_set1_epi32(0x3F)),
+    );
+    let t_hi = _mm256_set1_epi32((base_us >> 32) as u32 as i32);
+    let xy = _mm256_or_si256(x, _mm256_slli_epi32::<16>(y));
+    let p = _mm256_srli_epi32::<28>(w);
+    // A 4×8 transpose of (t_lo, t_hi, xy, p): lane pairs (i, i + 4) of each 256-bit
+    // register first, then the 128-bit halves put in event order.
+    let t01 = _mm256_unpacklo_epi32(t_lo, t_hi);
+    let t23 = _mm256_unpackhi_epi32(t_lo, t_hi);
+    let r01 = _mm256_unpacklo_epi32(xy, p);
+    let r23 = _mm256_unpackhi_epi32(xy, p);
+    let e04 = _mm256_unpacklo_epi64(t01, r01);
+    let e15 = _mm256_unpackhi_epi64(t01, r01);
+    let e26 = _mm256_unpacklo_epi64(t23, r23);
+    let e37 = _mm256_unpackhi_epi64(t23, r23);
+    let out: *mut __m256i = dst.as_mut_ptr().cast();
+    // SAFETY: `dst` holds at least 8 slots of 16 bytes = four 32-byte unaligned stores;
+    // every byte of them is written (the padding with zeros).
+    unsafe {
+        _mm256_storeu_si256(out, _mm256_permute2x128_si256::<0x20>(e04, e15));
+        _mm256_storeu_si256(out.add(1), _mm256_permute2x128_si256::<0x20>(e26, e37));
+        _mm256_storeu_si256(out.add(2), _mm256_permute2x128_si256::<0x31>(e04, e15));
+        _mm256_storeu_si256(out.add(3), _mm256_permute2x128_si256::<0x31>(e26, e37));
+    }
+    true
 }
 
 impl Decoder for Evt2Decoder {
@@ -396,6 +495,12 @@ mod tests {
     use super::*;
 
     fn decode_words(words: &[u32], sensor: Option<SensorSize>) -> Result<Chunk> {
+        decode_in(words, sensor, 2)
+    }
+
+    /// Decodes `words` in chunks of at most `chunk` events: 2 keeps every word on the
+    /// word-by-word path, a large chunk lets eight-word blocks take the AVX2 path.
+    fn decode_in(words: &[u32], sensor: Option<SensorSize>, chunk: usize) -> Result<Chunk> {
         let mut bytes = b"% evt 2.0\n".to_vec();
         for w in words {
             bytes.extend_from_slice(&w.to_le_bytes());
@@ -403,8 +508,69 @@ mod tests {
         let mut d =
             super::super::open_bytes(bytes, Format::Evt2, &ReadOptions::with_sensor(sensor))?;
         let mut c = Chunk::default();
-        while d.decode(2, &mut c)? {}
+        while d.decode(chunk, &mut c)? {}
         Ok(c)
+    }
+
+    /// Random streams: runs of CD words (some outside a 640×480 sensor when `outside`)
+    /// broken by TIME_HIGH (with wraps), triggers and ignored words at random places, so
+    /// that blocks of eight start at every offset relative to them.
+    fn random_words(seed: u64, n: usize, outside: bool) -> Vec<u32> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut words = vec![0x8000_0000 | rng.random_range(0..1000u32)];
+        while words.len() < n {
+            let w = match rng.random_range(0..100u32) {
+                0..=2 => 0x8000_0000 | rng.random_range(0..0x0FFF_FFFF_u32),
+                3 => (0xA << 28) | (rng.random_range(0..64u32) << 22) | (3 << 8) | 1,
+                4 => 0xE000_0000 | rng.random_range(0..1 << 20),
+                5 => 0xF000_0000,
+                6 if outside => cd(1, 0, 640 + rng.random_range(0..1400u32), 0),
+                _ => cd(
+                    rng.random_range(0..2),
+                    rng.random_range(0..64),
+                    rng.random_range(0..640),
+                    rng.random_range(0..480),
+                ),
+            };
+            words.push(w);
+        }
+        words
+    }
+
+    #[test]
+    fn blocks_of_eight_decode_as_word_by_word() {
+        for seed in 0..20 {
+            let words = random_words(seed, 5000, false);
+            let sensor = Some(SensorSize::new(640, 480));
+            let slow = decode_in(&words, sensor, 2).unwrap();
+            for chunk in [8, 13, 1000, 1 << 20] {
+                let fast = decode_in(&words, sensor, chunk).unwrap();
+                assert_eq!(fast.events, slow.events, "seed {seed}, chunk {chunk}");
+                assert_eq!(fast.triggers, slow.triggers, "seed {seed}, chunk {chunk}");
+            }
+            assert!(slow.events.len() > 4000);
+        }
+    }
+
+    #[test]
+    fn an_event_outside_the_sensor_in_a_block_is_named_as_word_by_word() {
+        for seed in 0..20 {
+            let words = random_words(100 + seed, 3000, true);
+            let sensor = Some(SensorSize::new(640, 480));
+            let slow = decode_in(&words, sensor, 2).unwrap_err().to_string();
+            let fast = decode_in(&words, sensor, 1 << 20).unwrap_err().to_string();
+            assert_eq!(fast, slow, "seed {seed}");
+            let e = decode_in(&words, sensor, 1 << 20).unwrap_err();
+            assert!(
+                matches!(e, EventError::OutOfBounds { x: 640.., y: 0, .. }),
+                "seed {seed}: {e}"
+            );
+            assert!(
+                slow.contains("lies outside the 640x480 sensor (byte "),
+                "{slow}"
+            );
+        }
     }
 
     fn cd(p: u32, ts: u32, x: u32, y: u32) -> u32 {
