@@ -10,6 +10,11 @@ Decoding: EVT3 and EVT2 files written by faery (an independent encoder) from the
 stream, decoded by fresh, faery, and expelliarmus (EVT2/EVT3); DAT by fresh and
 expelliarmus.
 
+Each decoder is timed twice: warm (best of ``--repeat`` reads in this process, where the
+allocator reuses the memory of the previous read) and cold (one read in a new process,
+median of three processes: what a script that reads one recording pays; on these VMs
+freshly reported memory is slow to map the first time).
+
 Prints events/s and the ratio fresh / peer. Run: ``python benches/compare_events.py
 [--events 50000000] [--repeat 3]``. Peers that are not installed are reported as skipped.
 """
@@ -24,6 +29,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import datetime
+import importlib
 import json
 import subprocess
 import sys
@@ -115,10 +121,40 @@ def one_core_child(n: int, repeat: int) -> float:
     return float(json.loads(out.stdout.strip().splitlines()[-1])["seconds"])
 
 
-def decode_benches(ev: np.ndarray, repeat: int) -> list[tuple[str, str, float]]:
+def read_with(lib: str, version: str, path: Path) -> None:
+    """One read of `path` by `lib` (fresh, faery or expelliarmus) into memory."""
+    if lib == "fresh":
+        import fresh.events as fe
+
+        fe.read(path)
+    elif lib == "faery":
+        import faery
+
+        faery.events_stream_from_file(path).to_array()
+    else:
+        import expelliarmus
+
+        expelliarmus.Wizard(encoding=version, fpath=str(path)).read()
+
+
+def cold_read(lib: str, version: str, path: Path, runs: int = 3) -> float:
+    """Median seconds of one read in a new process (imports not counted)."""
+    times = []
+    for _ in range(runs):
+        out = subprocess.run(
+            [sys.executable, __file__, "--child-read", lib, version, str(path)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+        times.append(float(json.loads(out.stdout.strip().splitlines()[-1])["seconds"]))
+    return float(np.median(times))
+
+
+def decode_benches(ev: np.ndarray, repeat: int) -> list[tuple[str, str, float, float]]:
     import fresh.events as fe
 
-    rows: list[tuple[str, str, float]] = []
+    rows: list[tuple[str, str, float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         files: dict[str, Path] = {}
         try:
@@ -142,30 +178,13 @@ def decode_benches(ev: np.ndarray, repeat: int) -> list[tuple[str, str, float]]:
             got = fe.read(path)
             if len(got.events) != len(ev) or not np.array_equal(got.events["t"], ev["t"]):
                 print(f"  warning: fresh decoded {len(got.events)} events from {path.name}")
-            rows.append((version, "fresh", best_time(lambda p=path: fe.read(p), repeat)))
-            try:
-                import faery
-
-                rows.append(
-                    (
-                        version,
-                        "faery",
-                        best_time(
-                            lambda p=path: faery.events_stream_from_file(p).to_array(), repeat
-                        ),
-                    )
-                )
-            except Exception as e:
-                print(f"  faery {version}: skipped ({e})")
-            try:
-                import expelliarmus
-
-                def run_exp(p: Path = path, v: str = version) -> None:
-                    expelliarmus.Wizard(encoding=v, fpath=str(p)).read()
-
-                rows.append((version, "expelliarmus", best_time(run_exp, repeat)))
-            except Exception as e:
-                print(f"  expelliarmus {version}: skipped ({e})")
+            del got
+            for lib in ("fresh", "faery", "expelliarmus"):
+                try:
+                    warm = best_time(lambda p=path, v=version, lb=lib: read_with(lb, v, p), repeat)
+                    rows.append((version, lib, warm, cold_read(lib, version, path)))
+                except Exception as e:
+                    print(f"  {lib} {version}: skipped ({e})")
     return rows
 
 
@@ -174,9 +193,17 @@ def main() -> None:
     parser.add_argument("--events", type=int, default=50_000_000)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--child-one-core", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--child-read", nargs=3, help=argparse.SUPPRESS)
     parser.add_argument("--skip-decode", action="store_true")
     args = parser.parse_args()
     n = args.events
+    if args.child_read:
+        lib, version, path = args.child_read
+        importlib.import_module({"fresh": "fresh.events"}.get(lib, lib))
+        t0 = time.perf_counter()
+        read_with(lib, version, Path(path))
+        print(json.dumps({"seconds": time.perf_counter() - t0}))
+        return
     if args.child_one_core:
         _, ev = make_stream(n)
         print(json.dumps({"seconds": bench_frames_fresh(ev, args.repeat)}))
@@ -205,11 +232,19 @@ def main() -> None:
     if args.skip_decode:
         return
     print("\ndecoding (files written by faery from the same stream)")
+    del store
     rows = decode_benches(ev, args.repeat)
-    fresh_rate = {fmt: n / s for fmt, lib, s in rows if lib == "fresh"}
-    print(f"{'format':8s} {'library':14s} {'M events/s':>12s} {'fresh / it':>12s}")
-    for fmt, lib, s in rows:
-        print(f"{fmt:8s} {lib:14s} {n / s / 1e6:12.1f} {fresh_rate[fmt] / (n / s):12.2f}")
+    warm_s = {fmt: w for fmt, lib, w, _ in rows if lib == "fresh"}
+    cold_s = {fmt: c for fmt, lib, _, c in rows if lib == "fresh"}
+    print(
+        f"{'format':8s} {'library':14s} {'warm M ev/s':>12s} {'fresh / it':>11s}"
+        f" {'cold M ev/s':>12s} {'fresh / it':>11s}"
+    )
+    for fmt, lib, w, c in rows:
+        print(
+            f"{fmt:8s} {lib:14s} {n / w / 1e6:12.1f} {w / warm_s[fmt]:11.2f}"
+            f" {n / c / 1e6:12.1f} {c / cold_s[fmt]:11.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -249,7 +249,7 @@ def main() -> int:
     ap.add_argument("--close-mm", type=float, default=650.0)
     ap.add_argument(
         "--refine",
-        choices=["quarter", "quadratic", "none"],
+        choices=["quarter", "quadratic", "local", "none"],
         default="quarter",
         help="heatmap decoding (default: the authors' quarter-pixel shift)",
     )
