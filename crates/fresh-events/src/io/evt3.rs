@@ -253,99 +253,119 @@ impl State {
             }
         }
 
-        // Word types handled by the branch-light path: ADDR_Y, ADDR_X, VECT_BASE_X and
-        // TIME_LOW, the bulk of a stream of scattered events.
-        const FAST: u16 =
-            (1 << EVT_ADDR_Y) | (1 << EVT_ADDR_X) | (1 << VECT_BASE_X) | (1 << EVT_TIME_LOW);
-
-        for w in words {
-            let word = u16::from_le_bytes([w[0], w[1]]);
-            let ty = word >> 12;
-            if (FAST >> ty) & 1 != 0 && k < cap {
-                // Every state update is a conditional move; the slot `spare[k]` is
-                // written speculatively and kept (k advances) only for ADDR_X.
-                let v = word & 0x7FF;
-                let is_x = ty == EVT_ADDR_X;
-                if ty == EVT_ADDR_Y {
-                    y = v;
-                }
-                if ty == EVT_TIME_LOW {
-                    t = self.time_base | (word & 0xFFF) as u64;
-                }
-                if ty == VECT_BASE_X {
-                    base_x = v;
-                    vpol = ((word >> 11) & 1) as u8;
-                }
-                if is_x & ((v >= w_lim) | (y >= h_lim)) {
-                    let index = index0 + k as u64;
-                    commit!();
-                    return Err(out_of_bounds(
-                        v,
+        let n_bytes = bytes.len() & !1;
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::is_x86_feature_detected!("avx2");
+        'words: while consumed < n_bytes {
+            // Eight words at once where the CPU has AVX2 and all eight are ADDR_Y,
+            // ADDR_X or TIME_LOW: the bulk of a stream of scattered events. Any other
+            // word in the block, or an event outside the sensor, sends the block through
+            // the word-by-word loop below.
+            #[cfg(target_arch = "x86_64")]
+            if avx2 && consumed + 16 <= n_bytes && k + 8 <= cap {
+                let src = &bytes[consumed..consumed + 16];
+                let dst = &mut spare[k..k + 8];
+                debug_assert_eq!(t & !0xFFF, self.time_base);
+                // SAFETY: the CPU has AVX2; `src` holds 16 bytes and `dst` 8 slots.
+                let block = unsafe {
+                    scattered_block_avx2(
+                        src,
+                        self.time_base,
                         y,
-                        t,
-                        sensor,
-                        index,
-                        offset + consumed as u64,
-                        path,
-                    ));
-                }
-                spare[k].write(Event::new(t as i64, v, y, ((word >> 11) & 1) as u8));
-                k += is_x as usize;
-                consumed += 2;
-                continue;
-            }
-            match ty {
-                EVT_ADDR_X => {
-                    // Only reached when `k == cap`.
-                    break;
-                }
-                EVT_ADDR_Y => y = word & 0x7FF,
-                VECT_12 | VECT_8 => {
-                    if k >= cap {
-                        break;
-                    }
-                    let (mask, width) = if ty == VECT_12 {
-                        (word & 0xFFF, 12)
-                    } else {
-                        (word & 0xFF, 8)
-                    };
-                    let b = base_x;
-                    base_x = base_x.wrapping_add(width);
-                    let rest = emit_mask!(mask, b, offset + consumed as u64);
-                    consumed += 2;
-                    if rest != 0 {
-                        self.pending_mask = rest;
-                        self.pending_base = b;
-                        break;
-                    }
+                        (t & 0xFFF) as u16,
+                        w_lim,
+                        h_lim,
+                        dst,
+                    )
+                };
+                if let Some((n, y_last, t_low)) = block {
+                    k += n;
+                    y = y_last;
+                    t = self.time_base | t_low as u64;
+                    consumed += 16;
                     continue;
                 }
-                EVT_TIME_LOW => t = self.time_base | (word & 0xFFF) as u64,
-                VECT_BASE_X => {
-                    base_x = word & 0x7FF;
-                    vpol = ((word >> 11) & 1) as u8;
-                }
-                EVT_TIME_HIGH => {
-                    let new_high = word & 0xFFF;
-                    if self.high >= new_high + 2048 {
-                        self.loops += 1;
-                    }
-                    if new_high != self.high {
-                        self.high = new_high;
-                        self.time_base = self.loops * TIME_LOOP + ((new_high as u64) << 12);
-                        t = self.time_base;
-                    }
-                }
-                EXT_TRIGGER => {
-                    triggers.push(Trigger::new(
-                        t as i64,
-                        ((word >> 8) & 0xF) as u8,
-                        (word & 1) as u8,
-                    ));
-                }
-                _ => {}
             }
-            consumed += 2;
+            let block_end = (consumed + 16).min(n_bytes);
+            while consumed < block_end {
+                let Some(word) = bytes
+                    .get(consumed..consumed + 2)
+                    .and_then(|w| <[u8; 2]>::try_from(w).ok())
+                    .map(u16::from_le_bytes)
+                else {
+                    break 'words;
+                };
+                let ty = word >> 12;
+                match ty {
+                    EVT_ADDR_X => {
+                        if k >= cap {
+                            break 'words;
+                        }
+                        let x = word & 0x7FF;
+                        if (x >= w_lim) | (y >= h_lim) {
+                            let index = index0 + k as u64;
+                            commit!();
+                            return Err(out_of_bounds(
+                                x,
+                                y,
+                                t,
+                                sensor,
+                                index,
+                                offset + consumed as u64,
+                                path,
+                            ));
+                        }
+                        spare[k].write(Event::new(t as i64, x, y, ((word >> 11) & 1) as u8));
+                        k += 1;
+                    }
+                    EVT_ADDR_Y => y = word & 0x7FF,
+                    VECT_12 | VECT_8 => {
+                        if k >= cap {
+                            break 'words;
+                        }
+                        let (mask, width) = if ty == VECT_12 {
+                            (word & 0xFFF, 12)
+                        } else {
+                            (word & 0xFF, 8)
+                        };
+                        let b = base_x;
+                        base_x = base_x.wrapping_add(width);
+                        let rest = emit_mask!(mask, b, offset + consumed as u64);
+                        consumed += 2;
+                        if rest != 0 {
+                            self.pending_mask = rest;
+                            self.pending_base = b;
+                            break 'words;
+                        }
+                        continue;
+                    }
+                    EVT_TIME_LOW => t = self.time_base | (word & 0xFFF) as u64,
+                    VECT_BASE_X => {
+                        base_x = word & 0x7FF;
+                        vpol = ((word >> 11) & 1) as u8;
+                    }
+                    EVT_TIME_HIGH => {
+                        let new_high = word & 0xFFF;
+                        if self.high >= new_high + 2048 {
+                            self.loops += 1;
+                        }
+                        if new_high != self.high {
+                            self.high = new_high;
+                            self.time_base = self.loops * TIME_LOOP + ((new_high as u64) << 12);
+                            t = self.time_base;
+                        }
+                    }
+                    EXT_TRIGGER => {
+                        triggers.push(Trigger::new(
+                            t as i64,
+                            ((word >> 8) & 0xF) as u8,
+                            (word & 1) as u8,
+                        ));
+                    }
+                    _ => {}
+                }
+                consumed += 2;
+            }
         }
         commit!();
         self.t = t;
@@ -355,6 +375,141 @@ impl State {
         self.emitted = index0 + k as u64;
         Ok(consumed)
     }
+}
+
+/// For each mask of eight 16-bit lanes, the `pshufb` control that moves the selected
+/// lanes to the front, in order (0x80: a zero lane).
+#[cfg(target_arch = "x86_64")]
+static COMPACT_LANES: [[u8; 16]; 256] = {
+    let mut table = [[0x80u8; 16]; 256];
+    let mut mask = 0;
+    while mask < 256 {
+        let (mut lane, mut to) = (0, 0);
+        while lane < 8 {
+            if mask & (1 << lane) != 0 {
+                table[mask][2 * to] = 2 * lane as u8;
+                table[mask][2 * to + 1] = 2 * lane as u8 + 1;
+                to += 1;
+            }
+            lane += 1;
+        }
+        mask += 1;
+    }
+    table
+};
+
+/// Lane by lane, the value of the nearest lane at or before it where `valid` is set, or
+/// `carry` where there is none: a forward fill in three shift-and-blend steps.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fill_forward(
+    valid: std::arch::x86_64::__m128i,
+    values: std::arch::x86_64::__m128i,
+    carry: u16,
+) -> std::arch::x86_64::__m128i {
+    use std::arch::x86_64::*;
+    let mut v = _mm_and_si128(values, valid);
+    let mut m = valid;
+    let (sv, sm) = (_mm_slli_si128::<2>(v), _mm_slli_si128::<2>(m));
+    v = _mm_blendv_epi8(sv, v, m);
+    m = _mm_or_si128(m, sm);
+    let (sv, sm) = (_mm_slli_si128::<4>(v), _mm_slli_si128::<4>(m));
+    v = _mm_blendv_epi8(sv, v, m);
+    m = _mm_or_si128(m, sm);
+    let (sv, sm) = (_mm_slli_si128::<8>(v), _mm_slli_si128::<8>(m));
+    v = _mm_blendv_epi8(sv, v, m);
+    m = _mm_or_si128(m, sm);
+    _mm_blendv_epi8(_mm_set1_epi16(carry as i16), v, m)
+}
+
+/// Decodes eight EVT 3.0 words if every one is ADDR_Y, ADDR_X or TIME_LOW and every
+/// ADDR_X event lies inside `w_lim` × `h_lim`; otherwise writes nothing and returns
+/// None. `y` and `t_low` are the row and the time's low 12 bits before the block (the
+/// time base stays `time_base_us`: no TIME_HIGH is among the words).
+///
+/// Each ADDR_X takes the row of the last ADDR_Y and the time of the last TIME_LOW before
+/// it (forward fills over the lanes), the ADDR_X lanes are moved to the front, and all
+/// eight slots of `dst` are written in the layout of [`Event`]; the first n of them are
+/// the block's events. Returns (n, the row and the time's low bits after the block).
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn scattered_block_avx2(
+    src: &[u8],
+    time_base_us: u64,
+    y: u16,
+    t_low: u16,
+    w_lim: u16,
+    h_lim: u16,
+    dst: &mut [std::mem::MaybeUninit<Event>],
+) -> Option<(usize, u16, u16)> {
+    use std::arch::x86_64::*;
+    const { assert!(std::mem::size_of::<Event>() == 16) };
+    if src.len() < 16 || dst.len() < 8 {
+        return None;
+    }
+    // SAFETY: `src` holds at least 16 bytes (checked above); an unaligned load.
+    let w = unsafe { _mm_loadu_si128(src.as_ptr().cast()) };
+    let ty = _mm_srli_epi16::<12>(w);
+    let is_y = _mm_cmpeq_epi16(ty, _mm_set1_epi16(EVT_ADDR_Y as i16));
+    let is_x = _mm_cmpeq_epi16(ty, _mm_set1_epi16(EVT_ADDR_X as i16));
+    let is_t = _mm_cmpeq_epi16(ty, _mm_set1_epi16(EVT_TIME_LOW as i16));
+    if _mm_movemask_epi8(_mm_or_si128(_mm_or_si128(is_y, is_x), is_t)) != 0xFFFF {
+        return None;
+    }
+    let v11 = _mm_and_si128(w, _mm_set1_epi16(0x7FF));
+    let rows = fill_forward(is_y, v11, y);
+    let times = fill_forward(is_t, _mm_and_si128(w, _mm_set1_epi16(0xFFF)), t_low);
+    // Coordinates have 11 bits: a limit above 2048 checks nothing more.
+    let (w_max, h_max) = (w_lim.min(2048) as i16, h_lim.min(2048) as i16);
+    let inside = _mm_and_si128(
+        _mm_cmpgt_epi16(_mm_set1_epi16(w_max), v11),
+        _mm_cmpgt_epi16(_mm_set1_epi16(h_max), rows),
+    );
+    if _mm_movemask_epi8(_mm_andnot_si128(inside, is_x)) != 0 {
+        return None;
+    }
+    let mask = (_mm_movemask_epi8(_mm_packs_epi16(is_x, _mm_setzero_si128())) & 0xFF) as usize;
+    let order = COMPACT_LANES.get(mask)?;
+    // SAFETY: `order` is 16 bytes; an unaligned load.
+    let order = unsafe { _mm_loadu_si128(order.as_ptr().cast()) };
+    let xs_p = _mm_shuffle_epi8(w, order);
+    let xs = _mm_and_si128(xs_p, _mm_set1_epi16(0x7FF));
+    let ps = _mm_and_si128(_mm_srli_epi16::<11>(xs_p), _mm_set1_epi16(1));
+    let ys = _mm_shuffle_epi8(rows, order);
+    let ts = _mm_shuffle_epi8(times, order);
+    // Bytes 8..16 of each event: x | y << 16 | p << 32.
+    let zero = _mm_setzero_si128();
+    let (xy_lo, xy_hi) = (_mm_unpacklo_epi16(xs, ys), _mm_unpackhi_epi16(xs, ys));
+    let (p_lo, p_hi) = (_mm_unpacklo_epi16(ps, zero), _mm_unpackhi_epi16(ps, zero));
+    let rest = [
+        _mm_unpacklo_epi32(xy_lo, p_lo),
+        _mm_unpackhi_epi32(xy_lo, p_lo),
+        _mm_unpacklo_epi32(xy_hi, p_hi),
+        _mm_unpackhi_epi32(xy_hi, p_hi),
+    ];
+    // Bytes 0..8: the time base with the low 12 bits of the time.
+    let base = _mm_set1_epi64x(time_base_us as i64);
+    let t_pairs = [
+        _mm_or_si128(base, _mm_cvtepu16_epi64(ts)),
+        _mm_or_si128(base, _mm_cvtepu16_epi64(_mm_srli_si128::<4>(ts))),
+        _mm_or_si128(base, _mm_cvtepu16_epi64(_mm_srli_si128::<8>(ts))),
+        _mm_or_si128(base, _mm_cvtepu16_epi64(_mm_srli_si128::<12>(ts))),
+    ];
+    let out: *mut __m128i = dst.as_mut_ptr().cast();
+    for (i, (t2, r2)) in t_pairs.into_iter().zip(rest).enumerate() {
+        // SAFETY: `dst` holds at least 8 slots of 16 bytes; slots 2i and 2i + 1 are
+        // written whole (the padding with zeros).
+        unsafe {
+            _mm_storeu_si128(out.add(2 * i), _mm_unpacklo_epi64(t2, r2));
+            _mm_storeu_si128(out.add(2 * i + 1), _mm_unpackhi_epi64(t2, r2));
+        }
+    }
+    let y_last = _mm_extract_epi16::<7>(rows) as u16;
+    let t_last = _mm_extract_epi16::<7>(times) as u16;
+    Some((mask.count_ones() as usize, y_last, t_last))
 }
 
 impl Decoder for Evt3Decoder {
@@ -740,6 +895,12 @@ mod tests {
     use super::*;
 
     fn decode_words(words: &[u16], sensor: Option<SensorSize>) -> Result<Chunk> {
+        decode_in(words, sensor, 3)
+    }
+
+    /// Decodes `words` in chunks of at most `chunk` events: 3 keeps every word on the
+    /// word-by-word path, a large chunk lets eight-word blocks take the AVX2 path.
+    fn decode_in(words: &[u16], sensor: Option<SensorSize>, chunk: usize) -> Result<Chunk> {
         let mut bytes = b"% evt 3.0\n".to_vec();
         for w in words {
             bytes.extend_from_slice(&w.to_le_bytes());
@@ -747,8 +908,77 @@ mod tests {
         let mut d =
             super::super::open_bytes(bytes, Format::Evt3, &ReadOptions::with_sensor(sensor))?;
         let mut c = Chunk::default();
-        while d.decode(3, &mut c)? {}
+        while d.decode(chunk, &mut c)? {}
         Ok(c)
+    }
+
+    /// Random streams of mostly ADDR_Y, ADDR_X and TIME_LOW words (the blocks the AVX2
+    /// path takes), with TIME_HIGH (wraps included), vectors, triggers and ignored words
+    /// at random places, and with `outside`, ADDR_X words beyond a 640×480 sensor.
+    fn random_words(seed: u64, n: usize, outside: bool) -> Vec<u16> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut words = vec![w(EVT_TIME_HIGH, rng.random_range(0..4096))];
+        while words.len() < n {
+            let word = match rng.random_range(0..200u32) {
+                0 => w(EVT_TIME_HIGH, rng.random_range(0..4096)),
+                1..=3 => {
+                    // A vector word right after its base, as the sensor writes them.
+                    let pol = rng.random_range(0..2) << 11;
+                    words.push(w(VECT_BASE_X, rng.random_range(0..600) | pol));
+                    if rng.random_bool(0.5) {
+                        w(VECT_12, rng.random_range(0..4096))
+                    } else {
+                        w(VECT_8, rng.random_range(0..256))
+                    }
+                }
+                4 => w(EXT_TRIGGER, (rng.random_range(0..16) << 8) | 1),
+                5 => w(0xE, rng.random_range(0..4096)),
+                6 if outside => w(EVT_ADDR_X, 640 + rng.random_range(0..1400)),
+                7..=40 => w(EVT_TIME_LOW, rng.random_range(0..4096)),
+                41..=110 => w(EVT_ADDR_Y, rng.random_range(0..480)),
+                _ => w(
+                    EVT_ADDR_X,
+                    rng.random_range(0..640) | (rng.random_range(0..2) << 11),
+                ),
+            };
+            words.push(word);
+        }
+        words
+    }
+
+    #[test]
+    fn blocks_of_eight_decode_as_word_by_word() {
+        let sensor = Some(SensorSize::new(640, 480));
+        for seed in 0..20 {
+            let words = random_words(seed, 6000, false);
+            let slow = decode_in(&words, sensor, 3).unwrap();
+            for chunk in [8, 9, 100, 1 << 20] {
+                let fast = decode_in(&words, sensor, chunk).unwrap();
+                assert_eq!(fast.events, slow.events, "seed {seed}, chunk {chunk}");
+                assert_eq!(fast.triggers, slow.triggers, "seed {seed}, chunk {chunk}");
+            }
+            assert!(slow.events.len() > 2000, "{}", slow.events.len());
+        }
+    }
+
+    #[test]
+    fn an_event_outside_the_sensor_in_a_block_is_named_as_word_by_word() {
+        let sensor = Some(SensorSize::new(640, 480));
+        for seed in 0..20 {
+            let words = random_words(100 + seed, 4000, true);
+            let slow = decode_in(&words, sensor, 3).unwrap_err().to_string();
+            let e = decode_in(&words, sensor, 1 << 20).unwrap_err();
+            assert_eq!(e.to_string(), slow, "seed {seed}");
+            assert!(
+                matches!(e, EventError::OutOfBounds { x: 640.., .. }),
+                "seed {seed}: {e}"
+            );
+            assert!(
+                slow.contains("lies outside the 640x480 sensor (byte "),
+                "{slow}"
+            );
+        }
     }
 
     fn w(ty: u16, content: u16) -> u16 {
