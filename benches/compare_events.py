@@ -7,8 +7,8 @@ own generator, so every library reads the same stream) turned into 300 count fra
   - NumPy ``np.bincount`` per window,
   - dv-processing ``Accumulator`` and ``EdgeMapAccumulator`` (``sliceTime`` per window).
 Decoding: EVT3 and EVT2 files written by faery (an independent encoder) from the same
-stream, decoded by fresh, faery, and expelliarmus (EVT2/EVT3); DAT by fresh and
-expelliarmus.
+stream, decoded by fresh, faery and expelliarmus; a DAT file written by expelliarmus,
+decoded by fresh and expelliarmus.
 
 Each decoder is timed twice: warm (best of ``--repeat`` reads in this process, where the
 allocator reuses the memory of the previous read) and cold (one read in a new process,
@@ -44,6 +44,7 @@ import numpy as np
 WIDTH, HEIGHT = 800, 720
 DURATION_US = 10_000_000
 WINDOW_US = 33_333
+LIBS = ("fresh", "faery", "expelliarmus")
 
 
 def best_time(fn: Callable[[], Any], repeat: int) -> float:
@@ -174,12 +175,25 @@ def decode_benches(ev: np.ndarray, repeat: int) -> list[tuple[str, str, float, f
                 path = Path(tmp) / f"{version}.raw"
                 fe.write(path, ev, format=version, width=WIDTH, height=HEIGHT)
                 files[version] = path
+        try:
+            import expelliarmus
+
+            arr = np.zeros(len(ev), dtype=[("t", "<i8"), ("x", "<i2"), ("y", "<i2"), ("p", "u1")])
+            arr["t"], arr["x"], arr["y"], arr["p"] = ev["t"], ev["x"], ev["y"], ev["p"]
+            path = Path(tmp) / "cd.dat"
+            expelliarmus.Wizard(encoding="dat").save(fpath=str(path), arr=arr)
+            files["dat"] = path
+            del arr
+        except Exception as e:
+            print(f"  expelliarmus could not write a DAT file ({e}); DAT skipped")
         for version, path in files.items():
             got = fe.read(path)
             if len(got.events) != len(ev) or not np.array_equal(got.events["t"], ev["t"]):
                 print(f"  warning: fresh decoded {len(got.events)} events from {path.name}")
             del got
-            for lib in ("fresh", "faery", "expelliarmus"):
+            # faery refuses the DAT event type byte expelliarmus writes.
+            libs = ("fresh", "expelliarmus") if version == "dat" else LIBS
+            for lib in libs:
                 try:
                     warm = best_time(lambda p=path, v=version, lb=lib: read_with(lb, v, p), repeat)
                     rows.append((version, lib, warm, cold_read(lib, version, path)))
