@@ -245,7 +245,7 @@ def main() -> None:
         )
     if args.skip_decode:
         return
-    print("\ndecoding (files written by faery from the same stream)")
+    print("\ndecoding (EVT files written by faery, DAT by expelliarmus, from the same stream)")
     del store
     rows = decode_benches(ev, args.repeat)
     warm_s = {fmt: w for fmt, lib, w, _ in rows if lib == "fresh"}
