@@ -12,6 +12,7 @@ if not hasattr(_fresh, "SynthTarget"):  # bindings not wired into this build yet
     pytest.skip("fresh._fresh has no synth bindings", allow_module_level=True)
 
 from fresh import dataset, synth  # noqa: E402
+from fresh.exceptions import FreshValueError  # noqa: E402
 
 FRAMES = 20
 
@@ -46,6 +47,24 @@ def test_sequence_round_trips_and_passes_the_checker(satty1, tmp_path):
     t, x, y, p = (int(v) for v in lines[0].split(","))
     e = satty1.events[0]
     assert (t, x, y, p) == (e["t"], e["x"], e["y"], e["p"])
+
+
+def test_streamed_writing_equals_the_in_memory_result(satty1, tmp_path, monkeypatch):
+    # make_sequence writes each image as it is made and keeps none; event frames in
+    # batches (3 here, so that batches split the windows). The files must be the same
+    # bytes as writing the in-memory result.
+    kept = synth.write_result(satty1, tmp_path / "kept")
+    monkeypatch.setattr(synth, "EVENT_FRAME_BATCH", 3)
+    res = synth.make_sequence(tmp_path / "streamed", satty1.spec, progress=False)
+    assert res.rgb == [] and res.masks == [] and res.event_frames is None
+    streamed = tmp_path / "streamed" / kept.name
+    names = sorted(p.relative_to(kept) for p in kept.rglob("*") if p.is_file())
+    assert names == sorted(p.relative_to(streamed) for p in streamed.rglob("*") if p.is_file())
+    assert len(names) > 2 * FRAMES
+    for name in names:
+        assert (kept / name).read_bytes() == (streamed / name).read_bytes(), name
+    with pytest.raises(FreshValueError, match="holds no images"):
+        synth.write_result(res, tmp_path / "again")
 
 
 def test_glare_frame_saturates_while_events_outline_the_body(satty1):

@@ -53,6 +53,7 @@ __all__ = [
     "K_FRESH",
     "LANDMARK_COUNTS",
     "TARGETS",
+    "FrameSink",
     "SequenceSpec",
     "SynthResult",
     "TargetLike",
@@ -78,6 +79,8 @@ K_FRESH = np.array([[1289.07, 0.0, 400.0], [0.0, 1289.07, 360.0], [0.0, 0.0, 1.0
 """The FRESH aligned intrinsics (pixels)."""
 FRAME_PERIOD_US = 33_333
 """RGB frame period (30 fps) and event-frame window, microseconds."""
+EVENT_FRAME_BATCH = 256
+"""Event frames made (and handed to a sink) at a time by :func:`run_sequence`."""
 DISTANCES_MM = {
     "satty": {"close": 450.0, "far": 700.0},
     "cassini": {"close": 1000.0, "far": 1300.0},
@@ -528,9 +531,15 @@ def _event_frames(
     return np.asarray(fr.frames, dtype=np.uint8)
 
 
+#: Where :func:`run_sequence` hands each image when it keeps none:
+#: ``sink(kind, n, image)``, kind ``"rgb"`` (H×W×3) or ``"event"`` (H×W), n the frame.
+FrameSink = Callable[[str, int, npt.NDArray[np.uint8]], None]
+
+
 @dataclass
 class SynthResult:
-    """What :func:`run_sequence` produced, in memory (also what was written)."""
+    """What :func:`run_sequence` produced, in memory (also what was written). With a
+    sink, ``rgb``, ``masks`` and ``event_frames`` stay empty."""
 
     spec: SequenceSpec
     rgb: list[npt.NDArray[np.uint8]] = field(default_factory=list)
@@ -568,8 +577,16 @@ def run_sequence(
     low_motion_deg_s: float = 8.0,
     progress: bool = True,
     sim_options: dict[str, Any] | None = None,
+    sink: FrameSink | None = None,
 ) -> SynthResult:
-    """Renders, exposes and simulates events for ``spec``; nothing is written."""
+    """Renders, exposes and simulates events for ``spec``; nothing is written.
+
+    Without ``sink`` every image is kept in the result (``rgb``, ``masks``,
+    ``event_frames``). With one, each image goes to ``sink(kind, n, image)`` (kind
+    ``"rgb"`` as soon as frame n is exposed, ``"event"`` after the run, in batches of
+    windows) and the result keeps none, so that memory stays bounded by the event
+    stream: the paper's 6,480-frame training routine held 18.6 GB of images otherwise.
+    """
     tgt = spec.target_object if spec.target_object is not None else get_target(spec.target)
     opts = {"seed": spec.seed}
     opts.update(sim_options or {})
@@ -641,8 +658,11 @@ def run_sequence(
                 flare_strength=0.0,
             )
         mask = np.isfinite(depth)
-        res.rgb.append(rgb)
-        res.masks.append(mask)
+        if sink is None:
+            res.rgb.append(rgb)
+            res.masks.append(mask)
+        else:
+            sink("rgb", frame_n, rgb)
         ts[frame_n] = step_t[j]
         covered = int(mask.sum())
         sat[frame_n] = float((rgb[mask].max(axis=-1) == 255).sum()) / covered if covered else 0.0
@@ -660,7 +680,17 @@ def run_sequence(
     res.saturated_fraction = sat
     res.sun_angle_deg = sun_ang
     res.angular_speed_deg_s = _angular_speed_deg_s(spec)
-    res.event_frames = _event_frames(ev["t"], ev["x"], ev["y"], ev["p"], ts)
+    if sink is None:
+        res.event_frames = _event_frames(ev["t"], ev["x"], ev["y"], ev["p"], ts)
+    else:
+        for a in range(0, spec.frames, EVENT_FRAME_BATCH):
+            b = min(a + EVENT_FRAME_BATCH, spec.frames)
+            # The events of windows [ts[a] - period, ts[b - 1]): the stream is in time order.
+            lo, hi = np.searchsorted(ev["t"], [ts[a] - FRAME_PERIOD_US, ts[b - 1]])
+            part = ev[lo:hi]
+            frames = _event_frames(part["t"], part["x"], part["y"], part["p"], ts[a:b])
+            for n, img in enumerate(frames, start=a):
+                sink("event", n, img)
     if spec.camera_effects:
         harsh = (sat >= harsh_fraction) | (sun_ang < flare_max_angle_deg)
     else:
@@ -711,13 +741,29 @@ def _subset(labels: Labels, idx: Sequence[int]) -> Labels:
 
 def write_result(res: SynthResult, out: os.PathLike[str] | str) -> Path:
     """Writes ``res`` in the FRESH layout under ``out / res.spec.name``; returns it."""
-    seq = Path(out) / res.spec.name
-    (seq / "frames").mkdir(parents=True, exist_ok=True)
-    (seq / "events").mkdir(exist_ok=True)
-    assert res.labels is not None and res.event_frames is not None
+    if res.labels is None or res.event_frames is None or len(res.rgb) != res.spec.frames:
+        raise FreshValueError(
+            "write_result: the result holds no images (run_sequence ran with a sink); "
+            "use make_sequence to write while rendering"
+        )
+    seq = _sequence_dir(res.spec, out)
     for n in range(res.spec.frames):
         _write_png(seq / "frames" / f"{n:05d}_rgb.png", res.rgb[n])
         _write_png(seq / "frames" / f"{n:05d}_event.png", res.event_frames[n])
+    _write_meta(res, seq)
+    return seq
+
+
+def _sequence_dir(spec: SequenceSpec, out: os.PathLike[str] | str) -> Path:
+    seq = Path(out) / spec.name
+    (seq / "frames").mkdir(parents=True, exist_ok=True)
+    (seq / "events").mkdir(exist_ok=True)
+    return seq
+
+
+def _write_meta(res: SynthResult, seq: Path) -> None:
+    """Everything of a sequence but its images: labels, periods, timestamps, events."""
+    assert res.labels is not None
     if res.spec.split == "test":
         write_labels(res.labels, seq / "test.json")
     else:
@@ -730,18 +776,15 @@ def write_result(res: SynthResult, out: os.PathLike[str] | str) -> Path:
         for n, t in enumerate(res.timestamps_us):
             fh.write(f"{n:05d}_rgb.png, {int(t)}\n")
     ev = res.events
-    table = np.stack(
-        [
-            ev["t"].astype(np.int64),
-            ev["x"].astype(np.int64),
-            ev["y"].astype(np.int64),
-            ev["p"].astype(np.int64),
-        ],
-        axis=1,
-    )
     with open(seq / "events" / "events.txt", "w", encoding="utf-8", newline="\n") as fh:
-        np.savetxt(fh, table, fmt="%d", delimiter=",")
-    return seq
+        # In slices, so that the text table never holds the whole stream as int64 rows.
+        for a in range(0, len(ev), 1 << 20):
+            part = ev[a : a + (1 << 20)]
+            table = np.stack(
+                [part["t"].astype(np.int64)] + [part[c].astype(np.int64) for c in ("x", "y", "p")],
+                axis=1,
+            )
+            np.savetxt(fh, table, fmt="%d", delimiter=",")
 
 
 def make_sequence(
@@ -751,7 +794,14 @@ def make_sequence(
     progress: bool = True,
     **options: Any,
 ) -> SynthResult:
-    """Plans nothing: runs ``spec`` (see :func:`run_sequence`) and writes it."""
-    res = run_sequence(spec, progress=progress, **options)
-    write_result(res, out)
+    """Plans nothing: runs ``spec`` (see :func:`run_sequence`) and writes it in the FRESH
+    layout under ``out / spec.name``, each image as soon as it is made (the result keeps
+    no images)."""
+    seq = _sequence_dir(spec, out)
+
+    def sink(kind: str, n: int, image: npt.NDArray[np.uint8]) -> None:
+        _write_png(seq / "frames" / f"{n:05d}_{kind}.png", image)
+
+    res = run_sequence(spec, progress=progress, sink=sink, **options)
+    _write_meta(res, seq)
     return res
