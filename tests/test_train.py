@@ -17,7 +17,13 @@ import pytest
 from fresh import dataset as ds
 from fresh.cli import build_parser, main
 from fresh.train import augment as aug
-from fresh.train.data import DetectorSamples, LandmarkSamples, find_sequences, gaussian_heatmaps
+from fresh.train.data import (
+    DetectorSamples,
+    FrameCache,
+    LandmarkSamples,
+    find_sequences,
+    gaussian_heatmaps,
+)
 
 W, H = 160, 144
 K = np.array([[260.0, 0, 80.0], [0, 260.0, 72.0], [0, 0, 1]])
@@ -117,6 +123,26 @@ def test_samples_reproducible_from_seed(fixture_data: tuple[Path, Path]) -> None
     c = LandmarkSamples(seqs, "rgb", size=64, seed=8)[3]
     assert all(np.array_equal(u, v) for u, v in zip(a, b, strict=True))
     assert not np.array_equal(a[0], c[0])
+
+
+def test_frame_cache_keeps_what_fits_and_samples_do_not_depend_on_it(
+    fixture_data: tuple[Path, Path],
+) -> None:
+    train, _ = fixture_data
+    seqs = find_sequences([train], "train")
+    one = seqs[0].rgb(0).nbytes
+    small = FrameCache(2 * one + 1)  # room for two frames
+    none = FrameCache(0)
+    a = [LandmarkSamples(seqs, "rgb", size=64, seed=7, cache=small)[i] for i in range(5)]
+    b = [LandmarkSamples(seqs, "rgb", size=64, seed=7, cache=none)[i] for i in range(5)]
+    c = [LandmarkSamples(seqs, "rgb", size=64, seed=7, cache=small)[i] for i in range(5)]
+    for u, v, w in zip(a, b, c, strict=True):
+        assert all(np.array_equal(p, q) for p, q in zip(u, v, strict=True))
+        assert all(np.array_equal(p, q) for p, q in zip(u, w, strict=True))
+    assert len(small) == 2 and small.used_bytes == 2 * one
+    assert len(none) == 0 and none.used_bytes == 0
+    with pytest.raises(ValueError, match="budget"):
+        FrameCache(-1)
 
 
 def test_detector_samples_centre(fixture_data: tuple[Path, Path]) -> None:

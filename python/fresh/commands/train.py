@@ -82,6 +82,13 @@ def register(parser: argparse.ArgumentParser) -> None:
         p.add_argument("--widths", default=None, help="five channel widths, e.g. 12,24,32,48,64")
         p.add_argument("--val-every", type=int, default=250)
         p.add_argument("--ckpt-every", type=int, default=200)
+        p.add_argument(
+            "--cache-gb",
+            type=float,
+            default=8.0,
+            help="decoded training frames kept in memory, GB (default 8; ≈ 1.7 per 1,000 "
+            "RGB frames); frames beyond it are decoded again when drawn",
+        )
         p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
         p.add_argument(
             "--max-minutes",
@@ -121,6 +128,7 @@ def _run_train(args: argparse.Namespace) -> int:
         dropout_where=args.dropout_where,
         val_every=args.val_every,
         ckpt_every=args.ckpt_every,
+        cache_gb=args.cache_gb,
         loss=getattr(args, "loss", "mse"),
     )
     if widths is not None:

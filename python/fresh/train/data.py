@@ -82,6 +82,35 @@ class _Frame:
     index: int
 
 
+class FrameCache:
+    """Decoded training frames kept in memory, up to ``budget_bytes`` in all.
+
+    PNG decoding costs more than a training step's augmentation, so frames are decoded
+    once; a frame that does not fit the budget is decoded again each time it is drawn
+    (none is evicted: with frames drawn uniformly, the hit rate is the share that fits,
+    as with any eviction rule). Results never depend on the budget, only the speed.
+    """
+
+    def __init__(self, budget_bytes: int) -> None:
+        if budget_bytes < 0:
+            raise ValueError(f"cache budget must be >= 0 bytes, got {budget_bytes}")
+        self.budget_bytes = budget_bytes
+        self.used_bytes = 0
+        self._frames: dict[tuple[int, int], U8] = {}
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def get(self, key: tuple[int, int]) -> U8 | None:
+        return self._frames.get(key)
+
+    def put(self, key: tuple[int, int], image: U8) -> None:
+        if key in self._frames or self.used_bytes + image.nbytes > self.budget_bytes:
+            return
+        self._frames[key] = image
+        self.used_bytes += image.nbytes
+
+
 class _Base:
     def __init__(
         self,
@@ -89,7 +118,7 @@ class _Base:
         channel: str,
         augment: bool,
         seed: int,
-        cache: dict[tuple[int, int], U8] | None = None,
+        cache: FrameCache | None = None,
     ) -> None:
         if channel not in ("rgb", "event"):
             raise ValueError(f"channel must be rgb or event, got {channel!r}")
@@ -114,12 +143,14 @@ class _Base:
         costs more than a training step's augmentation, and the training sets are a
         few GB decoded."""
         key = (f.seq, f.index)
-        if self.cache is not None and key in self.cache:
-            return self.cache[key]
+        if self.cache is not None:
+            hit = self.cache.get(key)
+            if hit is not None:
+                return hit
         seq = self.sequences[f.seq]
         img = seq.rgb(f.index) if self.channel == "rgb" else seq.event(f.index)
         if self.cache is not None:
-            self.cache[key] = img
+            self.cache.put(key, img)
         return img
 
     def _finish(self, crop: U8, rng: np.random.Generator) -> F32:
@@ -171,7 +202,7 @@ class LandmarkSamples(_Base):
         stride: int = 4,
         augment: bool = True,
         seed: int = 0,
-        cache: dict[tuple[int, int], U8] | None = None,
+        cache: FrameCache | None = None,
     ) -> None:
         super().__init__(sequences, channel, augment, seed, cache)
         self.size = size
@@ -215,7 +246,7 @@ class DetectorSamples(_Base):
         stride: int = 4,
         augment: bool = True,
         seed: int = 0,
-        cache: dict[tuple[int, int], U8] | None = None,
+        cache: FrameCache | None = None,
     ) -> None:
         super().__init__(sequences, channel, augment, seed, cache)
         self.size = size

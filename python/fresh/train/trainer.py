@@ -38,7 +38,7 @@ from fresh.models import (
     letterbox_transform,
     transform_points,
 )
-from fresh.train.data import DetectorSamples, LandmarkSamples, find_sequences
+from fresh.train.data import DetectorSamples, FrameCache, LandmarkSamples, find_sequences
 from fresh.train.nets import CenterNet, DetectorExport, HeatmapNet, count_parameters
 
 RECIPE = "fresh-train-1"
@@ -74,6 +74,7 @@ class TrainConfig:
     ckpt_every: int = 200
     val_every: int = 250
     val_frames: int = 60
+    cache_gb: float = 8.0  # decoded training frames kept in memory (FrameCache)
     log_every: int = 25
     recipe: str = RECIPE
 
@@ -312,7 +313,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
         )
     t_start = time.time()
     model.train()
-    cache: dict[tuple[int, int], Any] = {}  # decoded frames, shared by the stages
+    cache = FrameCache(int(cfg.cache_gb * 1e9))  # decoded frames, shared by the stages
     while stage_i < len(cfg.stages):
         st = cfg.stages[stage_i]
         if cfg.kind == "landmarks":
