@@ -1,9 +1,10 @@
 //! Prophesee DAT files with `Event2d` CD events (the OpenEB / expelliarmus reading).
 //!
 //! Layout: `%` header lines (`% Data file containing ... Event2d ...` or `... CD events`,
-//! `% Version 2`, optional `% Height H` / `% Width W`), then one byte of event type and one byte of
-//! event size (8), then 8-byte little-endian records: `u32` timestamp in µs, then `u32`
-//! with x in bits 13..0, y in bits 27..14 and polarity in bits 31..28 (non-zero = ON).
+//! `% Version 2`, optional `% Height H` / `% Width W`), then one byte of event type and
+//! one byte of event size (8), then 8-byte little-endian records: `u32` timestamp in µs,
+//! then `u32` with x in bits 13..0, y in bits 27..14 and polarity in bits 31..28
+//! (non-zero = ON).
 
 use super::reader::{ByteReader, read_percent_header};
 use super::{Chunk, Decoder, Format, ReadOptions, check_bounds};
