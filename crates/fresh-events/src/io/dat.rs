@@ -215,8 +215,7 @@ fn unpack(r: &[u8]) -> (u32, u16, u16, u8) {
 
 /// Decodes four records into `dst` if all four lie inside `w_lim` × `h_lim`;
 /// otherwise writes nothing and returns false. Each 64-bit lane holds one record
-/// (t in the low half, the packed address in the high half) and becomes one event:
-/// t zero-extended, then x | y << 16, then p.
+/// (t in the low half, the packed address in the high half) and becomes one event.
 ///
 /// # Safety
 /// The CPU must have AVX2.
@@ -229,8 +228,10 @@ unsafe fn records_avx2(
     dst: &mut [std::mem::MaybeUninit<Event>],
 ) -> bool {
     use std::arch::x86_64::*;
-    const { assert!(std::mem::size_of::<Event>() == 16) };
-    if src.len() < 4 * RECORD || dst.len() < 4 {
+    let Some(dst) = dst.first_chunk_mut::<4>() else {
+        return false;
+    };
+    if src.len() < 4 * RECORD {
         return false;
     }
     // SAFETY: `src` holds at least 32 bytes (checked above); an unaligned load.
@@ -254,20 +255,8 @@ unsafe fn records_avx2(
         _mm256_srli_epi64::<28>(d),
         _mm256_set1_epi64x(15),
     ));
-    let rest = _mm256_or_si256(
-        _mm256_or_si256(x, _mm256_slli_epi64::<16>(y)),
-        _mm256_slli_epi64::<32>(p),
-    );
     let t = _mm256_and_si256(v, _mm256_set1_epi64x(0xFFFF_FFFF));
-    let e02 = _mm256_unpacklo_epi64(t, rest);
-    let e13 = _mm256_unpackhi_epi64(t, rest);
-    let out: *mut __m256i = dst.as_mut_ptr().cast();
-    // SAFETY: `dst` holds at least 4 slots of 16 bytes = two 32-byte unaligned stores;
-    // every byte of them is written (the padding with zeros).
-    unsafe {
-        _mm256_storeu_si256(out, _mm256_permute2x128_si256::<0x20>(e02, e13));
-        _mm256_storeu_si256(out.add(1), _mm256_permute2x128_si256::<0x31>(e02, e13));
-    }
+    super::simd::store_events4(dst, t, super::simd::pack_xyp(x, y, p));
     true
 }
 

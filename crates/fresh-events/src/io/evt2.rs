@@ -209,10 +209,8 @@ impl State {
 /// `w_lim` × `h_lim` (the caller's time base `base_us` holds for all of them, as no
 /// TIME_HIGH is among them); otherwise writes nothing and returns false.
 ///
-/// The events are built in registers and stored as four 32-byte writes of two events
-/// each, in the layout of [`Event`]: t (8 bytes: `base_us` with the word's six time bits
-/// in its low bits, which are zero in a time base), then x | y << 16, then p with its
-/// zero padding.
+/// The checks run on the eight words at once; the events are built four at a time in
+/// 64-bit lanes and stored with [`super::simd::store_events4`].
 ///
 /// # Safety
 /// The CPU must have AVX2.
@@ -226,8 +224,13 @@ unsafe fn cd_block_avx2(
     dst: &mut [std::mem::MaybeUninit<Event>],
 ) -> bool {
     use std::arch::x86_64::*;
-    const { assert!(std::mem::size_of::<Event>() == 16) };
-    if src.len() < 32 || dst.len() < 8 {
+    let Some((lo, tail)) = dst.split_first_chunk_mut::<4>() else {
+        return false;
+    };
+    let Some(hi) = tail.first_chunk_mut::<4>() else {
+        return false;
+    };
+    if src.len() < 32 {
         return false;
     }
     // SAFETY: `src` holds at least 32 bytes (checked above); an unaligned load.
@@ -246,31 +249,21 @@ unsafe fn cd_block_avx2(
     if _mm256_movemask_epi8(inside) != -1 {
         return false;
     }
-    let t_lo = _mm256_or_si256(
-        _mm256_set1_epi32(base_us as u32 as i32),
-        _mm256_and_si256(_mm256_srli_epi32::<22>(w), _mm256_set1_epi32(0x3F)),
-    );
-    let t_hi = _mm256_set1_epi32((base_us >> 32) as u32 as i32);
-    let xy = _mm256_or_si256(x, _mm256_slli_epi32::<16>(y));
-    let p = _mm256_srli_epi32::<28>(w);
-    // A 4×8 transpose of (t_lo, t_hi, xy, p): lane pairs (i, i + 4) of each 256-bit
-    // register first, then the 128-bit halves put in event order.
-    let t01 = _mm256_unpacklo_epi32(t_lo, t_hi);
-    let t23 = _mm256_unpackhi_epi32(t_lo, t_hi);
-    let r01 = _mm256_unpacklo_epi32(xy, p);
-    let r23 = _mm256_unpackhi_epi32(xy, p);
-    let e04 = _mm256_unpacklo_epi64(t01, r01);
-    let e15 = _mm256_unpackhi_epi64(t01, r01);
-    let e26 = _mm256_unpacklo_epi64(t23, r23);
-    let e37 = _mm256_unpackhi_epi64(t23, r23);
-    let out: *mut __m256i = dst.as_mut_ptr().cast();
-    // SAFETY: `dst` holds at least 8 slots of 16 bytes = four 32-byte unaligned stores;
-    // every byte of them is written (the padding with zeros).
-    unsafe {
-        _mm256_storeu_si256(out, _mm256_permute2x128_si256::<0x20>(e04, e15));
-        _mm256_storeu_si256(out.add(1), _mm256_permute2x128_si256::<0x20>(e26, e37));
-        _mm256_storeu_si256(out.add(2), _mm256_permute2x128_si256::<0x31>(e04, e15));
-        _mm256_storeu_si256(out.add(3), _mm256_permute2x128_si256::<0x31>(e26, e37));
+    // Four events per 128-bit half of the words, widened to 64-bit lanes. `base_us` has
+    // its low six bits clear, so adding the word's six time bits is an OR.
+    let base = _mm256_set1_epi64x(base_us as i64);
+    let halves = [_mm256_castsi256_si128(w), _mm256_extracti128_si256::<1>(w)];
+    for (half, slots) in halves.into_iter().zip([lo, hi]) {
+        let w64 = _mm256_cvtepu32_epi64(half);
+        let mask11 = _mm256_set1_epi64x(0x7FF);
+        let y = _mm256_and_si256(w64, mask11);
+        let x = _mm256_and_si256(_mm256_srli_epi64::<11>(w64), mask11);
+        let p = _mm256_srli_epi64::<28>(w64);
+        let t = _mm256_or_si256(
+            base,
+            _mm256_and_si256(_mm256_srli_epi64::<22>(w64), _mm256_set1_epi64x(0x3F)),
+        );
+        super::simd::store_events4(slots, t, super::simd::pack_xyp(x, y, p));
     }
     true
 }

@@ -429,8 +429,8 @@ fn fill_forward(
 ///
 /// Each ADDR_X takes the row of the last ADDR_Y and the time of the last TIME_LOW before
 /// it (forward fills over the lanes), the ADDR_X lanes are moved to the front, and all
-/// eight slots of `dst` are written in the layout of [`Event`]; the first n of them are
-/// the block's events. Returns (n, the row and the time's low bits after the block).
+/// eight slots of `dst` are written with [`super::simd::store_events4`]; the first n of
+/// them are the block's events. Returns (n, the row and the time's low bits after the block).
 ///
 /// # Safety
 /// The CPU must have AVX2.
@@ -446,8 +446,9 @@ unsafe fn scattered_block_avx2(
     dst: &mut [std::mem::MaybeUninit<Event>],
 ) -> Option<(usize, u16, u16)> {
     use std::arch::x86_64::*;
-    const { assert!(std::mem::size_of::<Event>() == 16) };
-    if src.len() < 16 || dst.len() < 8 {
+    let (lo, tail) = dst.split_first_chunk_mut::<4>()?;
+    let hi = tail.first_chunk_mut::<4>()?;
+    if src.len() < 16 {
         return None;
     }
     // SAFETY: `src` holds at least 16 bytes (checked above); an unaligned load.
@@ -480,32 +481,16 @@ unsafe fn scattered_block_avx2(
     let ps = _mm_and_si128(_mm_srli_epi16::<11>(xs_p), _mm_set1_epi16(1));
     let ys = _mm_shuffle_epi8(rows, order);
     let ts = _mm_shuffle_epi8(times, order);
-    // Bytes 8..16 of each event: x | y << 16 | p << 32.
-    let zero = _mm_setzero_si128();
-    let (xy_lo, xy_hi) = (_mm_unpacklo_epi16(xs, ys), _mm_unpackhi_epi16(xs, ys));
-    let (p_lo, p_hi) = (_mm_unpacklo_epi16(ps, zero), _mm_unpackhi_epi16(ps, zero));
-    let rest = [
-        _mm_unpacklo_epi32(xy_lo, p_lo),
-        _mm_unpackhi_epi32(xy_lo, p_lo),
-        _mm_unpacklo_epi32(xy_hi, p_hi),
-        _mm_unpackhi_epi32(xy_hi, p_hi),
-    ];
-    // Bytes 0..8: the time base with the low 12 bits of the time.
-    let base = _mm_set1_epi64x(time_base_us as i64);
-    let t_pairs = [
-        _mm_or_si128(base, _mm_cvtepu16_epi64(ts)),
-        _mm_or_si128(base, _mm_cvtepu16_epi64(_mm_srli_si128::<4>(ts))),
-        _mm_or_si128(base, _mm_cvtepu16_epi64(_mm_srli_si128::<8>(ts))),
-        _mm_or_si128(base, _mm_cvtepu16_epi64(_mm_srli_si128::<12>(ts))),
-    ];
-    let out: *mut __m128i = dst.as_mut_ptr().cast();
-    for (i, (t2, r2)) in t_pairs.into_iter().zip(rest).enumerate() {
-        // SAFETY: `dst` holds at least 8 slots of 16 bytes; slots 2i and 2i + 1 are
-        // written whole (the padding with zeros).
-        unsafe {
-            _mm_storeu_si128(out.add(2 * i), _mm_unpacklo_epi64(t2, r2));
-            _mm_storeu_si128(out.add(2 * i + 1), _mm_unpackhi_epi64(t2, r2));
-        }
+    // Four events per half of the compacted lanes, widened to 64-bit lanes; the time
+    // base has its low 12 bits clear, so adding the low bits is an OR.
+    let base = _mm256_set1_epi64x(time_base_us as i64);
+    for (half, slots) in [lo, hi].into_iter().enumerate() {
+        let lanes = |v: __m128i| {
+            let v = if half == 0 { v } else { _mm_srli_si128::<8>(v) };
+            _mm256_cvtepu16_epi64(v)
+        };
+        let xyp = super::simd::pack_xyp(lanes(xs), lanes(ys), lanes(ps));
+        super::simd::store_events4(slots, _mm256_or_si256(base, lanes(ts)), xyp);
     }
     let y_last = _mm_extract_epi16::<7>(rows) as u16;
     let t_last = _mm_extract_epi16::<7>(times) as u16;

@@ -12,6 +12,8 @@ mod evt2;
 mod evt3;
 mod npy;
 mod reader;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 
 use std::fs::File;
 use std::io::{BufWriter, Read};
