@@ -1,7 +1,7 @@
 """Accuracy of fresh's models on held-out synthetic sequences (ONNX Runtime, one thread).
 
     python scripts/eval_models.py --seq DIR... [--models DIR] [--target satty]
-        [--close-mm 650] [--json OUT.json] [--update-defaults]
+        [--close-mm 650] [--include-psi] [--json OUT.json] [--update-defaults]
 
 Measures, per channel, with the shipped models (or the models in ``--models``):
 
@@ -15,9 +15,12 @@ Measures, per channel, with the shipped models (or the models in ``--models``):
   clean close frames);
 - latency: ONNX Runtime per crop, per detector frame and per Q = 32 MC batch.
 
+Frames inside a period of the sequence's ``periods.json`` (harsh lighting or low motion,
+the paper's Ψ; ``fresh synth --kind test`` sequences have both) are left out of every
+measure, since the targets are for clean frames; ``--include-psi`` keeps them.
+
 ``--update-defaults`` writes the measured numbers into each default model's
-``fresh.accuracy`` metadata (needs ``onnx``) and regenerates ``index.json``. All the
-synthetic sequences are clean (no harsh-lighting effects).
+``fresh.accuracy`` metadata (needs ``onnx``) and regenerates ``index.json``.
 """
 
 from __future__ import annotations
@@ -82,6 +85,15 @@ def find_model(
     return None
 
 
+def psi_of(seq: Sequence) -> np.ndarray:
+    """(frames,) bool: the frames inside a harsh-lighting or low-motion period."""
+    return seq.periods.psi_mask(len(seq))
+
+
+def psi_count(seq: Sequence) -> int:
+    return int(psi_of(seq).sum())
+
+
 def scan(directory: Path) -> list[fm.ModelInfo]:
     return [fm.read_info(p) for p in sorted(directory.glob("*.onnx"))]
 
@@ -93,6 +105,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "sequences": [s.name for s in seqs],
         "close_mm": args.close_mm,
         "refine": args.refine,
+        "psi_frames_skipped": 0 if args.include_psi else sum(psi_count(s) for s in seqs),
         "channels": {},
     }
     for channel in ("event", "rgb"):
@@ -116,7 +129,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         t_lm: list[float] = []
         for seq in seqs:
             lab = seq.labels
+            skip = np.zeros(len(seq), dtype=bool) if args.include_psi else psi_of(seq)
             for i in range(len(seq)):
+                if skip[i]:
+                    continue
                 img = seq.rgb(i) if channel == "rgb" else seq.event(i)
                 box_gt = lab.bbox[i].astype(np.float64)
                 box = box_gt
@@ -247,6 +263,11 @@ def main() -> int:
     )
     ap.add_argument("--target", default="satty")
     ap.add_argument("--close-mm", type=float, default=650.0)
+    ap.add_argument(
+        "--include-psi",
+        action="store_true",
+        help="also measure the frames inside harsh-lighting and low-motion periods",
+    )
     ap.add_argument(
         "--refine",
         choices=["quarter", "quadratic", "local", "none"],

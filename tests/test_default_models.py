@@ -83,3 +83,41 @@ def test_mc_variant_varies(frame: Sequence, channel: str) -> None:
     s = mc.predict_mc(img, frame.labels.bbox[0])
     assert s.samples.shape[0] == 32
     assert float(s.std.max()) > 0
+
+
+def test_eval_script_leaves_out_psi_frames(tmp_path: Path) -> None:
+    """scripts/eval_models.py measures the clean frames only: frames inside a period of
+    ``periods.json`` are skipped (counted in ``psi_frames_skipped``) unless --include-psi."""
+    import json
+    import subprocess
+    import sys
+
+    from fresh import synth
+    from fresh.dataset import Periods, write_periods
+
+    spec = synth.plan_test("satty", 1, "close", frames=10, seed=5)
+    synth.make_sequence(tmp_path, spec, progress=False)
+    write_periods(
+        Periods(harsh_lighting=[(2, 4)], low_motion=[(7, 7)]),
+        tmp_path / spec.name / "periods.json",
+    )
+    seq = Sequence(tmp_path / spec.name, split="test")
+    psi = seq.periods.psi_mask(len(seq))
+    assert psi.sum() == 4
+    script = Path(__file__).resolve().parents[1] / "scripts" / "eval_models.py"
+    got = {}
+    for extra in ([], ["--include-psi"]):
+        out = tmp_path / f"acc{len(extra)}.json"
+        subprocess.run(
+            [sys.executable, str(script), "--seq", str(seq.path), "--json", str(out), *extra],
+            check=True,
+            capture_output=True,
+        )
+        got[len(extra)] = json.loads(out.read_text())
+    clean, every = got[0], got[1]
+    assert clean["psi_frames_skipped"] == int(psi.sum())
+    assert every["psi_frames_skipped"] == 0
+    for ch in CHANNELS:
+        assert clean["channels"][ch]["detector"]["frames"] == int((~psi).sum())
+        assert every["channels"][ch]["detector"]["frames"] == len(seq)
+        assert clean["channels"][ch]["landmarks"]["close_frames"] == int((~psi).sum())

@@ -184,10 +184,17 @@ def validate(
     model: torch.nn.Module, cfg: TrainConfig, val_seqs: list[Any], size: int, device: torch.device
 ) -> dict[str, float]:
     """Landmarks: median / mean error in full-image pixels with the label box (no
-    augmentation); detector: mean IoU and the fraction of frames with IoU > 0.5."""
+    augmentation); detector: mean IoU and the fraction of frames with IoU > 0.5; on up to
+    ``cfg.val_frames`` frames outside the sequences' periods."""
     model.eval()
     rng = np.random.default_rng(12345)
-    frames = [(s, i) for s in range(len(val_seqs)) for i in range(len(val_seqs[s]))]
+    # Frames inside a harsh-lighting or low-motion period (``fresh synth --kind test``
+    # sequences have both) are left out: the recipe trains without harsh effects.
+    frames = [
+        (s, int(i))
+        for s in range(len(val_seqs))
+        for i in np.flatnonzero(~val_seqs[s].periods.psi_mask(len(val_seqs[s])))
+    ]
     pick = rng.choice(len(frames), min(cfg.val_frames, len(frames)), replace=False)
     errs: list[float] = []
     ious: list[float] = []
