@@ -319,3 +319,27 @@ def test_detector_training_and_export(fixture_data: tuple[Path, Path], tmp_path:
     assert det.boxes.shape == (1, 4) and 0 <= det.score <= 1
     with pytest.raises(ValueError, match="no MC"):
         export_checkpoint(last, tmp_path / "x.onnx", mc=True)
+
+
+def test_validation_leaves_out_psi_frames(fixture_data: tuple[Path, Path]) -> None:
+    """Validation reads only the frames outside the sequence's periods (harsh lighting,
+    low motion), however many frames it may draw."""
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    from fresh.train.trainer import build_model, validate
+
+    _, val = fixture_data
+    ds.write_periods(ds.Periods(harsh_lighting=[(1, 2)], low_motion=[(4, 4)]), val / "periods.json")
+    read: list[int] = []
+
+    class Recording(ds.Sequence):
+        def event(self, i: int) -> np.ndarray:  # type: ignore[override]
+            read.append(int(i))
+            return super().event(i)
+
+    seq = Recording(val)
+    cfg = _config(val, val, val, "landmarks")
+    cfg.val_frames = 100
+    out = validate(build_model(cfg, 8), cfg, [seq], 32, torch.device("cpu"))
+    assert set(read) == {0, 3, 5}
+    assert np.isfinite(out["val_median_px"])
