@@ -343,3 +343,19 @@ def test_validation_leaves_out_psi_frames(fixture_data: tuple[Path, Path]) -> No
     out = validate(build_model(cfg, 8), cfg, [seq], 32, torch.device("cpu"))
     assert set(read) == {0, 3, 5}
     assert np.isfinite(out["val_median_px"])
+
+
+def test_training_refuses_validation_without_clean_frames(
+    fixture_data: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """Validation sequences whose every frame is inside a period fail at the start, with a
+    message, instead of at the first validation hours later."""
+    pytest.importorskip("torch")
+    from fresh.exceptions import FreshValueError
+    from fresh.train.trainer import train
+
+    train_dir, val = fixture_data
+    ds.write_periods(ds.Periods(harsh_lighting=[(0, 3)], low_motion=[(4, 5)]), val / "periods.json")
+    with pytest.raises(FreshValueError, match="every frame of the validation sequences"):
+        train(_config(train_dir, val, tmp_path / "run", "landmarks"))
+    assert not (tmp_path / "run" / "last.pt").exists()

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from fresh.exceptions import FreshValueError
 from fresh.geometry import iou as box_iou
 from fresh.models import (
     crop_transform,
@@ -268,6 +269,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     seed_everything(cfg.seed)
     train_seqs = find_sequences([Path(p) for p in cfg.data], "train")
     val_seqs = find_sequences([Path(p) for p in cfg.val], "test") if cfg.val else []
+    if val_seqs and not any((~s.periods.psi_mask(len(s))).any() for s in val_seqs):
+        raise FreshValueError(
+            "val: every frame of the validation sequences is inside a harsh-lighting or "
+            "low-motion period (periods.json); validation uses the frames outside them"
+        )
     z = train_seqs[0].labels.num_landmarks
     model = build_model(cfg, z).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.stages[0].lr, weight_decay=1e-4)
