@@ -108,11 +108,12 @@ def test_eval_script_leaves_out_psi_frames(tmp_path: Path) -> None:
     got = {}
     for extra in ([], ["--include-psi"]):
         out = tmp_path / f"acc{len(extra)}.json"
-        subprocess.run(
+        run = subprocess.run(
             [sys.executable, str(script), "--seq", str(seq.path), "--json", str(out), *extra],
-            check=True,
             capture_output=True,
+            text=True,
         )
+        assert run.returncode == 0, run.stderr
         got[len(extra)] = json.loads(out.read_text())
     clean, every = got[0], got[1]
     assert clean["psi_frames_skipped"] == int(psi.sum())
