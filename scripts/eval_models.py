@@ -88,15 +88,6 @@ def find_model(
     return None
 
 
-def psi_of(seq: Sequence) -> np.ndarray:
-    """(frames,) bool: the frames inside a harsh-lighting or low-motion period."""
-    return seq.periods.psi_mask(len(seq))
-
-
-def psi_count(seq: Sequence) -> int:
-    return int(psi_of(seq).sum())
-
-
 def scan(directory: Path) -> list[fm.ModelInfo]:
     return [fm.read_info(p) for p in sorted(directory.glob("*.onnx"))]
 
@@ -108,7 +99,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "sequences": [s.name for s in seqs],
         "close_mm": args.close_mm,
         "refine": args.refine,
-        "psi_frames_skipped": 0 if args.include_psi else sum(psi_count(s) for s in seqs),
+        "psi_frames_skipped": 0
+        if args.include_psi
+        else sum(len(s) - len(s.clean_frames()) for s in seqs),
         "channels": {},
     }
     for channel in ("event", "rgb"):
@@ -132,10 +125,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         t_lm: list[float] = []
         for seq in seqs:
             lab = seq.labels
-            skip = np.zeros(len(seq), dtype=bool) if args.include_psi else psi_of(seq)
-            for i in range(len(seq)):
-                if skip[i]:
-                    continue
+            for i in range(len(seq)) if args.include_psi else seq.clean_frames():
                 img = seq.rgb(i) if channel == "rgb" else seq.event(i)
                 box_gt = lab.bbox[i].astype(np.float64)
                 box = box_gt

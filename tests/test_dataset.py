@@ -363,7 +363,9 @@ def test_sequence_lazy_access(tmp_path: Path) -> None:
     seq = ds.Sequence(seq_dir)
     assert len(seq) == 2 and list(seq) == [0, 1]
     assert seq.name == "tiny-1-far"
-    assert seq.periods.is_empty()
+    assert seq.periods.is_empty() and seq.clean_frames().tolist() == [0, 1]
+    ds.write_periods(ds.Periods(low_motion=[(1, 3)]), seq_dir / "periods.json")
+    assert ds.Sequence(seq_dir).clean_frames().tolist() == [0]  # ranges past the end clip
     paths = seq.frame_paths(1)
     assert paths.rgb == seq_dir / "frames" / "00001_rgb.png"
     assert paths.event == seq_dir / "frames" / "00001_event.png"

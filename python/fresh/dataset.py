@@ -849,6 +849,11 @@ class Sequence:
             self._periods = read_periods(p) if p.is_file() else Periods()
         return self._periods
 
+    def clean_frames(self) -> npt.NDArray[np.intp]:
+        """Indices of the frames outside every period (harsh lighting, low motion): the
+        clean frames that model accuracy and validation are measured on."""
+        return np.flatnonzero(~self.periods.psi_mask(len(self)))
+
     @property
     def frames_dir(self) -> Path:
         """``<sequence>/frames``."""

@@ -780,10 +780,7 @@ def _write_meta(res: SynthResult, seq: Path) -> None:
         # In slices, so that the text table never holds the whole stream as int64 rows.
         for a in range(0, len(ev), 1 << 20):
             part = ev[a : a + (1 << 20)]
-            table = np.stack(
-                [part["t"].astype(np.int64)] + [part[c].astype(np.int64) for c in ("x", "y", "p")],
-                axis=1,
-            )
+            table = np.stack([part[c].astype(np.int64) for c in ("t", "x", "y", "p")], axis=1)
             np.savetxt(fh, table, fmt="%d", delimiter=",")
 
 

@@ -191,11 +191,7 @@ def validate(
     rng = np.random.default_rng(12345)
     # Frames inside a harsh-lighting or low-motion period (``fresh synth --kind test``
     # sequences have both) are left out: the recipe trains without harsh effects.
-    frames = [
-        (s, int(i))
-        for s in range(len(val_seqs))
-        for i in np.flatnonzero(~val_seqs[s].periods.psi_mask(len(val_seqs[s])))
-    ]
+    frames = [(s, int(i)) for s, seq in enumerate(val_seqs) for i in seq.clean_frames()]
     pick = rng.choice(len(frames), min(cfg.val_frames, len(frames)), replace=False)
     errs: list[float] = []
     ious: list[float] = []
@@ -269,7 +265,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     seed_everything(cfg.seed)
     train_seqs = find_sequences([Path(p) for p in cfg.data], "train")
     val_seqs = find_sequences([Path(p) for p in cfg.val], "test") if cfg.val else []
-    if val_seqs and not any((~s.periods.psi_mask(len(s))).any() for s in val_seqs):
+    if val_seqs and not any(len(s.clean_frames()) for s in val_seqs):
         raise FreshValueError(
             "val: every frame of the validation sequences is inside a harsh-lighting or "
             "low-motion period (periods.json); validation uses the frames outside them"
