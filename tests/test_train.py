@@ -145,6 +145,21 @@ def test_frame_cache_keeps_what_fits_and_samples_do_not_depend_on_it(
         FrameCache(-1)
 
 
+def test_one_frame_cache_serves_both_channels(fixture_data: tuple[Path, Path]) -> None:
+    """Keys name the channel: an event dataset sharing a cache with an RGB one gets event
+    frames (a key of (sequence, frame) alone handed it the RGB image)."""
+    train, _ = fixture_data
+    seqs = find_sequences([train], "train")
+    shared = FrameCache(10**9)
+    rgb = LandmarkSamples(seqs, "rgb", size=64, seed=7, cache=shared)
+    ev = LandmarkSamples(seqs, "event", size=64, seed=7, cache=shared)
+    alone = LandmarkSamples(seqs, "event", size=64, seed=7, cache=None)
+    for i in range(3):
+        rgb[i]
+        assert all(np.array_equal(p, q) for p, q in zip(ev[i], alone[i], strict=True))
+    assert len(shared) == 6
+
+
 def test_detector_samples_centre(fixture_data: tuple[Path, Path]) -> None:
     train, _ = fixture_data
     seqs = find_sequences([train], "train")
@@ -319,6 +334,43 @@ def test_detector_training_and_export(fixture_data: tuple[Path, Path], tmp_path:
     assert det.boxes.shape == (1, 4) and 0 <= det.score <= 1
     with pytest.raises(ValueError, match="no MC"):
         export_checkpoint(last, tmp_path / "x.onnx", mc=True)
+
+
+@pytest.mark.parametrize("kind", ["landmarks", "detector"])
+def test_bf16_training_is_reproducible_and_keeps_float32_weights(
+    fixture_data: tuple[Path, Path], tmp_path: Path, kind: str
+) -> None:
+    """bfloat16 autocast: the weights stay float32, a rerun is bit-identical, and the
+    result differs from the float32 run's (the autocast took effect)."""
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    from fresh.train.trainer import train
+
+    train_dir, val = fixture_data
+    runs = {}
+    for name, precision in (("a", "bf16"), ("b", "bf16"), ("f", "fp32")):
+        cfg = _config(train_dir, val, tmp_path / name, kind)
+        cfg.precision = precision
+        runs[name] = torch.load(train(cfg), weights_only=False)["model"]
+    a, b, f = runs["a"], runs["b"], runs["f"]
+    assert all(v.dtype != torch.bfloat16 for v in a.values())
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert any(v.is_floating_point() and not torch.equal(v, f[k]) for k, v in a.items())
+
+
+def test_training_refuses_an_unknown_precision(
+    fixture_data: tuple[Path, Path], tmp_path: Path
+) -> None:
+    pytest.importorskip("torch")
+    from fresh.exceptions import FreshValueError
+    from fresh.train.trainer import train
+
+    train_dir, val = fixture_data
+    cfg = _config(train_dir, val, tmp_path / "x", "landmarks")
+    cfg.precision = "fp16"
+    with pytest.raises(FreshValueError, match="precision must be one of fp32, bf16"):
+        train(cfg)
+    assert not (tmp_path / "x" / "last.pt").exists()
 
 
 def test_validation_leaves_out_psi_frames(fixture_data: tuple[Path, Path]) -> None:

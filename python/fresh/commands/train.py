@@ -2,7 +2,7 @@
 
 ``fresh train landmarks --data DIR... --val DIR... --target satty --channel rgb --out DIR
 [--stages 128:2.5:3000,256:2:2000] [--batch 16] [--seed 0] [--device auto] [--threads 1]
-[--resume] [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh
+[--precision fp32|bf16] [--resume] [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh
 train detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
 export CKPT OUT.onnx [--mc]`` writes the ONNX model with its metadata (``--mc``: the
 explicit-mask MC-dropout variant of the same weights). Training reads only FRESH-layout
@@ -89,6 +89,13 @@ def register(parser: argparse.ArgumentParser) -> None:
             help="decoded training frames kept in memory, GB (default 8; ≈ 1.7 per 1,000 "
             "RGB frames); frames beyond it are decoded again when drawn",
         )
+        p.add_argument(
+            "--precision",
+            choices=["fp32", "bf16"],
+            default="fp32",
+            help="bf16: bfloat16 autocast, about 2x faster on CPUs with AMX / AVX-512 BF16 "
+            "and on recent GPUs (weights and losses stay float32)",
+        )
         p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
         p.add_argument(
             "--max-minutes",
@@ -129,6 +136,7 @@ def _run_train(args: argparse.Namespace) -> int:
         val_every=args.val_every,
         ckpt_every=args.ckpt_every,
         cache_gb=args.cache_gb,
+        precision=args.precision,
         loss=getattr(args, "loss", "mse"),
     )
     if widths is not None:

@@ -96,15 +96,15 @@ class FrameCache:
             raise ValueError(f"cache budget must be >= 0 bytes, got {budget_bytes}")
         self.budget_bytes = budget_bytes
         self.used_bytes = 0
-        self._frames: dict[tuple[int, int], U8] = {}
+        self._frames: dict[tuple[str, str, int], U8] = {}
 
     def __len__(self) -> int:
         return len(self._frames)
 
-    def get(self, key: tuple[int, int]) -> U8 | None:
+    def get(self, key: tuple[str, str, int]) -> U8 | None:
         return self._frames.get(key)
 
-    def put(self, key: tuple[int, int], image: U8) -> None:
+    def put(self, key: tuple[str, str, int], image: U8) -> None:
         if key in self._frames or self.used_bytes + image.nbytes > self.budget_bytes:
             return
         self._frames[key] = image
@@ -141,13 +141,14 @@ class _Base:
     def _image(self, f: _Frame) -> U8:
         """The frame's image; kept in ``cache`` (if given) once decoded: PNG decoding
         costs more than a training step's augmentation, and the training sets are a
-        few GB decoded."""
-        key = (f.seq, f.index)
+        few GB decoded. The key names the sequence folder and the channel, so one
+        cache can serve several datasets."""
+        seq = self.sequences[f.seq]
+        key = (str(seq.path), self.channel, f.index)
         if self.cache is not None:
             hit = self.cache.get(key)
             if hit is not None:
                 return hit
-        seq = self.sequences[f.seq]
         img = seq.rgb(f.index) if self.channel == "rgb" else seq.event(f.index)
         if self.cache is not None:
             self.cache.put(key, img)

@@ -14,6 +14,11 @@ writes into its output folder::
 Reproducible from its seed: Python, NumPy and PyTorch are seeded, the batches are drawn
 by a seeded generator and each sample's augmentation is drawn from (seed, epoch, index).
 On a CPU the run is bit-reproducible only with the same thread count.
+
+``precision="bf16"`` runs the forward and backward passes under bfloat16 autocast (weights,
+optimiser state, losses and validation stay float32): on a CPU with AMX or AVX-512 BF16
+and on recent GPUs it is about twice as fast; on other CPUs it is emulated and slower.
+The model and its inputs are kept channels-last, the layout oneDNN and cuDNN run fastest.
 """
 
 from __future__ import annotations
@@ -76,6 +81,7 @@ class TrainConfig:
     val_every: int = 250
     val_frames: int = 60
     cache_gb: float = 8.0  # decoded training frames kept in memory (FrameCache)
+    precision: str = "fp32"  # "fp32" or "bf16" (autocast of the forward/backward passes)
     log_every: int = 25
     recipe: str = RECIPE
 
@@ -105,6 +111,19 @@ def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
+
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def check_precision(precision: str, device: torch.device) -> None:
+    """Refuses a precision the device cannot run, before any data is read."""
+    if precision not in PRECISIONS:
+        raise FreshValueError(
+            f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}"
+        )
+    if precision == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise FreshValueError(f"precision bf16: {device} does not support bfloat16; use fp32")
 
 
 def seed_everything(seed: int) -> None:
@@ -165,7 +184,7 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 def detector_loss(
     net: CenterNet, x: torch.Tensor, hm: torch.Tensor, wh: torch.Tensor, centre: torch.Tensor
 ) -> torch.Tensor:
-    out_hm, out_wh, out_off = net(x)
+    out_hm, out_wh, out_off = (o.float() for o in net(x))  # losses in float32 under autocast
     n, _, h, w = out_hm.shape
     c = centre / net.stride
     cell = c.round().clamp(0, w - 1).long()
@@ -262,6 +281,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     device = pick_device(cfg.device)
+    check_precision(cfg.precision, device)
     seed_everything(cfg.seed)
     train_seqs = find_sequences([Path(p) for p in cfg.data], "train")
     val_seqs = find_sequences([Path(p) for p in cfg.val], "test") if cfg.val else []
@@ -271,7 +291,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             "low-motion period (periods.json); validation uses the frames outside them"
         )
     z = train_seqs[0].labels.num_landmarks
-    model = build_model(cfg, z).to(device)
+    model = build_model(cfg, z).to(device, memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.stages[0].lr, weight_decay=1e-4)
     stage_i, step_in_stage, step, history = 0, 0, 0, []
     last = out / "last.pt"
@@ -339,14 +359,17 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             idx = g.choice(len(ds), cfg.batch, replace=len(ds) < cfg.batch)
             items = [ds[int(i)] for i in idx]
             cols = [torch.from_numpy(np.stack(c)).to(device) for c in zip(*items, strict=True)]
+            cols[0] = cols[0].contiguous(memory_format=torch.channels_last)
             warm = min(1.0, (step_in_stage + 1) / 100)
             cos = 0.5 * (1 + math.cos(math.pi * step_in_stage / st.steps))
             for grp in opt.param_groups:
                 grp["lr"] = st.lr * warm * (0.05 + 0.95 * cos)
-            if cfg.kind == "landmarks":
-                loss = landmark_loss(model(cols[0]), cols[1], cols[2] / HeatmapNet.stride, cfg.loss)
-            else:
-                loss = detector_loss(model, *cols)  # type: ignore[arg-type]
+            with torch.autocast(device.type, torch.bfloat16, enabled=cfg.precision == "bf16"):
+                if cfg.kind == "landmarks":
+                    logits = model(cols[0]).float()  # the loss in float32
+                    loss = landmark_loss(logits, cols[1], cols[2] / HeatmapNet.stride, cfg.loss)
+                else:
+                    loss = detector_loss(model, *cols)  # type: ignore[arg-type]
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
