@@ -373,6 +373,62 @@ def test_training_refuses_an_unknown_precision(
     assert not (tmp_path / "x" / "last.pt").exists()
 
 
+def test_stride_2_heatmaps_train_export_and_decode(
+    fixture_data: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """--heatmap-stride 2: maps of size/2, written into the metadata, decoded by the
+    runtime at 2 px per cell; a run started from a stride-4 checkpoint (--init) takes
+    every tensor but the new decoder stage and the head."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    torch.set_num_threads(1)
+    import fresh.models as fm
+    from fresh.exceptions import FreshValueError
+    from fresh.train.export import export_checkpoint, load_checkpoint
+    from fresh.train.nets import set_dropout_mode
+    from fresh.train.trainer import train
+
+    train_dir, val = fixture_data
+    s4 = train(_config(train_dir, val, tmp_path / "s4", "landmarks"))
+    cfg = _config(train_dir, val, tmp_path / "s2", "landmarks")
+    cfg.heatmap_stride, cfg.init = 2, str(s4)
+    s2 = train(cfg)
+    log = [json.loads(line) for line in (tmp_path / "s2" / "log.jsonl").read_text().splitlines()]
+    init = next(e for e in log if e.get("event") == "init")
+    assert init["new"] and all(k.startswith(("backbone.dm1.", "head.")) for k in init["new"])
+    assert any(k.startswith("backbone.dm1.") for k in init["new"])
+    # all but the head's weight (its input is now the stride-2 stage; the bias fits)
+    assert init["loaded"] == len(torch.load(s4, weights_only=False)["model"]) - 1
+
+    info = export_checkpoint(s2, tmp_path / "s2.onnx")
+    assert info.heatmap_stride == 2 and "stride=2" in info.recipe
+    m = fm.LandmarkRegressor(tmp_path / "s2.onnx", threads=1)
+    assert m.info.heatmap_stride == 2
+    seq = ds.Sequence(val)
+    img, box = seq.event(0), seq.labels.bbox[0]
+    crop, A = m.preprocess(img, box)
+    hm = m.heatmaps(crop[None])
+    assert hm.shape == (1, 8, 32, 32)
+    net, _, _ = load_checkpoint(s2)
+    set_dropout_mode(net, "off")
+    with torch.no_grad():
+        ref = net(torch.from_numpy(crop[None].transpose(0, 3, 1, 2).astype(np.float32) / 255))
+        ref = torch.softmax(ref.flatten(2), dim=2).reshape(ref.shape).numpy()
+    np.testing.assert_allclose(hm, ref, atol=1e-5)
+    # keypoints: the decoded cells times 2, through the inverse crop transform
+    xy, _ = fm.decode_heatmaps(hm[0])
+    kp = m.predict(img, box).keypoints
+    np.testing.assert_allclose(kp, fm.transform_points(fm.invert_affine(A), xy * 2), atol=1e-6)
+
+    bad = _config(train_dir, val, tmp_path / "bad", "landmarks")
+    bad.init = str(tmp_path / "missing.pt")
+    with pytest.raises(FreshValueError, match="no such checkpoint"):
+        train(bad)
+    bad.init, bad.heatmap_stride = None, 8
+    with pytest.raises(FreshValueError, match="heatmap stride must be 2 or 4"):
+        train(bad)
+
+
 def test_validation_leaves_out_psi_frames(fixture_data: tuple[Path, Path]) -> None:
     """Validation reads only the frames outside the sequence's periods (harsh lighting,
     low motion), however many frames it may draw."""

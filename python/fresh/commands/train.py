@@ -2,7 +2,7 @@
 
 ``fresh train landmarks --data DIR... --val DIR... --target satty --channel rgb --out DIR
 [--stages 128:2.5:3000,256:2:2000] [--batch 16] [--seed 0] [--device auto] [--threads 1]
-[--precision fp32|bf16] [--resume] [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh
+[--precision fp32|bf16] [--heatmap-stride 4|2] [--init CKPT] [--resume] [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh
 train detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
 export CKPT OUT.onnx [--mc]`` writes the ONNX model with its metadata (``--mc``: the
 explicit-mask MC-dropout variant of the same weights). Training reads only FRESH-layout
@@ -79,6 +79,20 @@ def register(parser: argparse.ArgumentParser) -> None:
                 help="dist: spatial-softmax cross-entropy + soft-argmax L1 (default); "
                 "mse: MSE on the Gaussian heatmaps",
             )
+            p.add_argument(
+                "--heatmap-stride",
+                type=int,
+                choices=[4, 2],
+                default=4,
+                help="input pixels per heatmap cell (default 4; 2 adds a decoder stage: "
+                "128² maps at 256² crops, the paper's map size)",
+            )
+        p.add_argument(
+            "--init",
+            default=None,
+            help="checkpoint whose weights of matching name and shape start the run "
+            "(fine-tuning; new layers, e.g. a stride-2 stage, start as initialised)",
+        )
         p.add_argument("--widths", default=None, help="five channel widths, e.g. 12,24,32,48,64")
         p.add_argument("--val-every", type=int, default=250)
         p.add_argument("--ckpt-every", type=int, default=200)
@@ -137,6 +151,8 @@ def _run_train(args: argparse.Namespace) -> int:
         ckpt_every=args.ckpt_every,
         cache_gb=args.cache_gb,
         precision=args.precision,
+        heatmap_stride=getattr(args, "heatmap_stride", 4),
+        init=args.init,
         loss=getattr(args, "loss", "mse"),
     )
     if widths is not None:

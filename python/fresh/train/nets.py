@@ -1,7 +1,7 @@
 """The networks of fresh's training recipe (PyTorch).
 
 - :class:`HeatmapNet`: a small fully convolutional U-Net-style landmark regressor, Z
-  heatmaps at stride 4, dropout (p = 0.1) after each activation of the encoder (the
+  heatmaps at stride 4 (or 2: one more decoder stage), dropout (p = 0.1) after each activation of the encoder (the
   paper) or of the stem only (the authors' code: ``dropout_where="stem"``);
 - :class:`CenterNet`: a small CenterNet-style detector (centre heatmap, box size and
   offset at stride 4) and :class:`DetectorExport`, which decodes the best box inside the
@@ -79,15 +79,19 @@ class Up(nn.Module):
 
 class Backbone(nn.Module):
     """Stride-4 features of a U-Net: stem (two stride-2 convs), three encoder stages
-    (strides 8, 16, 32), decoder back to stride 4."""
+    (strides 8, 16, 32), decoder back to stride 4; with ``out_stride=2`` one more decoder
+    stage joins the stem's first (stride-2) features, at ``widths[0]`` channels."""
 
     def __init__(
         self,
         widths: tuple[int, int, int, int, int] = (16, 32, 48, 64, 96),
         p: float = 0.1,
         dropout_where: Literal["encoder", "stem", "none"] = "encoder",
+        out_stride: int = 4,
     ) -> None:
         super().__init__()
+        if out_stride not in (2, 4):
+            raise ValueError(f"out_stride must be 2 or 4, got {out_stride}")
         w0, w1, w2, w3, w4 = widths
         ps = p if dropout_where in ("encoder", "stem") else 0.0
         pe = p if dropout_where == "encoder" else 0.0
@@ -98,22 +102,25 @@ class Backbone(nn.Module):
         self.d2 = Up(w4, w3, w3)
         self.d1 = Up(w3, w2, w2)
         self.d0 = Up(w2, w1, w1)
-        self.out_channels = w1
+        self.out_stride = out_stride
+        self.dm1 = Up(w1, w0, w0) if out_stride == 2 else None
+        self.out_channels = w0 if out_stride == 2 else w1
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        s4 = self.stem(x)
+        s2 = self.stem[0](x)
+        s4 = self.stem[1](s2)
         s8 = self.e1(s4)
         s16 = self.e2(s8)
         s32 = self.e3(s16)
         y = self.d2(s32, s16)
         y = self.d1(y, s8)
-        return self.d0(y, s4)
+        y = self.d0(y, s4)
+        return y if self.dm1 is None else self.dm1(y, s2)
 
 
 class HeatmapNet(nn.Module):
-    """Z heatmaps at stride 4 of a square crop in [0, 1]."""
-
-    stride = 4
+    """Z heatmaps at ``stride`` (4 or 2) of a square crop in [0, 1]. The paper's maps are
+    128² (512² crops at stride 4); stride 2 gives them at 256² crops."""
 
     def __init__(
         self,
@@ -121,10 +128,12 @@ class HeatmapNet(nn.Module):
         widths: tuple[int, int, int, int, int] = (16, 32, 48, 64, 96),
         p: float = 0.1,
         dropout_where: Literal["encoder", "stem", "none"] = "encoder",
+        stride: int = 4,
     ) -> None:
         super().__init__()
         self.num_landmarks = num_landmarks
-        self.backbone = Backbone(widths, p, dropout_where)
+        self.stride = stride
+        self.backbone = Backbone(widths, p, dropout_where, stride)
         self.head = nn.Conv2d(self.backbone.out_channels, num_landmarks, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -82,6 +82,8 @@ class TrainConfig:
     val_frames: int = 60
     cache_gb: float = 8.0  # decoded training frames kept in memory (FrameCache)
     precision: str = "fp32"  # "fp32" or "bf16" (autocast of the forward/backward passes)
+    heatmap_stride: int = 4  # landmarks: 4 or 2 (input pixels per heatmap cell)
+    init: str | None = None  # a checkpoint whose matching weights start the run
     log_every: int = 25
     recipe: str = RECIPE
 
@@ -126,6 +128,25 @@ def check_precision(precision: str, device: torch.device) -> None:
         raise FreshValueError(f"precision bf16: {device} does not support bfloat16; use fp32")
 
 
+def init_from(
+    model: torch.nn.Module, path: str | Path, device: torch.device
+) -> tuple[int, list[str]]:
+    """Copies into ``model`` the weights of checkpoint ``path`` whose names and shapes
+    match (fine-tuning, or a new head on trained features); the optimiser and schedule
+    start afresh. Returns the number of tensors copied and the names left as initialised.
+    Refuses a checkpoint that shares no tensor with the model."""
+    src = torch.load(path, map_location=device, weights_only=False)
+    theirs = src.get("model") if isinstance(src, dict) else None
+    if not isinstance(theirs, dict):
+        raise FreshValueError(f"init: {path}: not a fresh training checkpoint (no 'model')")
+    mine = model.state_dict()
+    take = {k: v for k, v in theirs.items() if k in mine and mine[k].shape == v.shape}
+    if not take:
+        raise FreshValueError(f"init: {path}: no weight matches this model's names and shapes")
+    model.load_state_dict(take, strict=False)
+    return len(take), sorted(k for k in mine if k not in take)
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)  # noqa: NPY002  (third-party code that uses the global state)
@@ -136,7 +157,13 @@ def build_model(cfg: TrainConfig, num_landmarks: int) -> torch.nn.Module:
     w = tuple(cfg.widths)
     assert len(w) == 5
     if cfg.kind == "landmarks":
-        return HeatmapNet(num_landmarks, w, cfg.dropout, cfg.dropout_where)  # type: ignore[arg-type]
+        return HeatmapNet(
+            num_landmarks,
+            w,
+            cfg.dropout,
+            cfg.dropout_where,  # type: ignore[arg-type]
+            cfg.heatmap_stride,
+        )
     return CenterNet(w)  # type: ignore[arg-type]
 
 
@@ -220,12 +247,14 @@ def validate(
         lab = seq.labels
         img = seq.rgb(i) if cfg.channel == "rgb" else seq.event(i)
         if cfg.kind == "landmarks":
-            ds = LandmarkSamples([seq], cfg.channel, size=size, augment=False)
+            ds = LandmarkSamples(
+                [seq], cfg.channel, size=size, augment=False, stride=cfg.heatmap_stride
+            )
             x, _, _ = ds[i]
             hm = model(torch.from_numpy(x)[None].to(device)).float().cpu().numpy()
             xy, _ = decode_heatmaps(hm[0])
             A = crop_transform(lab.bbox[i].astype(np.float64), size)
-            kp = transform_points(invert_affine(A), xy * HeatmapNet.stride)
+            kp = transform_points(invert_affine(A), xy * cfg.heatmap_stride)
             errs += list(np.linalg.norm(kp - lab.keypoints[i], axis=1))
         else:
             ds2 = DetectorSamples([seq], cfg.channel, size=size, augment=False)
@@ -282,6 +311,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     out.mkdir(parents=True, exist_ok=True)
     device = pick_device(cfg.device)
     check_precision(cfg.precision, device)
+    if cfg.kind == "landmarks" and cfg.heatmap_stride not in (2, 4):
+        raise FreshValueError(f"heatmap stride must be 2 or 4, got {cfg.heatmap_stride}")
+    if cfg.init is not None and not Path(cfg.init).is_file():
+        raise FreshValueError(f"init: {cfg.init}: no such checkpoint")
     seed_everything(cfg.seed)
     train_seqs = find_sequences([Path(p) for p in cfg.data], "train")
     val_seqs = find_sequences([Path(p) for p in cfg.val], "test") if cfg.val else []
@@ -294,6 +327,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     model = build_model(cfg, z).to(device, memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.stages[0].lr, weight_decay=1e-4)
     stage_i, step_in_stage, step, history = 0, 0, 0, []
+    init_note: dict[str, Any] | None = None
     last = out / "last.pt"
     if resume and last.is_file():
         ck = torch.load(last, map_location=device, weights_only=False)
@@ -306,6 +340,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             ck["history"],
         )
         torch.set_rng_state(ck["torch_rng"])
+    elif cfg.init is not None:
+        loaded, new = init_from(model, cfg.init, device)
+        init_note = {"event": "init", "from": cfg.init, "loaded": loaded, "new": new}
     (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
     log = (out / "log.jsonl").open("a")
 
@@ -340,6 +377,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                 "train_frames": sum(len(s) for s in train_seqs),
             }
         )
+        if init_note is not None:
+            record(init_note)
     t_start = time.time()
     model.train()
     cache = FrameCache(int(cfg.cache_gb * 1e9))  # decoded frames, shared by the stages
@@ -347,7 +386,13 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
         st = cfg.stages[stage_i]
         if cfg.kind == "landmarks":
             ds: Any = LandmarkSamples(
-                train_seqs, cfg.channel, size=st.size, sigma=st.sigma, seed=cfg.seed, cache=cache
+                train_seqs,
+                cfg.channel,
+                size=st.size,
+                sigma=st.sigma,
+                seed=cfg.seed,
+                cache=cache,
+                stride=cfg.heatmap_stride,
             )
         else:
             ds = DetectorSamples(train_seqs, cfg.channel, size=st.size, seed=cfg.seed, cache=cache)
@@ -367,7 +412,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             with torch.autocast(device.type, torch.bfloat16, enabled=cfg.precision == "bf16"):
                 if cfg.kind == "landmarks":
                     logits = model(cols[0]).float()  # the loss in float32
-                    loss = landmark_loss(logits, cols[1], cols[2] / HeatmapNet.stride, cfg.loss)
+                    kp_cells = cols[2] / cfg.heatmap_stride
+                    loss = landmark_loss(logits, cols[1], kp_cells, cfg.loss)
                 else:
                     loss = detector_loss(model, *cols)  # type: ignore[arg-type]
             opt.zero_grad(set_to_none=True)
