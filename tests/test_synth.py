@@ -131,6 +131,25 @@ def test_training_routine_and_targets():
         synth.plan_test("hubble", 1, "far")
 
 
+def test_routine_lighting_keeps_the_motion_without_harsh_lighting(satty1, tmp_path):
+    """lighting="routine": the same trajectory under the training routine's light, no
+    camera effects, so no glare frame and no harsh period (the low motion stays)."""
+    spec = synth.plan_test("satty", 1, "far", frames=FRAMES, substeps=1, seed=3, lighting="routine")
+    sun = synth.plan_test("satty", 1, "far", frames=FRAMES, substeps=1, seed=3)
+    np.testing.assert_array_equal(spec.camera_from_model, sun.camera_from_model)
+    res = synth.run_sequence(spec, progress=False)
+    assert satty1.periods.harsh_lighting and not res.periods.harsh_lighting
+    assert res.periods.low_motion == satty1.periods.low_motion
+    glare = int(np.argmax(satty1.saturated_fraction))  # the sun's glare frame
+    assert satty1.saturated_fraction[glare] > 0.05 > res.saturated_fraction[glare]
+    with pytest.raises(FreshValueError, match="lighting: expected sun or routine"):
+        synth.plan_test("satty", 1, "far", lighting="moon")
+    from fresh.cli import main
+
+    args = ["synth", "--out", str(tmp_path), "--kind", "train", "--frames", "2"]
+    assert main([*args, "--lighting", "routine", "--no-progress"]) == 1
+
+
 def test_ranges_from_mask():
     assert synth.ranges_from_mask([0, 1, 1, 0, 1]) == [(1, 2), (4, 4)]
     assert synth.ranges_from_mask([]) == []

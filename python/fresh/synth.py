@@ -357,6 +357,14 @@ def load_target(
     return target
 
 
+# The training routine's light (the paper's "diffused lighting ensuring a mostly uniform
+# illumination"): strong ambient, a weak sun from behind the camera, no camera effects.
+ROUTINE_SUN_DIRECTION_CAM = np.array([0.3, -0.4, -0.866]) / np.linalg.norm([0.3, -0.4, -0.866])
+ROUTINE_SUN_IRRADIANCE = 0.6
+ROUTINE_AMBIENT_IRRADIANCE = 2.2
+LIGHTINGS = ("sun", "routine")
+
+
 def plan_test(
     target: TargetLike,
     trajectory: int,
@@ -365,8 +373,15 @@ def plan_test(
     frames: int = 60,
     substeps: int = 2,
     seed: int = 0,
+    lighting: str = "sun",
 ) -> SequenceSpec:
     """Plans test trajectory 1–4 of ``target`` at ``distance`` ("close"/"far").
+
+    ``lighting="sun"`` (the test sequences): the sun alone, with its glare, flare and
+    bloom. ``"routine"``: the same motion under the training routine's diffuse light and
+    without camera effects, so without harsh lighting (its periods hold only the low
+    motion): held-out trajectories that measure a model apart from the lighting it was
+    not trained on.
 
     1: steady rotation, glare as a glossy surface passes the sun's mirror direction at
     30 % of the sequence, then a deceleration and pause after the glare subsides (60 %);
@@ -383,6 +398,8 @@ def plan_test(
         raise FreshValueError(f"distance: expected close or far, got {distance!r}")
     if frames < 4:
         raise FreshValueError(f"frames: expected at least 4, got {frames}")
+    if lighting not in LIGHTINGS:
+        raise FreshValueError(f"lighting: expected sun or routine, got {lighting!r}")
     rng = np.random.default_rng([seed, _target_index(name), trajectory])
     z_mm = distances_mm(tgt)[distance]
     axis = {
@@ -432,6 +449,14 @@ def plan_test(
                 s = cand
                 break
         sun[:] = s
+    light: dict[str, Any] = {}
+    if lighting == "routine":
+        sun[:] = ROUTINE_SUN_DIRECTION_CAM
+        light = {
+            "sun_irradiance": ROUTINE_SUN_IRRADIANCE,
+            "ambient_irradiance": ROUTINE_AMBIENT_IRRADIANCE,
+            "camera_effects": False,
+        }
     return SequenceSpec(
         name=f"{name}-{trajectory}-{distance}",
         target=name,
@@ -442,6 +467,7 @@ def plan_test(
         substeps=substeps,
         seed=seed,
         target_object=None if _procedural(target) else tgt,
+        **light,
     )
 
 
@@ -476,9 +502,7 @@ def plan_train(
         mats[j, :3, :3] = r
         mats[j, :3, 3] = [0.0, 0.0, z_mm]
         mats[j, 3, 3] = 1.0
-    sun = np.tile(
-        np.array([0.3, -0.4, -0.866]) / np.linalg.norm([0.3, -0.4, -0.866]), (len(mats), 1)
-    )
+    sun = np.tile(ROUTINE_SUN_DIRECTION_CAM, (len(mats), 1))
     return SequenceSpec(
         name=f"{name}-train-{distance}",
         target=name,
@@ -487,8 +511,8 @@ def plan_train(
         sun_direction_cam=sun,
         frames=total,
         substeps=1,
-        sun_irradiance=0.6,
-        ambient_irradiance=2.2,
+        sun_irradiance=ROUTINE_SUN_IRRADIANCE,
+        ambient_irradiance=ROUTINE_AMBIENT_IRRADIANCE,
         camera_effects=False,
         restart_steps=tuple(restarts),
         seed=seed,

@@ -1,8 +1,8 @@
 """``fresh synth``: synthetic FRESH-layout sequences with harsh lighting and low motion.
 
 ``fresh synth --out DIR [--target satty|cassini|soho|all] [--kind test|train]
-[--trajectory 1|2|3|4|all] [--distance close|far|all] [--frames N] [--substeps S]
-[--seed S] [--no-progress]`` writes one folder per sequence (see :mod:`fresh.synth`).
+[--trajectory 1|2|3|4|all] [--distance close|far|all] [--lighting sun|routine]
+[--frames N] [--substeps S] [--seed S] [--no-progress]`` writes one folder per sequence (see :mod:`fresh.synth`).
 ``--mesh FILE --landmarks FILE [--labels LABELS.json] [--name NAME] [--scale-to-mm S]
 [--material M]`` renders a user mesh (STL, OBJ, PLY) instead of ``--target``; with
 ``--labels`` the label file's landmarks and CAD wireframe become the target's.
@@ -52,6 +52,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--distance", choices=["close", "far", "all"], default="far", help="default far"
+    )
+    parser.add_argument(
+        "--lighting",
+        choices=["sun", "routine"],
+        default=None,
+        help="test: sun (default; glare, flare, bloom) or routine (the training routine's "
+        "diffuse light, no camera effects: no harsh lighting)",
     )
     parser.add_argument(
         "--frames",
@@ -128,6 +135,10 @@ def _run(args: argparse.Namespace) -> int:
     for target in targets:
         for distance in distances:
             if args.kind == "train":
+                if args.lighting is not None:
+                    raise FreshValueError(
+                        "--lighting is for --kind test (the training routine has its own)"
+                    )
                 specs.append(synth.plan_train(target, distance, frames=args.frames, seed=args.seed))
             else:
                 for traj in trajectories:
@@ -139,6 +150,7 @@ def _run(args: argparse.Namespace) -> int:
                             frames=args.frames or 60,
                             substeps=args.substeps,
                             seed=args.seed,
+                            lighting=args.lighting or "sun",
                         )
                     )
     for spec in specs:
