@@ -235,6 +235,63 @@ def test_event_crop_padding_and_fold() -> None:
     assert rgb[0, 0, 0] == 0 and rgb[-1, -1, 0] == 90
 
 
+def test_antialiased_event_crop_keeps_thin_edges() -> None:
+    """At a 4× shrink a bilinear warp samples one column in four: a one-pixel edge on
+    the skipped columns vanishes. The antialiased crop keeps it at full contrast, fades
+    an isolated event, and leaves the transform (and so the keypoints) unchanged."""
+    ev = np.full((720, 800), 127, np.uint8)
+    ev[100:600, 401] = 255  # a vertical edge
+    ev[600:, 100:] = 127
+    ev[650, 200] = 0  # an isolated (negative) event
+    box = [144, 144, 656, 656]  # side 512 × 1.2 → 128²: s = 4.8
+    plain, A = fm.prepare_crop(ev, box, size=128, channel="event")
+    aa, A2 = fm.prepare_crop(ev, box, size=128, channel="event", antialias=True)
+    np.testing.assert_array_equal(A, A2)
+    assert fm.shrink_factor(A) == pytest.approx(4.8)
+    x = fm.transform_points(A, [[401.0, 300.0]])[0]
+    col = int(np.rint(x[0]))
+    assert plain[:, col - 1 : col + 2, 0].max() < 200  # the edge is mostly lost
+    assert aa[30:90, col - 1 : col + 2, 0].max(axis=1).min() >= 200  # kept along its length
+    dot = np.round(fm.transform_points(A, [[200.0, 650.0]])[0]).astype(int)
+    assert aa[dot[1] - 1 : dot[1] + 2, dot[0] - 1 : dot[0] + 2, 0].max() < 160
+    # off the image: the padding, whatever the pad value
+    far = fm.warp_crop(
+        ev, A + np.array([[0, 0, 5000], [0, 0, 0]]), 64, channel="event", antialias=True
+    )
+    assert (far == 127).all()
+    pad0 = fm.warp_crop(
+        ev,
+        fm.crop_transform([-400, -400, 100, 100], 64),
+        64,
+        channel="event",
+        pad_value=0,
+        antialias=True,
+    )
+    assert pad0[0, 0, 0] == 0 and pad0[-1, -1, 0] == 127
+
+
+def test_antialiased_rgb_crop_averages_fine_detail() -> None:
+    """A one-pixel checkerboard aliases into a pattern in a shrinking bilinear crop and
+    averages to flat grey in the antialiased one; crops that enlarge are unchanged."""
+    y, x = np.mgrid[0:720, 0:800]
+    img = np.repeat((((x + y) % 2) * 255).astype(np.uint8)[..., None], 3, axis=2)
+    box = [100, 100, 600, 600]
+    plain, _ = fm.prepare_crop(img, box, size=128, channel="rgb")
+    aa, _ = fm.prepare_crop(img, box, size=128, channel="rgb", antialias=True)
+    inner = (slice(20, 100), slice(20, 100), 0)
+    assert plain[inner].std() > 40 and aa[inner].std() < 3
+    assert abs(float(aa[inner].mean()) - 127.5) < 3
+    small = [300, 300, 340, 340]  # 48 px → 128²: enlarged, no filter
+    a, _ = fm.prepare_crop(img, small, size=128, channel="rgb")
+    b, _ = fm.prepare_crop(img, small, size=128, channel="rgb", antialias=True)
+    np.testing.assert_array_equal(a, b)
+    info = fm.ModelInfo("landmarks", "rgb", "toy", (64, 64), num_landmarks=3, antialias=True)
+    assert fm.ModelInfo.from_mapping(info.to_metadata()).antialias
+    assert not fm.ModelInfo.from_mapping(
+        {**info.to_metadata(), "fresh.antialias": "false"}
+    ).antialias
+
+
 # --------------------------------------------------------------------------- decoding
 
 

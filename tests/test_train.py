@@ -160,6 +160,32 @@ def test_one_frame_cache_serves_both_channels(fixture_data: tuple[Path, Path]) -
     assert len(shared) == 6
 
 
+@pytest.mark.parametrize("channel", ["rgb", "event"])
+@pytest.mark.parametrize("antialias", [False, True])
+def test_training_crops_are_the_inference_crops(
+    fixture_data: tuple[Path, Path], channel: str, antialias: bool
+) -> None:
+    """Without augmentation a training sample is the crop a deployed model is given."""
+    import fresh.models as fm
+
+    train, _ = fixture_data
+    seqs = find_sequences([train], "train")
+    s = LandmarkSamples(seqs, channel, size=32, augment=False, antialias=antialias)
+    lab = seqs[0].labels
+    for i in (0, 3):
+        x, _, _ = s[i]
+        img = seqs[0].rgb(i) if channel == "rgb" else seqs[0].event(i)
+        crop, _ = fm.prepare_crop(
+            img,
+            lab.bbox[i],
+            size=32,
+            channel=channel,
+            antialias=antialias,  # type: ignore[arg-type]
+        )
+        got = np.rint(x * 255).astype(np.uint8).transpose(1, 2, 0)
+        np.testing.assert_array_equal(got, crop)
+
+
 def test_detector_samples_centre(fixture_data: tuple[Path, Path]) -> None:
     train, _ = fixture_data
     seqs = find_sequences([train], "train")
@@ -391,7 +417,7 @@ def test_stride_2_heatmaps_train_export_and_decode(
     train_dir, val = fixture_data
     s4 = train(_config(train_dir, val, tmp_path / "s4", "landmarks"))
     cfg = _config(train_dir, val, tmp_path / "s2", "landmarks")
-    cfg.heatmap_stride, cfg.init = 2, str(s4)
+    cfg.heatmap_stride, cfg.init, cfg.antialias = 2, str(s4), True
     s2 = train(cfg)
     log = [json.loads(line) for line in (tmp_path / "s2" / "log.jsonl").read_text().splitlines()]
     init = next(e for e in log if e.get("event") == "init")
@@ -401,9 +427,9 @@ def test_stride_2_heatmaps_train_export_and_decode(
     assert init["loaded"] == len(torch.load(s4, weights_only=False)["model"]) - 1
 
     info = export_checkpoint(s2, tmp_path / "s2.onnx")
-    assert info.heatmap_stride == 2 and "stride=2" in info.recipe
+    assert info.heatmap_stride == 2 and "stride=2" in info.recipe and info.antialias
     m = fm.LandmarkRegressor(tmp_path / "s2.onnx", threads=1)
-    assert m.info.heatmap_stride == 2
+    assert m.info.heatmap_stride == 2 and m.info.antialias  # its crops are antialiased
     seq = ds.Sequence(val)
     img, box = seq.event(0), seq.labels.bbox[0]
     crop, A = m.preprocess(img, box)

@@ -61,8 +61,10 @@ __all__ = [
     "mc_uncertainty",
     "prepare_crop",
     "read_info",
+    "shrink_factor",
     "square_box",
     "transform_points",
+    "warp_crop",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -121,6 +123,10 @@ class ModelInfo:
         Q, the number of MC samples run as one batch (the paper: 32).
     box_scale : float
         Square box scale about its centre before cropping (the authors: 1.2).
+    antialias : bool
+        Whether crops that shrink the image are low-pass filtered first, with event
+        contrast kept for edges (:func:`warp_crop`); false: the authors' single bilinear
+        warp. A model reads crops made the way it was trained on.
     recipe : str
         Training recipe that produced the weights (free text, e.g. ``"fresh-train-1"``).
     seed : int or None
@@ -147,6 +153,7 @@ class ModelInfo:
     mc_dropout: bool = False
     mc_samples: int = 32
     box_scale: float = 1.2
+    antialias: bool = False
     recipe: str = ""
     seed: int | None = None
     landmark_names: tuple[str, ...] = ()
@@ -269,6 +276,8 @@ class ModelInfo:
                 kw["mc_samples"] = int(v.pop("mc_samples"))
             if "box_scale" in v:
                 kw["box_scale"] = float(v.pop("box_scale"))
+            if "antialias" in v:
+                kw["antialias"] = as_bool(v.pop("antialias"))
             if "recipe" in v:
                 kw["recipe"] = str(v.pop("recipe"))
             if "seed" in v:
@@ -559,6 +568,96 @@ def _to_input(crops: U8, info: ModelInfo) -> F32:
     return np.ascontiguousarray(x)
 
 
+def shrink_factor(A: npt.ArrayLike) -> float:
+    """Source pixels per output pixel of the similarity ``A`` (> 1: the warp shrinks)."""
+    a = np.asarray(A, dtype=np.float64)
+    return float(1.0 / np.sqrt(abs(np.linalg.det(a[:, :2]))))
+
+
+def _prefilter(
+    img: npt.NDArray[np.float32], A: F64, size: int, sigma: float
+) -> tuple[Any, F64] | None:
+    """Gaussian blur of the part of ``img`` the ``size``² crop of ``A`` reads (3σ margin),
+    and ``A`` re-based to that part's origin; None when the crop reads no pixel."""
+    import cv2
+
+    inv = invert_affine(A)
+    corners = transform_points(inv, [[0, 0], [size, 0], [0, size], [size, size]])
+    m = 3.0 * sigma + 2.0
+    h, w = img.shape[:2]
+    x0 = int(np.clip(np.floor(corners[:, 0].min() - m), 0, w))
+    x1 = int(np.clip(np.ceil(corners[:, 0].max() + m), 0, w))
+    y0 = int(np.clip(np.floor(corners[:, 1].min() - m), 0, h))
+    y1 = int(np.clip(np.ceil(corners[:, 1].max() + m), 0, h))
+    shifted = A.copy()
+    shifted[:, 2] += A[:, :2] @ np.array([x0, y0], dtype=np.float64)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    roi = np.ascontiguousarray(img[y0:y1, x0:x1])
+    return cv2.GaussianBlur(roi, (0, 0), sigma), shifted
+
+
+def warp_crop(
+    image: npt.ArrayLike,
+    A: npt.ArrayLike,
+    size: int,
+    *,
+    channel: Channel,
+    pad_value: int | None = None,
+    antialias: bool = False,
+) -> U8:
+    """The ``size``² crop (size×size×3 uint8) of ``image`` through the 2×3 affine ``A``.
+
+    Event frames are folded (IgnorePolarity) first. ``antialias=False`` is the authors'
+    crop: one bilinear :func:`cv2.warpAffine`. When the crop shrinks the image by a
+    factor s > 1, that samples one pixel in s along each axis: the one-pixel edges of an
+    event frame break into dots or vanish (at 256² crops of close-range boxes s ≈ 3).
+    ``antialias=True`` low-pass filters first (Gaussian, σ = ½·√(s² − 1) source pixels)
+    and, for events, multiplies the folded contrast by s: a one-pixel edge keeps its
+    contrast at any crop scale, an isolated event fades as 1/s.
+    """
+    import cv2
+
+    a = np.asarray(A, dtype=np.float64)
+    pad = (EVENT_BACKGROUND if channel == "event" else 0) if pad_value is None else pad_value
+    img = _to_rgb_u8(image, channel)
+    s = shrink_factor(a)
+    if not antialias or s <= 1.0:
+        return _warp(img, a, (size, size), pad)
+    sigma = 0.5 * float(np.sqrt(s * s - 1.0))
+    blank = np.full((size, size, 3), pad, dtype=np.uint8)
+    if channel == "event":
+        dev = img[..., 0].astype(np.float32) - np.float32(EVENT_BACKGROUND)
+        part = _prefilter(dev, a, size, sigma)
+        if part is None:  # the crop lies outside the image: all padding
+            return blank
+        roi, a2 = part
+
+        def warp(x: Any) -> Any:
+            return cv2.warpAffine(
+                x, a2, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+            )
+
+        g = np.clip(np.float32(EVENT_BACKGROUND) + np.float32(s) * warp(roi), 0, 255)
+        if pad != EVENT_BACKGROUND:  # blend the padding in by the image's coverage
+            cover = warp(np.ones(roi.shape, np.float32))
+            g = g * cover + np.float32(pad) * (1 - cover)
+        return np.repeat((g + 0.5).astype(np.uint8)[..., None], 3, axis=2)
+    part = _prefilter(img.astype(np.float32), a, size, sigma)
+    if part is None:
+        return blank
+    roi, a2 = part
+    out = cv2.warpAffine(
+        roi,
+        a2,
+        (size, size),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(float(pad),) * 3,
+    )
+    return (np.clip(out, 0, 255) + 0.5).astype(np.uint8)
+
+
 def prepare_crop(
     image: npt.ArrayLike,
     box: npt.ArrayLike,
@@ -567,11 +666,13 @@ def prepare_crop(
     channel: Channel,
     scale: float = 1.2,
     pad_value: int | None = None,
+    antialias: bool = False,
 ) -> tuple[U8, F64]:
-    """The authors' crop: (size×size×3 uint8, the 2×3 affine full image → crop)."""
+    """The landmark crop of ``box``: (size×size×3 uint8, the 2×3 affine full image →
+    crop). ``antialias=False``: the authors' (see :func:`warp_crop`)."""
     A = crop_transform(box, size, scale)
-    pad = (EVENT_BACKGROUND if channel == "event" else 0) if pad_value is None else pad_value
-    return _warp(_to_rgb_u8(image, channel), A, (size, size), pad), A
+    crop = warp_crop(image, A, size, channel=channel, pad_value=pad_value, antialias=antialias)
+    return crop, A
 
 
 # --------------------------------------------------------------------------- decoding
@@ -834,6 +935,7 @@ class LandmarkRegressor(_Model):
             channel=i.channel,
             scale=i.box_scale,
             pad_value=i.pad_value,
+            antialias=i.antialias,
         )
 
     def heatmaps(self, crops: U8) -> F32:

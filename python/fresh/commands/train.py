@@ -2,7 +2,7 @@
 
 ``fresh train landmarks --data DIR... --val DIR... --target satty --channel rgb --out DIR
 [--stages 128:2.5:3000,256:2:2000] [--batch 16] [--seed 0] [--device auto] [--threads 1]
-[--precision fp32|bf16] [--heatmap-stride 4|2] [--init CKPT] [--resume] [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh
+[--precision fp32|bf16] [--heatmap-stride 4|2] [--antialias] [--init CKPT] [--resume] [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh
 train detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
 export CKPT OUT.onnx [--mc]`` writes the ONNX model with its metadata (``--mc``: the
 explicit-mask MC-dropout variant of the same weights). Training reads only FRESH-layout
@@ -87,6 +87,14 @@ def register(parser: argparse.ArgumentParser) -> None:
                 help="input pixels per heatmap cell (default 4; 2 adds a decoder stage: "
                 "128² maps at 256² crops, the paper's map size)",
             )
+        if kind == "landmarks":
+            p.add_argument(
+                "--antialias",
+                action="store_true",
+                help="low-pass filter crops that shrink the image, keeping event edges "
+                "(fresh.models.warp_crop; written into the model, which is then given such "
+                "crops at inference)",
+            )
         p.add_argument(
             "--init",
             default=None,
@@ -153,6 +161,7 @@ def _run_train(args: argparse.Namespace) -> int:
         precision=args.precision,
         heatmap_stride=getattr(args, "heatmap_stride", 4),
         init=args.init,
+        antialias=getattr(args, "antialias", False),
         loss=getattr(args, "loss", "mse"),
     )
     if widths is not None:

@@ -18,7 +18,13 @@ import numpy.typing as npt
 
 from fresh.dataset import Sequence
 from fresh.exceptions import DatasetError
-from fresh.models import EVENT_BACKGROUND, crop_transform, letterbox_transform, transform_points
+from fresh.models import (
+    EVENT_BACKGROUND,
+    crop_transform,
+    letterbox_transform,
+    transform_points,
+    warp_crop,
+)
 from fresh.train.augment import AugmentConfig, augment_event, augment_rgb
 
 F32 = npt.NDArray[np.float32]
@@ -204,11 +210,13 @@ class LandmarkSamples(_Base):
         augment: bool = True,
         seed: int = 0,
         cache: FrameCache | None = None,
+        antialias: bool = False,
     ) -> None:
         super().__init__(sequences, channel, augment, seed, cache)
         self.size = size
         self.sigma = sigma
         self.stride = stride
+        self.antialias = antialias
 
     def __getitem__(self, i: int) -> tuple[F32, F32, F32]:
         f = self.frames[i]
@@ -227,7 +235,17 @@ class LandmarkSamples(_Base):
                 rng.uniform(*c.scale_range),
             )
             A = (_h(S) @ _h(A))[:2]
-        crop = self._warp(self._image(f), A, (self.size, self.size))
+        # The inference crop (fresh.models.warp_crop: events folded, then warped), so that
+        # training sees the crops a deployed model is given.
+        crop = warp_crop(
+            self._image(f),
+            A,
+            self.size,
+            channel="event" if self.channel == "event" else "rgb",
+            antialias=self.antialias,
+        )
+        if self.channel == "event":
+            crop = crop[..., 0]  # folded grey: the event augmentations work on H×W
         kp_crop = transform_points(A, kp)
         hm = gaussian_heatmaps(kp_crop / self.stride, self.size // self.stride, self.sigma)
         return self._finish(crop, rng), hm, kp_crop.astype(np.float32)

@@ -83,6 +83,7 @@ class TrainConfig:
     cache_gb: float = 8.0  # decoded training frames kept in memory (FrameCache)
     precision: str = "fp32"  # "fp32" or "bf16" (autocast of the forward/backward passes)
     heatmap_stride: int = 4  # landmarks: 4 or 2 (input pixels per heatmap cell)
+    antialias: bool = False  # landmarks: low-pass crops that shrink (fresh.models.warp_crop)
     init: str | None = None  # a checkpoint whose matching weights start the run
     log_every: int = 25
     recipe: str = RECIPE
@@ -248,7 +249,12 @@ def validate(
         img = seq.rgb(i) if cfg.channel == "rgb" else seq.event(i)
         if cfg.kind == "landmarks":
             ds = LandmarkSamples(
-                [seq], cfg.channel, size=size, augment=False, stride=cfg.heatmap_stride
+                [seq],
+                cfg.channel,
+                size=size,
+                augment=False,
+                stride=cfg.heatmap_stride,
+                antialias=cfg.antialias,
             )
             x, _, _ = ds[i]
             hm = model(torch.from_numpy(x)[None].to(device)).float().cpu().numpy()
@@ -393,6 +399,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                 seed=cfg.seed,
                 cache=cache,
                 stride=cfg.heatmap_stride,
+                antialias=cfg.antialias,
             )
         else:
             ds = DetectorSamples(train_seqs, cfg.channel, size=st.size, seed=cfg.seed, cache=cache)
