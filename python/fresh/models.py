@@ -574,27 +574,42 @@ def shrink_factor(A: npt.ArrayLike) -> float:
     return float(1.0 / np.sqrt(abs(np.linalg.det(a[:, :2]))))
 
 
-def _prefilter(
-    img: npt.NDArray[np.float32], A: F64, size: int, sigma: float
-) -> tuple[Any, F64] | None:
-    """Gaussian blur of the part of ``img`` the ``size``² crop of ``A`` reads (3σ margin),
-    and ``A`` re-based to that part's origin; None when the crop reads no pixel."""
+def _antialiased(
+    img: npt.NDArray[Any], A: F64, size: int, s: float, border: Any, as_float: bool = False
+) -> Any:
+    """The crop of ``img`` through ``A`` (shrink ``s`` > 1), low-pass filtered to the
+    output's sampling: the part the crop reads is halved by :func:`cv2.pyrDown` while
+    the shrink is ≥ 2, then blurred by the rest (Gaussian, σ = ½·√(r² − 1) for the
+    remaining shrink r) and warped bilinearly; None when the crop reads no pixel."""
     import cv2
 
-    inv = invert_affine(A)
-    corners = transform_points(inv, [[0, 0], [size, 0], [0, size], [size, size]])
-    m = 3.0 * sigma + 2.0
+    corners = transform_points(invert_affine(A), [[0, 0], [size, 0], [0, size], [size, size]])
+    m = 5.5 * s + 2.0  # the filters' reach, in source pixels
     h, w = img.shape[:2]
     x0 = int(np.clip(np.floor(corners[:, 0].min() - m), 0, w))
     x1 = int(np.clip(np.ceil(corners[:, 0].max() + m), 0, w))
     y0 = int(np.clip(np.floor(corners[:, 1].min() - m), 0, h))
     y1 = int(np.clip(np.ceil(corners[:, 1].max() + m), 0, h))
-    shifted = A.copy()
-    shifted[:, 2] += A[:, :2] @ np.array([x0, y0], dtype=np.float64)
     if x1 <= x0 or y1 <= y0:
         return None
-    roi = np.ascontiguousarray(img[y0:y1, x0:x1])
-    return cv2.GaussianBlur(roi, (0, 0), sigma), shifted
+    a = A.copy()
+    a[:, 2] += A[:, :2] @ np.array([x0, y0], dtype=np.float64)
+    src = np.ascontiguousarray(img[y0:y1, x0:x1], dtype=np.float32 if as_float else None)
+    r = s
+    while r >= 2.0 and min(src.shape[:2]) >= 2:
+        src = cv2.pyrDown(src)  # level pixel i is source pixel 2i
+        a[:, :2] *= 2.0
+        r /= 2.0
+    if r > 1.0:
+        src = cv2.GaussianBlur(src, (0, 0), 0.5 * float(np.sqrt(r * r - 1.0)))
+    return cv2.warpAffine(
+        src,
+        a,
+        (size, size),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=border,
+    )
 
 
 def warp_crop(
@@ -612,50 +627,42 @@ def warp_crop(
     crop: one bilinear :func:`cv2.warpAffine`. When the crop shrinks the image by a
     factor s > 1, that samples one pixel in s along each axis: the one-pixel edges of an
     event frame break into dots or vanish (at 256² crops of close-range boxes s ≈ 3).
-    ``antialias=True`` low-pass filters first (Gaussian, σ = ½·√(s² − 1) source pixels)
-    and, for events, multiplies the folded contrast by s: a one-pixel edge keeps its
-    contrast at any crop scale, an isolated event fades as 1/s.
+    ``antialias=True`` low-pass filters to the output's sampling first (a Gaussian
+    pyramid, then σ = ½·√(r² − 1) for the rest r of the shrink) and, for events,
+    multiplies the folded contrast by s: a one-pixel edge keeps its contrast at any crop
+    scale, an isolated event fades as 1/s.
     """
-    import cv2
-
     a = np.asarray(A, dtype=np.float64)
     pad = (EVENT_BACKGROUND if channel == "event" else 0) if pad_value is None else pad_value
-    img = _to_rgb_u8(image, channel)
     s = shrink_factor(a)
     if not antialias or s <= 1.0:
-        return _warp(img, a, (size, size), pad)
-    sigma = 0.5 * float(np.sqrt(s * s - 1.0))
+        return _warp(_to_rgb_u8(image, channel), a, (size, size), pad)
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise FreshValueError(f"image: expected uint8 pixels, got {img.dtype}")
     blank = np.full((size, size, 3), pad, dtype=np.uint8)
-    if channel == "event":
-        dev = img[..., 0].astype(np.float32) - np.float32(EVENT_BACKGROUND)
-        part = _prefilter(dev, a, size, sigma)
-        if part is None:  # the crop lies outside the image: all padding
-            return blank
-        roi, a2 = part
+    if channel == "rgb":
+        rgb = _to_rgb_u8(img, "rgb")
+        out = _antialiased(rgb, a, size, s, (pad, pad, pad))
+        return blank if out is None else np.asarray(out, dtype=np.uint8)
+    if img.ndim == 3:
+        img = img[..., 0]
+    if img.ndim != 2:
+        raise FreshValueError(f"event frame: expected H×W or H×W×3, got shape {img.shape}")
+    import cv2
 
-        def warp(x: Any) -> Any:
-            return cv2.warpAffine(
-                x, a2, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
-            )
-
-        g = np.clip(np.float32(EVENT_BACKGROUND) + np.float32(s) * warp(roi), 0, 255)
-        if pad != EVENT_BACKGROUND:  # blend the padding in by the image's coverage
-            cover = warp(np.ones(roi.shape, np.float32))
-            g = g * cover + np.float32(pad) * (1 - cover)
-        return np.repeat((g + 0.5).astype(np.uint8)[..., None], 3, axis=2)
-    part = _prefilter(img.astype(np.float32), a, size, sigma)
-    if part is None:
+    # the folded contrast |v − 127| (0..128), filtered as float32 (the values of a thin
+    # edge's few events become small fractions before the gain)
+    dev = np.asarray(cv2.absdiff(np.ascontiguousarray(img), EVENT_BACKGROUND))  # type: ignore[call-overload]
+    out = _antialiased(dev, a, size, s, 0.0, as_float=True)
+    if out is None:
         return blank
-    roi, a2 = part
-    out = cv2.warpAffine(
-        roi,
-        a2,
-        (size, size),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=(float(pad),) * 3,
-    )
-    return (np.clip(out, 0, 255) + 0.5).astype(np.uint8)
+    g = np.clip(np.float32(EVENT_BACKGROUND) + np.float32(s) * out, 0, 255)
+    if pad != EVENT_BACKGROUND:  # blend the padding in by the image's coverage
+        ones = np.ones(dev.shape, np.float32)
+        cover = np.clip(_antialiased(ones, a, size, s, 0.0), 0, 1)
+        g = g * cover + np.float32(pad) * (1 - cover)
+    return np.repeat(np.clip(g + 0.5, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
 
 
 def prepare_crop(
