@@ -186,6 +186,27 @@ def test_training_crops_are_the_inference_crops(
         np.testing.assert_array_equal(got, crop)
 
 
+@pytest.mark.parametrize("channel", ["rgb", "event"])
+@pytest.mark.parametrize("antialias", [False, True])
+def test_detector_samples_are_the_detector_inputs(
+    fixture_data: tuple[Path, Path], channel: str, antialias: bool
+) -> None:
+    """Without augmentation a detector sample is the letterboxed input fresh.models
+    feeds a detector with the same metadata."""
+    import fresh.models as fm
+
+    train, _ = fixture_data
+    seqs = find_sequences([train], "train")
+    s = DetectorSamples(seqs, channel, size=64, augment=False, antialias=antialias)
+    info = fm.ModelInfo("detector", channel, "cube", (64, 64), antialias=antialias)  # type: ignore[arg-type]
+    for i in (0, 3):
+        x = s[i][0]
+        img = seqs[0].rgb(i) if channel == "rgb" else seqs[0].event(i)
+        A = fm.letterbox_transform((img.shape[1], img.shape[0]), info.input_size)
+        want = fm.warp_crop(img, A, info.input_size, channel=info.channel, antialias=antialias)
+        np.testing.assert_array_equal(np.rint(x * 255).astype(np.uint8).transpose(1, 2, 0), want)
+
+
 def test_detector_samples_centre(fixture_data: tuple[Path, Path]) -> None:
     train, _ = fixture_data
     seqs = find_sequences([train], "train")
@@ -352,10 +373,13 @@ def test_detector_training_and_export(fixture_data: tuple[Path, Path], tmp_path:
     from fresh.train.trainer import train
 
     train_dir, val = fixture_data
-    last = train(_config(train_dir, val, tmp_path / "det", "detector"))
+    cfg = _config(train_dir, val, tmp_path / "det", "detector")
+    cfg.antialias = True
+    last = train(cfg)
     info = export_checkpoint(last, tmp_path / "det.onnx")
-    assert info.kind == "detector" and info.input_size == (64, 64)
+    assert info.kind == "detector" and info.input_size == (64, 64) and info.antialias
     d = fm.Detector(tmp_path / "det.onnx", threads=1)
+    assert d.info.antialias
     det = d.detect(ds.Sequence(val).event(0))
     assert det.boxes.shape == (1, 4) and 0 <= det.score <= 1
     with pytest.raises(ValueError, match="no MC"):

@@ -124,9 +124,10 @@ class ModelInfo:
     box_scale : float
         Square box scale about its centre before cropping (the authors: 1.2).
     antialias : bool
-        Whether crops that shrink the image are low-pass filtered first, with event
-        contrast kept for edges (:func:`warp_crop`); false: the authors' single bilinear
-        warp. A model reads crops made the way it was trained on.
+        Whether inputs that shrink the image (landmark crops, a detector's letterbox) are
+        low-pass filtered first, with event contrast kept for edges (:func:`warp_crop`);
+        false: the authors' single bilinear warp. A model reads inputs made the way it
+        was trained on.
     recipe : str
         Training recipe that produced the weights (free text, e.g. ``"fresh-train-1"``).
     seed : int or None
@@ -575,7 +576,12 @@ def shrink_factor(A: npt.ArrayLike) -> float:
 
 
 def _antialiased(
-    img: npt.NDArray[Any], A: F64, size: int, s: float, border: Any, as_float: bool = False
+    img: npt.NDArray[Any],
+    A: F64,
+    size: tuple[int, int],
+    s: float,
+    border: Any,
+    as_float: bool = False,
 ) -> Any:
     """The crop of ``img`` through ``A`` (shrink ``s`` > 1), low-pass filtered to the
     output's sampling: the part the crop reads is halved by :func:`cv2.pyrDown` while
@@ -583,7 +589,8 @@ def _antialiased(
     remaining shrink r) and warped bilinearly; None when the crop reads no pixel."""
     import cv2
 
-    corners = transform_points(invert_affine(A), [[0, 0], [size, 0], [0, size], [size, size]])
+    oh, ow = size
+    corners = transform_points(invert_affine(A), [[0, 0], [ow, 0], [0, oh], [ow, oh]])
     m = 5.5 * s + 2.0  # the filters' reach, in source pixels
     h, w = img.shape[:2]
     x0 = int(np.clip(np.floor(corners[:, 0].min() - m), 0, w))
@@ -605,7 +612,7 @@ def _antialiased(
     return cv2.warpAffine(
         src,
         a,
-        (size, size),
+        (ow, oh),
         flags=cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=border,
@@ -615,13 +622,14 @@ def _antialiased(
 def warp_crop(
     image: npt.ArrayLike,
     A: npt.ArrayLike,
-    size: int,
+    size: int | tuple[int, int],
     *,
     channel: Channel,
     pad_value: int | None = None,
     antialias: bool = False,
 ) -> U8:
-    """The ``size``² crop (size×size×3 uint8) of ``image`` through the 2×3 affine ``A``.
+    """The crop (H×W×3 uint8; ``size`` = S for S×S, or (H, W)) of ``image`` through the
+    2×3 affine ``A``: a landmark crop, or a detector's letterboxed input.
 
     Event frames are folded (IgnorePolarity) first. ``antialias=False`` is the authors'
     crop: one bilinear :func:`cv2.warpAffine`. When the crop shrinks the image by a
@@ -634,16 +642,17 @@ def warp_crop(
     """
     a = np.asarray(A, dtype=np.float64)
     pad = (EVENT_BACKGROUND if channel == "event" else 0) if pad_value is None else pad_value
+    hw = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
     s = shrink_factor(a)
     if not antialias or s <= 1.0:
-        return _warp(_to_rgb_u8(image, channel), a, (size, size), pad)
+        return _warp(_to_rgb_u8(image, channel), a, hw, pad)
     img = np.asarray(image)
     if img.dtype != np.uint8:
         raise FreshValueError(f"image: expected uint8 pixels, got {img.dtype}")
-    blank = np.full((size, size, 3), pad, dtype=np.uint8)
+    blank = np.full((*hw, 3), pad, dtype=np.uint8)
     if channel == "rgb":
         rgb = _to_rgb_u8(img, "rgb")
-        out = _antialiased(rgb, a, size, s, (pad, pad, pad))
+        out = _antialiased(rgb, a, hw, s, (pad, pad, pad))
         return blank if out is None else np.asarray(out, dtype=np.uint8)
     if img.ndim == 3:
         img = img[..., 0]
@@ -654,13 +663,13 @@ def warp_crop(
     # the folded contrast |v − 127| (0..128), filtered as float32 (the values of a thin
     # edge's few events become small fractions before the gain)
     dev = np.asarray(cv2.absdiff(np.ascontiguousarray(img), EVENT_BACKGROUND))  # type: ignore[call-overload]
-    out = _antialiased(dev, a, size, s, 0.0, as_float=True)
+    out = _antialiased(dev, a, hw, s, 0.0, as_float=True)
     if out is None:
         return blank
     g = np.clip(np.float32(EVENT_BACKGROUND) + np.float32(s) * out, 0, 255)
     if pad != EVENT_BACKGROUND:  # blend the padding in by the image's coverage
         ones = np.ones(dev.shape, np.float32)
-        cover = np.clip(_antialiased(ones, a, size, s, 0.0), 0, 1)
+        cover = np.clip(_antialiased(ones, a, hw, s, 0.0), 0, 1)
         g = g * cover + np.float32(pad) * (1 - cover)
     return np.repeat(np.clip(g + 0.5, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
 
@@ -890,9 +899,12 @@ class Detector(_Model):
 
     def preprocess(self, image: npt.ArrayLike) -> tuple[F32, F64]:
         """(1×… network input, the 2×3 affine image → input)."""
-        img = _to_rgb_u8(image, self.info.channel)
+        img = np.asarray(image)
         A = self.input_transform((img.shape[1], img.shape[0]))
-        x = _warp(img, A, self.info.input_size, self.info.pad_value)
+        i = self.info
+        x = warp_crop(
+            img, A, i.input_size, channel=i.channel, pad_value=i.pad_value, antialias=i.antialias
+        )
         return _to_input(x[None], self.info), A
 
     def detect(self, image: npt.ArrayLike) -> Detection:

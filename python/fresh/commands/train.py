@@ -87,14 +87,13 @@ def register(parser: argparse.ArgumentParser) -> None:
                 help="input pixels per heatmap cell (default 4; 2 adds a decoder stage: "
                 "128² maps at 256² crops, the paper's map size)",
             )
-        if kind == "landmarks":
-            p.add_argument(
-                "--antialias",
-                action="store_true",
-                help="low-pass filter crops that shrink the image, keeping event edges "
-                "(fresh.models.warp_crop; written into the model, which is then given such "
-                "crops at inference)",
-            )
+        p.add_argument(
+            "--antialias",
+            action="store_true",
+            help="low-pass filter inputs that shrink the image, keeping event edges "
+            "(fresh.models.warp_crop; written into the model, which is then given such "
+            "inputs at inference)",
+        )
         p.add_argument(
             "--init",
             default=None,
@@ -161,7 +160,7 @@ def _run_train(args: argparse.Namespace) -> int:
         precision=args.precision,
         heatmap_stride=getattr(args, "heatmap_stride", 4),
         init=args.init,
-        antialias=getattr(args, "antialias", False),
+        antialias=args.antialias,
         loss=getattr(args, "loss", "mse"),
     )
     if widths is not None:

@@ -2,8 +2,8 @@
 
 Every sample is cut with ONE affine: the random rotation/translation/scale about the
 object and the crop (or the detector's letterbox) are composed before a single
-``cv2.warpAffine``; the keypoints go through the same matrix, so labels and pixels
-cannot drift apart. Images are read through :class:`fresh.dataset.Sequence`.
+:func:`fresh.models.warp_crop`, the function inference uses; the keypoints go through the
+same matrix, so labels and pixels cannot drift apart. Images are read through :class:`fresh.dataset.Sequence`.
 """
 
 from __future__ import annotations
@@ -12,14 +12,12 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
 from fresh.dataset import Sequence
 from fresh.exceptions import DatasetError
 from fresh.models import (
-    EVENT_BACKGROUND,
     crop_transform,
     letterbox_transform,
     transform_points,
@@ -175,21 +173,6 @@ class _Base:
         )
         return out
 
-    def _warp(self, img: U8, A: F64, size: tuple[int, int]) -> U8:
-        pad = EVENT_BACKGROUND if self.channel == "event" else 0
-        border = pad if img.ndim == 2 else (pad, pad, pad)
-        return np.asarray(
-            cv2.warpAffine(
-                img,
-                A,
-                (size[1], size[0]),
-                flags=cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=border,
-            ),
-            dtype=np.uint8,
-        )
-
 
 class LandmarkSamples(_Base):
     """(crop 3×S×S float in [0, 1], heatmaps Z×S/4×S/4, keypoints Z×2 in crop pixels).
@@ -266,10 +249,12 @@ class DetectorSamples(_Base):
         augment: bool = True,
         seed: int = 0,
         cache: FrameCache | None = None,
+        antialias: bool = False,
     ) -> None:
         super().__init__(sequences, channel, augment, seed, cache)
         self.size = size
         self.stride = stride
+        self.antialias = antialias
 
     def __getitem__(self, i: int) -> tuple[F32, F32, F32, F32]:
         f = self.frames[i]
@@ -291,7 +276,15 @@ class DetectorSamples(_Base):
                 rng.uniform(0.7, 1.3),
             )
             A = (_h(S) @ _h(A))[:2]
-        x = self._warp(img, A, (self.size, self.size))
+        x = warp_crop(
+            img,
+            A,
+            self.size,
+            channel="event" if self.channel == "event" else "rgb",
+            antialias=self.antialias,
+        )
+        if self.channel == "event":
+            x = x[..., 0]
         k = transform_points(A, kp)
         lo, hi = k.min(0), k.max(0)
         pad = 0.1 * (hi - lo)  # the dataset's 10 % rule

@@ -115,7 +115,8 @@ def export_checkpoint(
             channel=cfg.channel,  # type: ignore[arg-type]
             target=cfg.target,
             input_size=(size, size),
-            recipe=f"{cfg.recipe} centernet stages={[(s.size, s.steps) for s in cfg.stages]}",
+            antialias=cfg.antialias,
+            recipe=f"{cfg.recipe} centernet antialias={cfg.antialias} stages={[(s.size, s.steps) for s in cfg.stages]}",
             seed=cfg.seed,
             accuracy=accuracy or {},
             extra=extra,

@@ -83,7 +83,7 @@ class TrainConfig:
     cache_gb: float = 8.0  # decoded training frames kept in memory (FrameCache)
     precision: str = "fp32"  # "fp32" or "bf16" (autocast of the forward/backward passes)
     heatmap_stride: int = 4  # landmarks: 4 or 2 (input pixels per heatmap cell)
-    antialias: bool = False  # landmarks: low-pass crops that shrink (fresh.models.warp_crop)
+    antialias: bool = False  # low-pass inputs that shrink the image (fresh.models.warp_crop)
     init: str | None = None  # a checkpoint whose matching weights start the run
     log_every: int = 25
     recipe: str = RECIPE
@@ -263,7 +263,9 @@ def validate(
             kp = transform_points(invert_affine(A), xy * cfg.heatmap_stride)
             errs += list(np.linalg.norm(kp - lab.keypoints[i], axis=1))
         else:
-            ds2 = DetectorSamples([seq], cfg.channel, size=size, augment=False)
+            ds2 = DetectorSamples(
+                [seq], cfg.channel, size=size, augment=False, antialias=cfg.antialias
+            )
             x, _, _, _ = ds2[i]
             boxes, _ = DetectorExport(model)(torch.from_numpy(x)[None].to(device))  # type: ignore[arg-type]
             A = letterbox_transform((img.shape[1], img.shape[0]), (size, size))
@@ -402,7 +404,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                 antialias=cfg.antialias,
             )
         else:
-            ds = DetectorSamples(train_seqs, cfg.channel, size=st.size, seed=cfg.seed, cache=cache)
+            ds = DetectorSamples(
+                train_seqs,
+                cfg.channel,
+                size=st.size,
+                seed=cfg.seed,
+                cache=cache,
+                antialias=cfg.antialias,
+            )
         t0, seen = time.time(), 0
         while step_in_stage < st.steps:
             # batches drawn from (seed, step): resuming continues the same sequence
