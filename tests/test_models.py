@@ -268,6 +268,8 @@ def test_antialiased_event_crop_keeps_thin_edges() -> None:
         antialias=True,
     )
     assert pad0[0, 0, 0] == 0 and pad0[-1, -1, 0] == 127
+    with pytest.raises(fm.FreshValueError, match="singular affine"):
+        fm.warp_crop(ev, np.zeros((2, 3)), 64, channel="event", antialias=True)
 
 
 def test_antialiased_rgb_crop_averages_fine_detail() -> None:

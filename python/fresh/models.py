@@ -572,7 +572,12 @@ def _to_input(crops: U8, info: ModelInfo) -> F32:
 def shrink_factor(A: npt.ArrayLike) -> float:
     """Source pixels per output pixel of the similarity ``A`` (> 1: the warp shrinks)."""
     a = np.asarray(A, dtype=np.float64)
-    return float(1.0 / np.sqrt(abs(np.linalg.det(a[:, :2]))))
+    if a.shape != (2, 3) or not np.all(np.isfinite(a)):
+        raise FreshValueError(f"A: expected a finite 2×3 affine, got {a.tolist()}")
+    det = abs(float(np.linalg.det(a[:, :2])))
+    if det < 1e-12:
+        raise FreshValueError(f"A: singular affine {a.tolist()}")
+    return 1.0 / float(np.sqrt(det))
 
 
 def _antialiased(
