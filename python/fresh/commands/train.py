@@ -2,8 +2,9 @@
 
 ``fresh train landmarks --data DIR... --val DIR... --target satty --channel rgb --out DIR
 [--stages 128:2.5:3000,256:2:2000] [--batch 16] [--seed 0] [--device auto] [--threads 1]
-[--precision fp32|bf16] [--heatmap-stride 4|2] [--antialias] [--init CKPT] [--resume] [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh
-train detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
+[--precision fp32|bf16] [--heatmap-stride 4|2] [--antialias] [--init CKPT] [--resume]
+[--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh train
+detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
 export CKPT OUT.onnx [--mc]`` writes the ONNX model with its metadata (``--mc``: the
 explicit-mask MC-dropout variant of the same weights). Training reads only FRESH-layout
 folders with ``train.json`` (``fresh synth`` training sets); validation reads ``test.json``.

@@ -3,7 +3,8 @@
 Every sample is cut with ONE affine: the random rotation/translation/scale about the
 object and the crop (or the detector's letterbox) are composed before a single
 :func:`fresh.models.warp_crop`, the function inference uses; the keypoints go through the
-same matrix, so labels and pixels cannot drift apart. Images are read through :class:`fresh.dataset.Sequence`.
+same matrix, so labels and pixels cannot drift apart. Images are read through
+:class:`fresh.dataset.Sequence`.
 """
 
 from __future__ import annotations
@@ -175,7 +176,8 @@ class _Base:
 
 
 class LandmarkSamples(_Base):
-    """(crop 3×S×S float in [0, 1], heatmaps Z×S/4×S/4, keypoints Z×2 in crop pixels).
+    """(crop 3×S×S float in [0, 1], heatmaps Z×S/stride×S/stride, keypoints Z×2 in crop
+    pixels).
 
     The box is the label's; with augmentation the crop is also rotated (any angle),
     shifted by up to ``translation_frac`` of the box side and scaled, as a detector's
