@@ -2,7 +2,8 @@
 
 ``fresh synth --out DIR [--target satty|cassini|soho|all] [--kind test|train]
 [--trajectory 1|2|3|4|all] [--distance close|far|all] [--lighting sun|routine]
-[--frames N] [--substeps S] [--seed S] [--no-progress]`` writes one folder per sequence (see :mod:`fresh.synth`).
+[--frames N] [--substeps S] [--seed S] [--no-progress]`` writes one folder per sequence
+(see :mod:`fresh.synth`).
 ``--mesh FILE --landmarks FILE [--labels LABELS.json] [--name NAME] [--scale-to-mm S]
 [--material M]`` renders a user mesh (STL, OBJ, PLY) instead of ``--target``; with
 ``--labels`` the label file's landmarks and CAD wireframe become the target's.

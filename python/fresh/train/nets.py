@@ -1,8 +1,9 @@
 """The networks of fresh's training recipe (PyTorch).
 
 - :class:`HeatmapNet`: a small fully convolutional U-Net-style landmark regressor, Z
-  heatmaps at stride 4 (or 2: one more decoder stage), dropout (p = 0.1) after each activation of the encoder (the
-  paper) or of the stem only (the authors' code: ``dropout_where="stem"``);
+  heatmaps at stride 4 (or 2: one more decoder stage), dropout (p = 0.1) after each
+  activation of the encoder (the paper) or of the stem only (the authors' code:
+  ``dropout_where="stem"``);
 - :class:`CenterNet`: a small CenterNet-style detector (centre heatmap, box size and
   offset at stride 4) and :class:`DetectorExport`, which decodes the best box inside the
   graph so the ONNX file meets the detector contract (``boxes``, ``scores``).
