@@ -124,6 +124,7 @@ class _Base:
         augment: bool,
         seed: int,
         cache: FrameCache | None = None,
+        antialias: bool = False,
     ) -> None:
         if channel not in ("rgb", "event"):
             raise ValueError(f"channel must be rgb or event, got {channel!r}")
@@ -136,6 +137,7 @@ class _Base:
         self.epoch = 0
         self.num_landmarks = sequences[0].labels.num_landmarks
         self.cache = cache
+        self.antialias = antialias
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -159,14 +161,18 @@ class _Base:
             self.cache.put(key, img)
         return img
 
-    def _finish(self, crop: U8, rng: np.random.Generator) -> F32:
+    def _cut(self, img: U8, A: F64, size: int) -> U8:
+        """The size²×3 input through ``A``, cut as inference cuts it
+        (:func:`fresh.models.warp_crop`: events folded, then warped)."""
         if self.channel == "event":
-            if self.augment:
-                crop = augment_event(crop, rng, self.cfg)
-            else:
-                from fresh.models import fold_polarity
+            return warp_crop(img, A, size, channel="event", antialias=self.antialias)
+        return warp_crop(img, A, size, channel="rgb", antialias=self.antialias)
 
-                crop = np.repeat(fold_polarity(crop)[..., None], 3, axis=2)
+    def _finish(self, crop: U8, rng: np.random.Generator) -> F32:
+        """The network input of a :meth:`_cut` crop, augmented when ``augment``."""
+        if self.channel == "event":
+            if self.augment:  # the event augmentations work on the folded grey H×W
+                crop = augment_event(crop[..., 0], rng, self.cfg)
         elif self.augment:
             crop = augment_rgb(crop, rng, self.cfg)
         out: F32 = np.ascontiguousarray(crop.transpose(2, 0, 1), dtype=np.float32) / np.float32(
@@ -197,11 +203,10 @@ class LandmarkSamples(_Base):
         cache: FrameCache | None = None,
         antialias: bool = False,
     ) -> None:
-        super().__init__(sequences, channel, augment, seed, cache)
+        super().__init__(sequences, channel, augment, seed, cache, antialias)
         self.size = size
         self.sigma = sigma
         self.stride = stride
-        self.antialias = antialias
 
     def __getitem__(self, i: int) -> tuple[F32, F32, F32]:
         f = self.frames[i]
@@ -220,17 +225,7 @@ class LandmarkSamples(_Base):
                 rng.uniform(*c.scale_range),
             )
             A = (_h(S) @ _h(A))[:2]
-        # The inference crop (fresh.models.warp_crop: events folded, then warped), so that
-        # training sees the crops a deployed model is given.
-        crop = warp_crop(
-            self._image(f),
-            A,
-            self.size,
-            channel="event" if self.channel == "event" else "rgb",
-            antialias=self.antialias,
-        )
-        if self.channel == "event":
-            crop = crop[..., 0]  # folded grey: the event augmentations work on H×W
+        crop = self._cut(self._image(f), A, self.size)
         kp_crop = transform_points(A, kp)
         hm = gaussian_heatmaps(kp_crop / self.stride, self.size // self.stride, self.sigma)
         return self._finish(crop, rng), hm, kp_crop.astype(np.float32)
@@ -253,10 +248,9 @@ class DetectorSamples(_Base):
         cache: FrameCache | None = None,
         antialias: bool = False,
     ) -> None:
-        super().__init__(sequences, channel, augment, seed, cache)
+        super().__init__(sequences, channel, augment, seed, cache, antialias)
         self.size = size
         self.stride = stride
-        self.antialias = antialias
 
     def __getitem__(self, i: int) -> tuple[F32, F32, F32, F32]:
         f = self.frames[i]
@@ -278,15 +272,7 @@ class DetectorSamples(_Base):
                 rng.uniform(0.7, 1.3),
             )
             A = (_h(S) @ _h(A))[:2]
-        x = warp_crop(
-            img,
-            A,
-            self.size,
-            channel="event" if self.channel == "event" else "rgb",
-            antialias=self.antialias,
-        )
-        if self.channel == "event":
-            x = x[..., 0]
+        x = self._cut(img, A, self.size)
         k = transform_points(A, kp)
         lo, hi = k.min(0), k.max(0)
         pad = 0.1 * (hi - lo)  # the dataset's 10 % rule
