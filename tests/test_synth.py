@@ -131,6 +131,50 @@ def test_training_routine_and_targets():
         synth.plan_test("hubble", 1, "far")
 
 
+def test_tumbling_training_set():
+    """motion="tumble": seeded segments from uniform orientations about uniform axes at
+    speeds in range, each after a warm-up step, the sun within its cone behind the
+    camera, no camera effects; rendered, no frame is harsh or slow."""
+    seg = synth.TUMBLE_SEGMENT_FRAMES
+    spec = synth.plan_train("satty", "close", frames=seg + 3, seed=5, motion="tumble")
+    again = synth.plan_train("satty", "close", frames=seg + 3, seed=5, motion="tumble")
+    other = synth.plan_train("satty", "close", frames=seg + 3, seed=6, motion="tumble")
+    np.testing.assert_array_equal(spec.camera_from_model, again.camera_from_model)
+    assert not np.allclose(spec.camera_from_model, other.camera_from_model)
+    assert spec.name == "satty-train-tumble-close" and spec.split == "train"
+    assert spec.restart_steps == (0, seg + 1)
+    assert len(spec.camera_from_model) == spec.frames + 2 and not spec.camera_effects
+    r = spec.camera_from_model[:, :3, :3]
+    np.testing.assert_allclose(
+        r @ r.transpose(0, 2, 1), np.broadcast_to(np.eye(3), r.shape), atol=1e-12
+    )
+    step_deg = [
+        np.degrees(np.arccos(np.clip((np.trace(r[j + 1] @ r[j].T) - 1) / 2, -1, 1)))
+        for j in range(len(r) - 1)
+    ]
+    lo, hi = synth.TUMBLE_SPEED_DEG_PER_FRAME
+    within = [d for j, d in enumerate(step_deg) if j + 1 not in spec.restart_steps]
+    assert all(lo - 1e-9 <= d <= hi + 1e-9 for d in within)
+    # One constant speed and one axis per segment; a jump between segments.
+    assert np.ptp(within[:seg]) < 1e-6 and step_deg[seg] > hi
+    cone = np.cos(np.radians(synth.TUMBLE_SUN_CONE_DEG))
+    assert np.all(-spec.sun_direction_cam[:, 2] >= cone - 1e-12)
+    assert len({tuple(s) for s in spec.sun_direction_cam}) == 2
+    speed = synth._angular_speed_deg_s(spec)
+    np.testing.assert_allclose(speed[seg - 1], step_deg[seg - 1] * 30.0, rtol=1e-3)
+    res = synth.run_sequence(spec, progress=False)
+    assert res.periods.harsh_lighting == [] and res.periods.low_motion == []
+    assert len(res.rgb) == spec.frames and res.event_frames is not None
+    assert all((f != 127).sum() > 1000 for f in res.event_frames)  # every frame has events
+    with pytest.raises(FreshValueError, match="motion: expected routine or tumble"):
+        synth.plan_train("satty", "close", motion="spin")
+    from fresh.cli import main
+    from fresh.commands import synth as synth_command
+
+    assert synth_command.MOTIONS == synth.MOTIONS
+    assert main(["synth", "--out", "/nonexistent", "--motion", "tumble", "--no-progress"]) == 1
+
+
 def test_routine_lighting_keeps_the_motion_without_harsh_lighting(satty1, tmp_path):
     """lighting="routine": the same trajectory under the training routine's light, no
     camera effects, so no glare frame and no harsh period (the low motion stays)."""

@@ -15,7 +15,9 @@ This module plans trajectories and lighting, runs them and writes the FRESH layo
 Training sets (``kind="train"``) go to ``<out>/<target>-train-<distance>/`` with
 ``train.json`` and ``test.json`` (every fifth frame): the paper's routine (x in 20°
 steps, a full 360° turn about y at 1°/frame per step) under diffuse light without
-camera effects.
+camera effects; ``motion="tumble"`` (``<target>-train-tumble-<distance>/``) adds
+2-second segments of random orientations, axes and speeds lit by the sun from behind
+the camera, also without camera effects.
 
 Conditions, per frame: *harsh lighting* when at least ``harsh_fraction`` of the
 target's pixels are saturated in the RGB frame, or the sun is within the flare angle of
@@ -52,6 +54,7 @@ __all__ = [
     "FRAME_PERIOD_US",
     "K_FRESH",
     "LANDMARK_COUNTS",
+    "MOTIONS",
     "TARGETS",
     "FrameSink",
     "SequenceSpec",
@@ -471,48 +474,129 @@ def plan_test(
     )
 
 
+MOTIONS = ("routine", "tumble")
+TUMBLE_SEGMENT_FRAMES = 60
+"""Frames per segment of the tumbling training set (2 s at 30 fps)."""
+TUMBLE_FRAMES = 60 * TUMBLE_SEGMENT_FRAMES
+TUMBLE_SPEED_DEG_PER_FRAME = (0.5, 1.5)
+"""Angular speed range of a tumbling segment (15-45 deg/s: above the low-motion
+threshold, up to the test trajectories' 45 deg/s)."""
+TUMBLE_SUN_CONE_DEG = 70.0
+"""The sun of a tumbling segment lies within this angle of the direction behind the
+camera, so it lights the side the camera sees and never enters the flare cone."""
+TUMBLE_SUN_IRRADIANCE = math.pi
+TUMBLE_AMBIENT_IRRADIANCE = 0.3
+
+
+def _random_rotation(rng: np.random.Generator) -> npt.NDArray[np.float64]:
+    """A rotation drawn uniformly from SO(3) (a normalised 4-D Gaussian quaternion)."""
+    w, x, y, z = (q := rng.normal(size=4)) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _unit_in_cone(rng: np.random.Generator, axis: npt.ArrayLike, cone_deg: float):
+    """A unit vector drawn uniformly from the spherical cap of ``cone_deg`` about ``axis``."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    cos_t = rng.uniform(math.cos(math.radians(cone_deg)), 1.0)
+    phi = rng.uniform(0.0, 2.0 * math.pi)
+    # Any two unit vectors orthogonal to the axis.
+    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(a, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(a, u)
+    sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
+    return cos_t * a + sin_t * (math.cos(phi) * u + math.sin(phi) * v)
+
+
 def plan_train(
-    target: TargetLike, distance: str, *, frames: int | None = None, seed: int = 0
+    target: TargetLike,
+    distance: str,
+    *,
+    frames: int | None = None,
+    seed: int = 0,
+    motion: str = "routine",
 ) -> SequenceSpec:
-    """The paper's training routine: x in 20° steps, a full 360° turn about y at
-    1°/frame for each, under diffuse light (strong ambient, weak sun, no camera
-    effects). ``frames`` truncates the 18 × 360 = 6480 frames."""
+    """A training set of ``target`` at ``distance`` ("close"/"far"), without camera
+    effects (no glare, flare or bloom: the recipe keeps harsh lighting out of training).
+
+    ``motion="routine"``: the paper's training routine, x in 20° steps and a full 360°
+    turn about y at 1°/frame for each, under diffuse light (strong ambient, weak sun);
+    ``frames`` truncates its 18 × 360 = 6480 frames. Each view turns about one model
+    axis, so it is seen with one motion only.
+
+    ``motion="tumble"``: segments of :data:`TUMBLE_SEGMENT_FRAMES` frames, each from an
+    orientation drawn uniformly from SO(3), turning about an axis drawn uniformly from
+    the sphere at a constant speed drawn from :data:`TUMBLE_SPEED_DEG_PER_FRAME`, lit by
+    the sun from a direction drawn within :data:`TUMBLE_SUN_CONE_DEG` of the direction
+    behind the camera (weak ambient fill). The views, motions and shading that the test
+    trajectories have and the routine lacks; ``frames`` defaults to
+    :data:`TUMBLE_FRAMES`. Seeded by ``seed``, the target and the distance.
+
+    Each sweep or segment starts with a warm-up render at which the event simulator
+    restarts, so its first frame still has a full event window.
+    """
     tgt = get_target(target)
     name = tgt.name
     if distance not in ("close", "far"):
         raise FreshValueError(f"distance: expected close or far, got {distance!r}")
-    total = 18 * 360 if frames is None else frames
+    if motion not in MOTIONS:
+        raise FreshValueError(f"motion: expected routine or tumble, got {motion!r}")
+    default = 18 * 360 if motion == "routine" else TUMBLE_FRAMES
+    total = default if frames is None else frames
     if total < 1:
         raise FreshValueError(f"frames: expected at least 1, got {total}")
     z_mm = distances_mm(tgt)[distance]
-    # One render step per frame, plus a warm-up step (y = -1°) before each sweep.
-    poses: list[tuple[float, float]] = []
+    rots: list[npt.NDArray[np.float64]] = []
+    suns: list[npt.NDArray[np.float64]] = []
     restarts: list[int] = []
-    for n in range(total):
-        xi, yi = divmod(n, 360)
-        if yi == 0:
-            restarts.append(len(poses))
-            poses.append((xi * 20.0, -1.0))
-        poses.append((xi * 20.0, float(yi)))
-    mats = np.zeros((len(poses), 4, 4))
-    for j, (ax, ay) in enumerate(poses):
-        r = rotation_matrix([0, 1, 0], math.radians(ay)) @ rotation_matrix(
-            [1, 0, 0], math.radians(ax)
-        )
-        mats[j, :3, :3] = r
-        mats[j, :3, 3] = [0.0, 0.0, z_mm]
-        mats[j, 3, 3] = 1.0
-    sun = np.tile(ROUTINE_SUN_DIRECTION_CAM, (len(mats), 1))
+    if motion == "routine":
+        # One render step per frame, plus a warm-up step (y = -1°) before each sweep.
+        for n in range(total):
+            xi, yi = divmod(n, 360)
+            rx = rotation_matrix([1, 0, 0], math.radians(xi * 20.0))
+            if yi == 0:
+                restarts.append(len(rots))
+                rots.append(rotation_matrix([0, 1, 0], math.radians(-1.0)) @ rx)
+            rots.append(rotation_matrix([0, 1, 0], math.radians(float(yi))) @ rx)
+        suns = [ROUTINE_SUN_DIRECTION_CAM] * len(rots)
+        light = (ROUTINE_SUN_IRRADIANCE, ROUTINE_AMBIENT_IRRADIANCE)
+        label = "train"
+    else:
+        rng = np.random.default_rng([seed, _target_index(name), ("close", "far").index(distance)])
+        behind_camera = np.array([0.0, 0.0, -1.0])
+        for n0 in range(0, total, TUMBLE_SEGMENT_FRAMES):
+            start = _random_rotation(rng)
+            axis = _unit_in_cone(rng, [0.0, 0.0, 1.0], 180.0)
+            speed = rng.uniform(*TUMBLE_SPEED_DEG_PER_FRAME)
+            sun = _unit_in_cone(rng, behind_camera, TUMBLE_SUN_CONE_DEG)
+            count = min(TUMBLE_SEGMENT_FRAMES, total - n0)
+            restarts.append(len(rots))
+            for k in range(-1, count):
+                rots.append(rotation_matrix(axis, math.radians(speed * k)) @ start)
+                suns.append(sun)
+        light = (TUMBLE_SUN_IRRADIANCE, TUMBLE_AMBIENT_IRRADIANCE)
+        label = "train-tumble"
+    mats = np.zeros((len(rots), 4, 4))
+    mats[:, :3, :3] = rots
+    mats[:, :3, 3] = [0.0, 0.0, z_mm]
+    mats[:, 3, 3] = 1.0
     return SequenceSpec(
-        name=f"{name}-train-{distance}",
+        name=f"{name}-{label}-{distance}",
         target=name,
         split="train",
         camera_from_model=mats,
-        sun_direction_cam=sun,
+        sun_direction_cam=np.array(suns, dtype=np.float64),
         frames=total,
         substeps=1,
-        sun_irradiance=ROUTINE_SUN_IRRADIANCE,
-        ambient_irradiance=ROUTINE_AMBIENT_IRRADIANCE,
+        sun_irradiance=light[0],
+        ambient_irradiance=light[1],
         camera_effects=False,
         restart_steps=tuple(restarts),
         seed=seed,
@@ -578,15 +662,27 @@ class SynthResult:
     labels: Labels | None = None
 
 
+def _frame_steps(spec: SequenceSpec) -> list[int]:
+    """The render step of each RGB frame: ``frame_step`` for test sequences, the steps
+    that are not warm-ups for training sets."""
+    if spec.split == "test":
+        return [spec.frame_step(n) for n in range(spec.frames)]
+    restarts = set(spec.restart_steps)
+    return [j for j in range(len(spec.camera_from_model)) if j not in restarts][: spec.frames]
+
+
 def _angular_speed_deg_s(spec: SequenceSpec) -> npt.NDArray[np.float64]:
-    """Angular speed at each RGB frame (central difference over render steps), deg/s."""
+    """Angular speed at each RGB frame (central difference over render steps, one-sided
+    where the next step starts a new sweep), deg/s."""
     r = spec.camera_from_model[:, :3, :3]
     out = np.zeros(spec.frames)
     dt_s = spec.period_us / spec.substeps * 1e-6
-    for n in range(spec.frames):
-        j = spec.frame_step(n) if spec.split == "test" else n
+    restarts = set(spec.restart_steps)
+    for n, j in enumerate(_frame_steps(spec)):
         j = min(j, len(r) - 1)
         a, b = max(j - 1, 0), min(j + 1, len(r) - 1)
+        if b in restarts:
+            b = j
         rel = r[b] @ r[a].T
         c = np.clip((np.trace(rel) - 1.0) / 2.0, -1.0, 1.0)
         out[n] = math.degrees(math.acos(c)) / ((b - a) * dt_s) if b > a else 0.0

@@ -2,8 +2,8 @@
 
 ``fresh synth --out DIR [--target satty|cassini|soho|all] [--kind test|train]
 [--trajectory 1|2|3|4|all] [--distance close|far|all] [--lighting sun|routine]
-[--frames N] [--substeps S] [--seed S] [--no-progress]`` writes one folder per sequence
-(see :mod:`fresh.synth`).
+[--motion routine|tumble] [--frames N] [--substeps S] [--seed S] [--no-progress]``
+writes one folder per sequence (see :mod:`fresh.synth`).
 ``--mesh FILE --landmarks FILE [--labels LABELS.json] [--name NAME] [--scale-to-mm S]
 [--material M]`` renders a user mesh (STL, OBJ, PLY) instead of ``--target``; with
 ``--labels`` the label file's landmarks and CAD wireframe become the target's.
@@ -15,6 +15,9 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+# The choices, without importing fresh.synth (and the native module) at parse time.
+MOTIONS = ("routine", "tumble")
 
 NAME = "synth"
 HELP = "render synthetic FRESH sequences (RGB, events, labels, periods)"
@@ -62,11 +65,18 @@ def register(parser: argparse.ArgumentParser) -> None:
         "diffuse light, no camera effects: no harsh lighting)",
     )
     parser.add_argument(
+        "--motion",
+        choices=list(MOTIONS),
+        default=None,
+        help="train: routine (default; the paper's x-step, y-turn routine) or tumble "
+        "(2-s segments of random orientations, axes and speeds, sun-lit, no camera effects)",
+    )
+    parser.add_argument(
         "--frames",
         type=_positive,
         default=None,
         metavar="N",
-        help="frames per sequence (default 60 for test, all 6480 for train)",
+        help="frames per sequence (default 60 for test, all 6480 for the routine, 3600 for tumble)",
     )
     parser.add_argument(
         "--substeps",
@@ -140,8 +150,20 @@ def _run(args: argparse.Namespace) -> int:
                     raise FreshValueError(
                         "--lighting is for --kind test (the training routine has its own)"
                     )
-                specs.append(synth.plan_train(target, distance, frames=args.frames, seed=args.seed))
+                specs.append(
+                    synth.plan_train(
+                        target,
+                        distance,
+                        frames=args.frames,
+                        seed=args.seed,
+                        motion=args.motion or "routine",
+                    )
+                )
             else:
+                if args.motion is not None:
+                    raise FreshValueError(
+                        "--motion is for --kind train (test trajectories have their own)"
+                    )
                 for traj in trajectories:
                     specs.append(
                         synth.plan_test(
