@@ -452,6 +452,18 @@ def test_stride_2_heatmaps_train_export_and_decode(
 
     info = export_checkpoint(s2, tmp_path / "s2.onnx")
     assert info.heatmap_stride == 2 and "stride=2" in info.recipe and info.antialias
+    # the export names the run it was started from, and counts the steps of both
+    s4_steps = int(torch.load(s4, weights_only=False)["step"])
+    lineage = json.loads(info.extra["init_lineage"])
+    assert [e["run"] for e in lineage] == ["s4"] and lineage[0]["steps"] == s4_steps
+    assert lineage[0]["data"] == [train_dir.name] and not lineage[0]["antialias"]
+    assert int(info.extra["total_steps"]) == int(info.extra["trained_steps"]) + s4_steps
+    assert "init_lineage" not in export_checkpoint(s4, tmp_path / "s4.onnx").extra
+    # a fine-tune of the fine-tune keeps the whole chain, oldest first
+    cfg3 = _config(train_dir, val, tmp_path / "s2b", "landmarks")
+    cfg3.heatmap_stride, cfg3.init, cfg3.antialias = 2, str(s2), True
+    chain = json.loads(export_checkpoint(train(cfg3), tmp_path / "s2b.onnx").extra["init_lineage"])
+    assert [e["run"] for e in chain] == ["s4", "s2"] and chain[1]["antialias"]
     m = fm.LandmarkRegressor(tmp_path / "s2.onnx", threads=1)
     assert m.info.heatmap_stride == 2 and m.info.antialias  # its crops are antialiased
     seq = ds.Sequence(val)

@@ -83,6 +83,10 @@ def export_checkpoint(
         "params": str(sum(p.numel() for p in model.parameters())),
         "trained_steps": str(ck["step"]),
     }
+    lineage = ck.get("lineage", [])
+    if lineage:  # a fine-tune (--init): the runs before it, and the steps of them all
+        extra["init_lineage"] = json.dumps(lineage)
+        extra["total_steps"] = str(int(ck["step"]) + sum(int(e["steps"]) for e in lineage))
     if cfg.kind == "landmarks":
         set_dropout_mode(model, "mask" if mc else "off")
         model.eval()  # BatchNorm in inference mode either way

@@ -129,13 +129,33 @@ def check_precision(precision: str, device: torch.device) -> None:
         raise FreshValueError(f"precision bf16: {device} does not support bfloat16; use fp32")
 
 
+def lineage_of(ck: dict[str, Any]) -> list[dict[str, Any]]:
+    """The runs that a run started from checkpoint ``ck`` (``--init``) descends from,
+    oldest first: ``ck``'s own lineage, then ``ck``'s run (its output folder's name, data
+    folders' names, stages as ``[size, sigma, steps, lr]``, seed, antialias, precision and
+    the steps it had trained), so that an exported fine-tune says what it was trained on
+    before."""
+    c = ck.get("config") or {}
+    own = {
+        "run": Path(str(c.get("out", ""))).name,
+        "data": [Path(str(d)).name for d in c.get("data", [])],
+        "stages": [[s["size"], s["sigma"], s["steps"], s["lr"]] for s in c.get("stages", [])],
+        "seed": c.get("seed"),
+        "antialias": bool(c.get("antialias", False)),
+        "precision": c.get("precision", "fp32"),
+        "steps": int(ck.get("step", 0)),
+    }
+    return [*ck.get("lineage", []), own]
+
+
 def init_from(
     model: torch.nn.Module, path: str | Path, device: torch.device
-) -> tuple[int, list[str]]:
+) -> tuple[int, list[str], list[dict[str, Any]]]:
     """Copies into ``model`` the weights of checkpoint ``path`` whose names and shapes
     match (fine-tuning, or a new head on trained features); the optimiser and schedule
-    start afresh. Returns the number of tensors copied and the names left as initialised.
-    Refuses a checkpoint that shares no tensor with the model."""
+    start afresh. Returns the number of tensors copied, the names left as initialised
+    and the new run's :func:`lineage_of`. Refuses a checkpoint that shares no tensor
+    with the model."""
     src = torch.load(path, map_location=device, weights_only=False)
     theirs = src.get("model") if isinstance(src, dict) else None
     if not isinstance(theirs, dict):
@@ -145,7 +165,7 @@ def init_from(
     if not take:
         raise FreshValueError(f"init: {path}: no weight matches this model's names and shapes")
     model.load_state_dict(take, strict=False)
-    return len(take), sorted(k for k in mine if k not in take)
+    return len(take), sorted(k for k in mine if k not in take), lineage_of(src)
 
 
 def seed_everything(seed: int) -> None:
@@ -335,6 +355,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     model = build_model(cfg, z).to(device, memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.stages[0].lr, weight_decay=1e-4)
     stage_i, step_in_stage, step, history = 0, 0, 0, []
+    lineage: list[dict[str, Any]] = []  # the runs this one was --init'ed from
     init_note: dict[str, Any] | None = None
     last = out / "last.pt"
     if resume and last.is_file():
@@ -348,8 +369,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             ck["history"],
         )
         torch.set_rng_state(ck["torch_rng"])
+        lineage = ck.get("lineage", [])
     elif cfg.init is not None:
-        loaded, new = init_from(model, cfg.init, device)
+        loaded, new, lineage = init_from(model, cfg.init, device)
         init_note = {"event": "init", "from": cfg.init, "loaded": loaded, "new": new}
     (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
     log = (out / "log.jsonl").open("a")
@@ -367,6 +389,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             "step_in_stage": step_in_stage,
             "step": step,
             "history": history,
+            "lineage": lineage,
             "torch_rng": torch.get_rng_state(),
             "config": cfg.to_json(),
             "num_landmarks": z,
