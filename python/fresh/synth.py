@@ -500,7 +500,9 @@ def _random_rotation(rng: np.random.Generator) -> npt.NDArray[np.float64]:
     )
 
 
-def _unit_in_cone(rng: np.random.Generator, axis: npt.ArrayLike, cone_deg: float):
+def _unit_in_cone(
+    rng: np.random.Generator, axis: npt.ArrayLike, cone_deg: float
+) -> npt.NDArray[np.float64]:
     """A unit vector drawn uniformly from the spherical cap of ``cone_deg`` about ``axis``."""
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
@@ -713,22 +715,14 @@ def run_sequence(
     sim = _fresh.EventSimulator(WIDTH, HEIGHT, **opts)
     res = SynthResult(spec=spec)
     cols: list[tuple[Any, Any, Any, Any]] = []
-    frame_of_step: dict[int, int] = {}
+    frame_of_step = {j: n for n, j in enumerate(_frame_steps(spec))}
     if spec.split == "test":
-        frame_of_step = {spec.frame_step(n): n for n in range(spec.frames)}
         n_steps = spec.frame_step(spec.frames - 1) + 1
         step_t = [spec.step_t_us(j) for j in range(n_steps)]
     else:
         # One step per frame, warm-up steps share the time grid (frames 1 period apart).
         n_steps = len(spec.camera_from_model)
-        restarts = set(spec.restart_steps)
-        n = 0
-        step_t = []
-        for j in range(n_steps):
-            step_t.append((j + 1) * spec.period_us)
-            if j not in restarts:
-                frame_of_step[j] = n
-                n += 1
+        step_t = [(j + 1) * spec.period_us for j in range(n_steps)]
     ts = np.zeros(spec.frames, dtype=np.int64)
     sat = np.zeros(spec.frames)
     sun_ang = np.zeros(spec.frames)
