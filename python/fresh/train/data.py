@@ -19,6 +19,7 @@ import numpy.typing as npt
 from fresh.dataset import Sequence
 from fresh.exceptions import DatasetError
 from fresh.models import (
+    Channel,
     crop_transform,
     letterbox_transform,
     transform_points,
@@ -129,7 +130,7 @@ class _Base:
         if channel not in ("rgb", "event"):
             raise ValueError(f"channel must be rgb or event, got {channel!r}")
         self.sequences = sequences
-        self.channel = channel
+        self.channel: Channel = "event" if channel == "event" else "rgb"
         self.augment = augment
         self.cfg = AugmentConfig()
         self.frames = [_Frame(s, i) for s, seq in enumerate(sequences) for i in range(len(seq))]
@@ -164,9 +165,7 @@ class _Base:
     def _cut(self, img: U8, A: F64, size: int) -> U8:
         """The size²×3 input through ``A``, cut as inference cuts it
         (:func:`fresh.models.warp_crop`: events folded, then warped)."""
-        if self.channel == "event":
-            return warp_crop(img, A, size, channel="event", antialias=self.antialias)
-        return warp_crop(img, A, size, channel="rgb", antialias=self.antialias)
+        return warp_crop(img, A, size, channel=self.channel, antialias=self.antialias)
 
     def _finish(self, crop: U8, rng: np.random.Generator) -> F32:
         """The network input of a :meth:`_cut` crop, augmented when ``augment``."""
