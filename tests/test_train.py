@@ -491,6 +491,80 @@ def test_stride_2_heatmaps_train_export_and_decode(
         train(bad)
 
 
+def test_module_path_of_exported_nodes() -> None:
+    pytest.importorskip("torch")
+    from fresh.train.onnx_init import module_path
+
+    assert module_path("/net/backbone/stem.0/stem.0.0/Conv") == "net.backbone.stem.0.0"
+    assert module_path("/net/backbone/d2/conv/conv.1/conv.1.0/Conv") == "net.backbone.d2.conv.1.0"
+    assert module_path("/net/head/Conv") == "net.head"
+    assert module_path("/Conv") == "" and module_path("") == ""
+
+
+def test_init_from_exported_onnx(fixture_data: tuple[Path, Path], tmp_path: Path) -> None:
+    """--init MODEL.onnx: the convolutions of an exported model (BatchNorms folded into
+    them) set every tensor of the same network; the inference-mode function equals the
+    checkpoint's, and after calibration training-mode batch statistics match it too.
+    The export records what a fine-tune from it needs for its lineage."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    torch.set_num_threads(1)
+    from fresh.exceptions import FreshValueError
+    from fresh.train.export import export_checkpoint, load_checkpoint
+    from fresh.train.nets import set_dropout_mode
+    from fresh.train.onnx_init import calibrate_batchnorm, init_from_onnx
+    from fresh.train.trainer import build_model, train
+
+    train_dir, val = fixture_data
+    cfg = _config(train_dir, val, tmp_path / "base", "landmarks")
+    ck = train(cfg)
+    export_checkpoint(ck, tmp_path / "base.onnx")
+    export_checkpoint(ck, tmp_path / "base-mc.onnx", mc=True)
+    ref, _, src = load_checkpoint(ck)
+    set_dropout_mode(ref, "off")
+    x = torch.rand(4, 3, 64, 64, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        want = ref(x)
+    for f in ("base.onnx", "base-mc.onnx"):  # the MC variant carries the same weights
+        net = build_model(cfg, 8)
+        loaded, new, lineage, bns = init_from_onnx(net, tmp_path / f)
+        assert new == [] and loaded == len(src["model"])
+        assert len(bns) == sum(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+        set_dropout_mode(net, "off")
+        net.eval()
+        with torch.no_grad():
+            torch.testing.assert_close(net(x), want, atol=1e-5, rtol=1e-4)
+        assert calibrate_batchnorm(net, [x[:2], x[2:]], bns) == 4
+        with torch.no_grad():
+            torch.testing.assert_close(net(x), want, atol=1e-5, rtol=1e-4)  # unchanged
+            net.train()  # batch statistics of x: now those the BatchNorms were set to
+            torch.testing.assert_close(net(x), want, atol=1e-4, rtol=1e-3)
+        assert lineage[-1]["run"] == f and lineage[-1]["data"] == [train_dir.name]
+        assert lineage[-1]["stages"] == [[32, 2.0, 3, 0.002], [64, 1.5, 2, 0.002]]
+        assert lineage[-1]["steps"] == int(src["step"])
+
+    # through the trainer: calibrated before the first step, lineage exported
+    ft = _config(train_dir, val, tmp_path / "ft", "landmarks")
+    ft.init = str(tmp_path / "base.onnx")
+    out = train(ft)
+    log = [json.loads(line) for line in (tmp_path / "ft" / "log.jsonl").read_text().splitlines()]
+    assert next(e for e in log if e.get("event") == "init")["new"] == []
+    cal = next(e for e in log if e.get("event") == "calibrate")
+    assert cal["samples"] == 4 * ft.batch and cal["batchnorms"] > 0
+    info = export_checkpoint(out, tmp_path / "ft.onnx")
+    assert [e["run"] for e in json.loads(info.extra["init_lineage"])] == ["base.onnx"]
+    assert int(info.extra["total_steps"]) == 2 * int(src["step"])
+
+    # a network of other widths shares no convolution shape; a file that is not ONNX
+    other = _config(train_dir, val, tmp_path / "o", "landmarks")
+    other.widths = [6, 10, 12, 12, 12]
+    with pytest.raises(FreshValueError, match="no convolution of the model matches"):
+        init_from_onnx(build_model(other, 8), tmp_path / "base.onnx")
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    with pytest.raises(FreshValueError, match="not a readable ONNX model"):
+        init_from_onnx(build_model(cfg, 8), tmp_path / "junk.onnx")
+
+
 def test_validation_leaves_out_psi_frames(fixture_data: tuple[Path, Path]) -> None:
     """Validation reads only the frames outside the sequence's periods (harsh lighting,
     low motion), however many frames it may draw."""

@@ -2,7 +2,7 @@
 
 ``fresh train landmarks --data DIR... --val DIR... --target satty --channel rgb --out DIR
 [--stages 128:2.5:3000,256:2:2000] [--batch 16] [--seed 0] [--device auto] [--threads 1]
-[--precision fp32|bf16] [--heatmap-stride 4|2] [--antialias] [--init CKPT] [--resume]
+[--precision fp32|bf16] [--heatmap-stride 4|2] [--antialias] [--init CKPT|MODEL.onnx] [--resume]
 [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh train
 detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
 export CKPT OUT.onnx [--mc]`` writes the ONNX model with its metadata (``--mc``: the
@@ -98,8 +98,9 @@ def register(parser: argparse.ArgumentParser) -> None:
         p.add_argument(
             "--init",
             default=None,
-            help="checkpoint whose weights of matching name and shape start the run "
-            "(fine-tuning; new layers, e.g. a stride-2 stage, start as initialised)",
+            help="checkpoint (.pt) or exported model (.onnx, e.g. a shipped default) whose "
+            "weights of matching name and shape start the run (fine-tuning; new layers, "
+            "e.g. a stride-2 stage, start as initialised)",
         )
         p.add_argument("--widths", default=None, help="five channel widths, e.g. 12,24,32,48,64")
         p.add_argument("--val-every", type=int, default=250)

@@ -82,6 +82,10 @@ def export_checkpoint(
     extra = {
         "params": str(sum(p.numel() for p in model.parameters())),
         "trained_steps": str(ck["step"]),
+        # what a later fine-tune from this file (--init MODEL.onnx) records as its lineage
+        "train_data": json.dumps([Path(d).name for d in cfg.data]),
+        "stages": json.dumps([[s.size, s.sigma, s.steps, s.lr] for s in cfg.stages]),
+        "precision": cfg.precision,
     }
     lineage = ck.get("lineage", [])
     if lineage:  # a fine-tune (--init): the runs before it, and the steps of them all

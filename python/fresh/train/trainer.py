@@ -46,8 +46,10 @@ from fresh.models import (
 )
 from fresh.train.data import DetectorSamples, FrameCache, LandmarkSamples, find_sequences
 from fresh.train.nets import CenterNet, DetectorExport, HeatmapNet, count_parameters
+from fresh.train.onnx_init import calibrate_batchnorm, init_from_onnx
 
 RECIPE = "fresh-train-1"
+CALIBRATION_BATCHES = 4  # batches that set the BatchNorm statistics of an ONNX --init
 
 
 @dataclass
@@ -84,7 +86,7 @@ class TrainConfig:
     precision: str = "fp32"  # "fp32" or "bf16" (autocast of the forward/backward passes)
     heatmap_stride: int = 4  # landmarks: 4 or 2 (input pixels per heatmap cell)
     antialias: bool = False  # low-pass inputs that shrink the image (fresh.models.warp_crop)
-    init: str | None = None  # a checkpoint whose matching weights start the run
+    init: str | None = None  # a checkpoint or exported .onnx whose matching weights start the run
     log_every: int = 25
     recipe: str = RECIPE
 
@@ -357,6 +359,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     stage_i, step_in_stage, step, history = 0, 0, 0, []
     lineage: list[dict[str, Any]] = []  # the runs this one was --init'ed from
     init_note: dict[str, Any] | None = None
+    calibrate: list[str] = []  # BatchNorms unfolded from an ONNX --init, to calibrate
     last = out / "last.pt"
     if resume and last.is_file():
         ck = torch.load(last, map_location=device, weights_only=False)
@@ -371,7 +374,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
         torch.set_rng_state(ck["torch_rng"])
         lineage = ck.get("lineage", [])
     elif cfg.init is not None:
-        loaded, new, lineage = init_from(model, cfg.init, device)
+        if Path(cfg.init).suffix.lower() == ".onnx":  # an exported model (fine-tuning it)
+            loaded, new, lineage, calibrate = init_from_onnx(model, cfg.init)
+        else:
+            loaded, new, lineage = init_from(model, cfg.init, device)
         init_note = {"event": "init", "from": cfg.init, "loaded": loaded, "new": new}
     (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
     log = (out / "log.jsonl").open("a")
@@ -435,6 +441,16 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                 cache=cache,
                 antialias=cfg.antialias,
             )
+        if calibrate:  # before the first step: batch statistics where the model's were
+            g = np.random.default_rng([cfg.seed, 11])
+            xs = []
+            for _ in range(CALIBRATION_BATCHES):
+                idx = g.choice(len(ds), cfg.batch, replace=len(ds) < cfg.batch)
+                x = torch.from_numpy(np.stack([ds[int(i)][0] for i in idx])).to(device)
+                xs.append(x.contiguous(memory_format=torch.channels_last))
+            n = calibrate_batchnorm(model, xs, calibrate)
+            record({"event": "calibrate", "batchnorms": len(calibrate), "samples": n})
+            calibrate = []
         t0, seen = time.time(), 0
         while step_in_stage < st.steps:
             # batches drawn from (seed, step): resuming continues the same sequence
