@@ -97,6 +97,24 @@ def test_every_writer_round_trips_exactly(
     np.testing.assert_array_equal(back.events, ev)
 
 
+def test_headerless_text_is_the_fresh_events_txt_layout(
+    tmp_path: Path, rng: np.random.Generator
+) -> None:
+    """header=False writes exactly what the FRESH dataset's events.txt holds: "t,x,y,p"
+    lines of integers, polarity 0/1, nothing else (the savetxt reference), and reads
+    back."""
+    ev = random_events(rng, 20_000, 800, 720, 0, 5_000_000)
+    path = tmp_path / "events.txt"
+    fe.write(path, ev, format="csv", header=False)
+    table = np.stack([ev[c].astype(np.int64) for c in ("t", "x", "y", "p")], axis=1)
+    ref = tmp_path / "ref.txt"
+    np.savetxt(ref, table, fmt="%d", delimiter=",")
+    assert path.read_bytes() == ref.read_bytes()
+    np.testing.assert_array_equal(fe.read(path).events, ev)
+    fe.write(tmp_path / "with.csv", ev, format="csv")
+    assert (tmp_path / "with.csv").read_text().split("\n", 1)[0] == "t,x,y,p"
+
+
 def test_real_evt3_round_trips_through_every_writer(shared_data: Path, tmp_path: Path) -> None:
     rec = fe.read(shared_data / "events" / "evt3_1280x720_a.raw")
     for fmt, ext in (("evt3", "raw"), ("evt2", "raw"), ("csv", "csv"), ("npy", "npy")):

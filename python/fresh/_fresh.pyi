@@ -58,6 +58,7 @@ def write_events(
     triggers: npt.NDArray[Any] | None = None,
     width: int | None = None,
     height: int | None = None,
+    header: bool = True,
 ) -> None: ...
 def event_frames(
     events: npt.NDArray[Any],

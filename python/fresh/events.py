@@ -246,11 +246,14 @@ def write(
     triggers: npt.ArrayLike | None = None,
     width: int | None = None,
     height: int | None = None,
+    header: bool = True,
 ) -> None:
     """Writes events to ``path``.
 
     ``format`` is one of ``evt3``, ``evt2``, ``csv``, ``npy``; by default it follows the
     extension (``.raw`` → EVT3). EVT2/EVT3 need the sensor size for their header.
+    ``header=False`` leaves out the ``t,x,y,p`` first line of a text file: the FRESH
+    dataset's ``events/events.txt`` layout (other formats ignore it).
     """
     ev = _as_events(events, t, x, y, p)
     if format is None:
@@ -261,7 +264,9 @@ def write(
             )
         format = _EXT_FORMATS[ext]
     trig = None if triggers is None else np.ascontiguousarray(triggers, dtype=TRIGGER_DTYPE)
-    _fresh.write_events(os.fspath(path), ev, format=format, triggers=trig, **_size(width, height))
+    _fresh.write_events(
+        os.fspath(path), ev, format=format, triggers=trig, header=header, **_size(width, height)
+    )
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fresh import _fresh
+from fresh import events as fresh_events
 from fresh.dataset import Labels, Periods, bbox_from_keypoints, project, write_labels, write_periods
 from fresh.exceptions import FreshValueError
 
@@ -889,13 +890,9 @@ def _write_meta(res: SynthResult, seq: Path) -> None:
     with open(seq / "timestamps.txt", "w", encoding="utf-8", newline="\n") as fh:
         for n, t in enumerate(res.timestamps_us):
             fh.write(f"{n:05d}_rgb.png, {int(t)}\n")
-    ev = res.events
-    with open(seq / "events" / "events.txt", "w", encoding="utf-8", newline="\n") as fh:
-        # In slices, so that the text table never holds the whole stream as int64 rows.
-        for a in range(0, len(ev), 1 << 20):
-            part = ev[a : a + (1 << 20)]
-            table = np.stack([part[c].astype(np.int64) for c in ("t", "x", "y", "p")], axis=1)
-            np.savetxt(fh, table, fmt="%d", delimiter=",")
+    # "t,x,y,p" lines without a header, by the native text encoder (np.savetxt took
+    # 40 % of a tumbling training set's run formatting its 180 M events)
+    fresh_events.write(seq / "events" / "events.txt", res.events, format="csv", header=False)
 
 
 def make_sequence(

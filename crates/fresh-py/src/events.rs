@@ -341,7 +341,8 @@ fn file_info(
 
 /// Writes events (and triggers) to a file in `format`.
 #[pyfunction]
-#[pyo3(signature = (path, events, *, format, triggers=None, width=None, height=None))]
+#[pyo3(signature = (path, events, *, format, triggers=None, width=None, height=None, header=true))]
+#[allow(clippy::too_many_arguments)]
 fn write_events(
     py: Python<'_>,
     path: PathBuf,
@@ -350,6 +351,7 @@ fn write_events(
     triggers: Option<PyReadonlyArray1<'_, PyTrigger>>,
     width: Option<u16>,
     height: Option<u16>,
+    header: bool,
 ) -> PyFreshResult<()> {
     let format = format_of(format)?;
     let events = borrow_events(events)?;
@@ -358,7 +360,7 @@ fn write_events(
         Some(t) => t.as_slice()?.iter().map(|t| t.0).collect(),
         None => Vec::new(),
     };
-    let options = WriteOptions::with_sensor(sensor_of(width, height)?);
+    let options = WriteOptions::with_sensor(sensor_of(width, height)?).with_csv_header(header);
     py.detach(|| io::write(&path, format, events, &triggers, &options))?;
     Ok(())
 }

@@ -9,8 +9,10 @@
 //! and is rounded to the nearest µs. Polarity is 0/1 or -1/1. Timestamps that decrease,
 //! bad numbers and wrong field counts are [`EventError::BadLine`] with the 1-based line.
 //!
-//! Writing: a header line `t,x,y,p`, then one `t,x,y,p` line per event with integer µs
-//! and polarity 0/1, which reads back exactly. Triggers are not stored.
+//! Writing: a header line `t,x,y,p` (left out with [`WriteOptions::csv_header`] false,
+//! the layout of the FRESH dataset's `events/events.txt`), then one `t,x,y,p` line per
+//! event with integer µs and polarity 0/1, which reads back exactly. Triggers are not
+//! stored.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -274,10 +276,12 @@ impl<W: Write> std::fmt::Debug for CsvEncoder<W> {
 }
 
 impl<W: Write> CsvEncoder<W> {
-    /// Writes the header line.
-    pub fn new(mut w: W, path: PathBuf, _options: &WriteOptions) -> Result<Self> {
-        w.write_all(b"t,x,y,p\n")
-            .map_err(|e| EventError::io(&path, e))?;
+    /// Writes the header line (unless `options.csv_header` is false).
+    pub fn new(mut w: W, path: PathBuf, options: &WriteOptions) -> Result<Self> {
+        if options.csv_header {
+            w.write_all(b"t,x,y,p\n")
+                .map_err(|e| EventError::io(&path, e))?;
+        }
         Ok(Self {
             w,
             path,
@@ -344,6 +348,18 @@ mod tests {
         assert_eq!(a, b);
         assert_eq!(a, c);
         assert_eq!(decode("0.000001 2 3 1\n").unwrap()[0].t_us, 1);
+    }
+
+    #[test]
+    fn headerless_writing_is_the_fresh_layout_and_reads_back() {
+        let events = decode("1,2,3,1\n2,3,4,0\n").unwrap();
+        let opts = WriteOptions::with_sensor(None).with_csv_header(false);
+        let text = super::super::encode_to_vec(Format::Csv, &events, &[], &opts).unwrap();
+        assert_eq!(text, b"1,2,3,1\n2,3,4,0\n");
+        assert_eq!(decode(std::str::from_utf8(&text).unwrap()).unwrap(), events);
+        let with = WriteOptions::with_sensor(None);
+        let text = super::super::encode_to_vec(Format::Csv, &events, &[], &with).unwrap();
+        assert_eq!(text, b"t,x,y,p\n1,2,3,1\n2,3,4,0\n");
     }
 
     #[test]

@@ -633,12 +633,24 @@ pub trait Encoder {
 pub struct WriteOptions {
     /// Sensor size written into the header (required for EVT2/EVT3).
     pub sensor: Option<SensorSize>,
+    /// Text files: whether the first line is the `t,x,y,p` header (default true; the
+    /// FRESH dataset's `events/events.txt` has none).
+    pub csv_header: bool,
 }
 
 impl WriteOptions {
-    /// Options with a sensor size.
+    /// Options with a sensor size (and a text header).
     pub fn with_sensor(sensor: Option<SensorSize>) -> Self {
-        Self { sensor }
+        Self {
+            sensor,
+            csv_header: true,
+        }
+    }
+
+    /// The same options with or without the text header line.
+    pub fn with_csv_header(mut self, header: bool) -> Self {
+        self.csv_header = header;
+        self
     }
 }
 
