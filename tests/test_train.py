@@ -555,6 +555,15 @@ def test_init_from_exported_onnx(fixture_data: tuple[Path, Path], tmp_path: Path
     assert [e["run"] for e in json.loads(info.extra["init_lineage"])] == ["base.onnx"]
     assert int(info.extra["total_steps"]) == 2 * int(src["step"])
 
+    # weights without fresh's metadata still load; the lineage names the file alone
+    import onnx
+
+    bare = onnx.load(str(tmp_path / "base.onnx"))
+    del bare.metadata_props[:]
+    onnx.save(bare, str(tmp_path / "bare.onnx"))
+    _, new, lineage, _ = init_from_onnx(build_model(cfg, 8), tmp_path / "bare.onnx")
+    assert new == [] and [(e["run"], e["steps"]) for e in lineage] == [("bare.onnx", 0)]
+
     # a network of other widths shares no convolution shape; a file that is not ONNX
     other = _config(train_dir, val, tmp_path / "o", "landmarks")
     other.widths = [6, 10, 12, 12, 12]

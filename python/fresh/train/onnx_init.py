@@ -107,10 +107,14 @@ def _next_batchnorm(mods: dict[str, nn.Module], conv: str) -> str | None:
 def lineage_of_onnx(path: str | Path) -> list[dict[str, Any]]:
     """The lineage of a run started from the exported model ``path``: the model's own
     ``fresh.init_lineage``, then an entry for the run that trained it, from its metadata
-    (``data`` and ``stages`` are empty for files exported before they were written)."""
-    from fresh.models import read_info
+    (``data`` and ``stages`` are empty for files exported before they were written; a
+    model without fresh's metadata gets an entry with its file name alone)."""
+    from fresh.models import ModelContractError, read_info
 
-    info = read_info(path)
+    try:
+        info = read_info(path)
+    except ModelContractError:
+        return [{"run": Path(path).name, "data": [], "stages": [], "seed": None, "steps": 0}]
     x = info.extra
 
     def js(key: str, default: Any) -> Any:
@@ -126,7 +130,7 @@ def lineage_of_onnx(path: str | Path) -> list[dict[str, Any]]:
         "seed": info.seed,
         "antialias": info.antialias,
         "precision": x.get("precision", ""),
-        "steps": int(x.get("trained_steps", "0") or 0),
+        "steps": int(x["trained_steps"]) if x.get("trained_steps", "").isdigit() else 0,
     }
     return [*js("init_lineage", []), own]
 
