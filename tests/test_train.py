@@ -387,6 +387,7 @@ def test_detector_training_and_export(fixture_data: tuple[Path, Path], tmp_path:
 
 
 @pytest.mark.parametrize("kind", ["landmarks", "detector"])
+@pytest.mark.filterwarnings("ignore:precision bf16. this CPU:UserWarning")  # CPUs without AMX
 def test_bf16_training_is_reproducible_and_keeps_float32_weights(
     fixture_data: tuple[Path, Path], tmp_path: Path, kind: str
 ) -> None:
@@ -408,6 +409,39 @@ def test_bf16_training_is_reproducible_and_keeps_float32_weights(
     assert any(v.is_floating_point() and not torch.equal(v, f[k]) for k, v in a.items())
 
 
+def test_precision_auto_picks_bf16_only_where_it_is_native(
+    fixture_data: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """auto: bf16 on a CPU with AMX or AVX-512 BF16, fp32 elsewhere, recorded in the
+    run's config; bf16 asked for on a CPU that emulates it runs, with a warning."""
+    torch = pytest.importorskip("torch")
+    from fresh.train import trainer
+
+    cpu = torch.device("cpu")
+    for amx, avx in ((False, False), (True, False), (False, True)):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v, raising=False)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx: v, raising=False)
+        native = amx or avx
+        assert trainer.native_bf16(cpu) is native
+        assert trainer.resolve_precision("auto", cpu) == ("bf16" if native else "fp32", None)
+        got, warning = trainer.resolve_precision("bf16", cpu)
+        assert got == "bf16" and (warning is None) is native
+        assert trainer.resolve_precision("fp32", cpu) == ("fp32", None)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
+    train_dir, val = fixture_data
+    cfg = _config(train_dir, val, tmp_path / "auto", "landmarks")
+    cfg.precision = "auto"  # the probes say: emulated
+    trainer.train(cfg)
+    assert json.loads((tmp_path / "auto" / "config.json").read_text())["precision"] == "fp32"
+    cfg = _config(train_dir, val, tmp_path / "emulated", "landmarks")
+    cfg.precision = "bf16"
+    with pytest.warns(UserWarning, match="bfloat16 is emulated"):
+        trainer.train(cfg)
+    log = (tmp_path / "emulated" / "log.jsonl").read_text()
+    assert '"event": "warning"' in log and "emulated" in log
+
+
 def test_training_refuses_an_unknown_precision(
     fixture_data: tuple[Path, Path], tmp_path: Path
 ) -> None:
@@ -418,7 +452,7 @@ def test_training_refuses_an_unknown_precision(
     train_dir, val = fixture_data
     cfg = _config(train_dir, val, tmp_path / "x", "landmarks")
     cfg.precision = "fp16"
-    with pytest.raises(FreshValueError, match="precision must be one of fp32, bf16"):
+    with pytest.raises(FreshValueError, match="precision must be one of fp32, bf16, auto"):
         train(cfg)
     assert not (tmp_path / "x" / "last.pt").exists()
 

@@ -2,7 +2,7 @@
 
 ``fresh train landmarks --data DIR... --val DIR... --target satty --channel rgb --out DIR
 [--stages 128:2.5:3000,256:2:2000] [--batch 16] [--seed 0] [--device auto] [--threads 1]
-[--precision fp32|bf16] [--heatmap-stride 4|2] [--antialias] [--init CKPT|MODEL.onnx] [--resume]
+[--precision fp32|bf16|auto] [--heatmap-stride 4|2] [--antialias] [--init CKPT|MODEL.onnx] [--resume]
 [--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh train
 detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
 export CKPT OUT.onnx [--mc]`` writes the ONNX model with its metadata (``--mc``: the
@@ -114,10 +114,11 @@ def register(parser: argparse.ArgumentParser) -> None:
         )
         p.add_argument(
             "--precision",
-            choices=["fp32", "bf16"],
+            choices=["fp32", "bf16", "auto"],
             default="fp32",
             help="bf16: bfloat16 autocast, about 2x faster on CPUs with AMX / AVX-512 BF16 "
-            "and on recent GPUs (weights and losses stay float32)",
+            "and on recent GPUs (weights and losses stay float32), emulated and slower on "
+            "other CPUs; auto: bf16 where it is native, else fp32",
         )
         p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
         p.add_argument(

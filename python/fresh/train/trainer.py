@@ -17,7 +17,9 @@ On a CPU the run is bit-reproducible only with the same thread count.
 
 ``precision="bf16"`` runs the forward and backward passes under bfloat16 autocast (weights,
 optimiser state, losses and validation stay float32): on a CPU with AMX or AVX-512 BF16
-and on recent GPUs it is about twice as fast; on other CPUs it is emulated and slower.
+and on recent GPUs it is about twice as fast; on other CPUs it is emulated and slower
+(0.35-0.5x float32, measured), and the run warns. ``precision="auto"`` picks bf16 where
+the device runs it natively and fp32 elsewhere; the run's config records what it picked.
 The model and its inputs are kept channels-last, the layout oneDNN and cuDNN run fastest.
 """
 
@@ -27,7 +29,8 @@ import json
 import math
 import random
 import time
-from dataclasses import asdict, dataclass, field
+import warnings
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -83,7 +86,7 @@ class TrainConfig:
     val_every: int = 250
     val_frames: int = 60
     cache_gb: float = 8.0  # decoded training frames kept in memory (FrameCache)
-    precision: str = "fp32"  # "fp32" or "bf16" (autocast of the forward/backward passes)
+    precision: str = "fp32"  # "fp32", "bf16" (autocast of the passes) or "auto" (see above)
     heatmap_stride: int = 4  # landmarks: 4 or 2 (input pixels per heatmap cell)
     antialias: bool = False  # low-pass inputs that shrink the image (fresh.models.warp_crop)
     init: str | None = None  # a checkpoint or exported .onnx whose matching weights start the run
@@ -118,7 +121,24 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "auto")
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` runs bfloat16 convolutions natively: a CUDA device with bf16
+    support, or a CPU with AMX or AVX-512 BF16 (elsewhere oneDNN emulates bfloat16)."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type != "cpu":
+        return False
+    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        f = getattr(torch.cpu, probe, None)
+        try:
+            if f is not None and f():
+                return True
+        except RuntimeError:  # a probe this build cannot run
+            continue
+    return False
 
 
 def check_precision(precision: str, device: torch.device) -> None:
@@ -129,6 +149,21 @@ def check_precision(precision: str, device: torch.device) -> None:
         )
     if precision == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
         raise FreshValueError(f"precision bf16: {device} does not support bfloat16; use fp32")
+
+
+def resolve_precision(precision: str, device: torch.device) -> tuple[str, str | None]:
+    """(the precision to run, a warning or None): ``auto`` becomes bf16 where
+    :func:`native_bf16` holds and fp32 elsewhere; bf16 asked for on a CPU that emulates
+    it runs, with a warning that it is slower than fp32 there."""
+    check_precision(precision, device)
+    if precision == "auto":
+        return ("bf16" if native_bf16(device) else "fp32"), None
+    if precision == "bf16" and device.type == "cpu" and not native_bf16(device):
+        return "bf16", (
+            "precision bf16: this CPU has neither AMX nor AVX-512 BF16, so bfloat16 is "
+            "emulated, at about half the speed of fp32; --precision auto picks fp32 here"
+        )
+    return precision, None
 
 
 def lineage_of(ck: dict[str, Any]) -> list[dict[str, Any]]:
@@ -340,7 +375,10 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     device = pick_device(cfg.device)
-    check_precision(cfg.precision, device)
+    precision, precision_warning = resolve_precision(cfg.precision, device)
+    if precision_warning is not None:
+        warnings.warn(precision_warning, stacklevel=2)
+    cfg = replace(cfg, precision=precision)  # config.json and checkpoints: what ran
     if cfg.kind == "landmarks" and cfg.heatmap_stride not in (2, 4):
         raise FreshValueError(f"heatmap stride must be 2 or 4, got {cfg.heatmap_stride}")
     if cfg.init is not None and not Path(cfg.init).is_file():
@@ -412,8 +450,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                 "params": count_parameters(model),
                 "device": str(device),
                 "train_frames": sum(len(s) for s in train_seqs),
+                "precision": precision,
             }
         )
+        if precision_warning is not None:
+            record({"event": "warning", "message": precision_warning})
         if init_note is not None:
             record(init_note)
     t_start = time.time()
