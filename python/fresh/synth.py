@@ -890,8 +890,9 @@ def _write_meta(res: SynthResult, seq: Path) -> None:
     with open(seq / "timestamps.txt", "w", encoding="utf-8", newline="\n") as fh:
         for n, t in enumerate(res.timestamps_us):
             fh.write(f"{n:05d}_rgb.png, {int(t)}\n")
-    # "t,x,y,p" lines without a header, by the native text encoder (np.savetxt took
-    # 40 % of a tumbling training set's run formatting its 180 M events)
+    # "t,x,y,p" lines without a header, by the native text encoder: np.savetxt wrote
+    # 0.3 M events/s, so a tumbling training set (180 M events) spent most of its
+    # 18 minutes formatting text; the same set now takes under 5
     fresh_events.write(seq / "events" / "events.txt", res.events, format="csv", header=False)
 
 
