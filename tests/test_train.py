@@ -340,6 +340,78 @@ def test_landmark_training_resume_reproducible_and_export(
     np.testing.assert_allclose(h1.sum(axis=(2, 3)), 1.0, atol=1e-4)
 
 
+def test_ema_weights_resume_and_export(fixture_data: tuple[Path, Path], tmp_path: Path) -> None:
+    """--ema keeps a moving average of the weights and BatchNorm statistics: resuming
+    reproduces it bit for bit, and export (and --init from the checkpoint) use it."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    torch.set_num_threads(1)
+    from dataclasses import replace
+
+    import fresh.models as fm
+    from fresh.train.export import export_checkpoint, load_checkpoint
+    from fresh.train.nets import set_dropout_mode
+    from fresh.train.trainer import train
+
+    train_dir, val = fixture_data
+
+    def cfg(out: str):  # type: ignore[no-untyped-def]
+        return replace(_config(train_dir, val, tmp_path / out, "landmarks"), ema=0.5)
+
+    full = train(cfg("full"))
+    part = train(cfg("part"), max_minutes=0.0)
+    assert torch.load(part, weights_only=False)["ema_n"] == 1
+    part = train(cfg("part"), resume=True)
+    a, b = torch.load(full, weights_only=False), torch.load(part, weights_only=False)
+    assert a["ema_n"] == 5 and a["config"]["ema"] == 0.5
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+        assert torch.equal(a["ema"][k], b["ema"][k]), k
+    w = "backbone.stem.0.0.weight"
+    assert not torch.equal(a["ema"][w], a["model"][w])  # an average, not the last step
+    rm = "backbone.stem.0.1.running_mean"
+    assert not torch.equal(a["ema"][rm], a["model"][rm])  # BatchNorm statistics too
+
+    info = export_checkpoint(full, tmp_path / "lm.onnx")
+    assert info.extra["ema"] == "0.5"
+    net, _, _ = load_checkpoint(full)
+    assert torch.equal(net.state_dict()[w], a["ema"][w])
+    set_dropout_mode(net, "off")
+    m = fm.LandmarkRegressor(tmp_path / "lm.onnx", threads=1)
+    seq = ds.Sequence(val)
+    crop = m.preprocess(seq.event(0), seq.labels.bbox[0])[0][None]
+    with torch.no_grad():
+        ref = net(torch.from_numpy(crop.transpose(0, 3, 1, 2).astype(np.float32) / 255))
+        ref = torch.softmax(ref.flatten(2), dim=2).reshape(ref.shape).numpy()
+    np.testing.assert_allclose(m.heatmaps(crop), ref, atol=1e-5)
+
+    # a run --init'ed from the checkpoint starts from the average
+    from fresh.train.trainer import TrainConfig, build_model, init_from
+
+    fresh_net = build_model(TrainConfig.from_json(a["config"]), 8)
+    init_from(fresh_net, full, torch.device("cpu"))
+    assert torch.equal(fresh_net.state_dict()[w], a["ema"][w])
+
+
+def test_ema_refuses_a_bad_decay_and_a_resume_without_average(
+    fixture_data: tuple[Path, Path], tmp_path: Path
+) -> None:
+    pytest.importorskip("torch")
+    from dataclasses import replace
+
+    from fresh.exceptions import FreshValueError
+    from fresh.train.trainer import train
+
+    train_dir, val = fixture_data
+    base = _config(train_dir, val, tmp_path / "run", "landmarks")
+    for bad in (1.0, -0.1):
+        with pytest.raises(FreshValueError, match="ema"):
+            train(replace(base, ema=bad))
+    train(base, max_minutes=0.0)
+    with pytest.raises(FreshValueError, match="without --ema"):
+        train(replace(base, ema=0.9), resume=True)
+
+
 def test_distribution_loss_soft_argmax_and_minimum() -> None:
     torch = pytest.importorskip("torch")
     from fresh.train.trainer import landmark_loss, soft_argmax

@@ -103,6 +103,14 @@ def register(parser: argparse.ArgumentParser) -> None:
             "e.g. a stride-2 stage, start as initialised)",
         )
         p.add_argument("--widths", default=None, help="five channel widths, e.g. 12,24,32,48,64")
+        p.add_argument(
+            "--ema",
+            type=float,
+            default=0.0,
+            metavar="DECAY",
+            help="keep a moving average of the weights (e.g. 0.999: about the last 1,000 "
+            "steps); validation and export use it (default 0: off)",
+        )
         p.add_argument("--val-every", type=int, default=250)
         p.add_argument("--ckpt-every", type=int, default=200)
         p.add_argument(
@@ -163,6 +171,7 @@ def _run_train(args: argparse.Namespace) -> int:
         precision=args.precision,
         heatmap_stride=getattr(args, "heatmap_stride", 4),
         init=args.init,
+        ema=args.ema,
         antialias=args.antialias,
         loss=getattr(args, "loss", "mse"),
     )

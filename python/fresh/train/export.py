@@ -19,14 +19,14 @@ import torch
 
 from fresh.models import ModelInfo
 from fresh.train.nets import DetectorExport, SpatialSoftmax, set_dropout_mode
-from fresh.train.trainer import TrainConfig, build_model
+from fresh.train.trainer import TrainConfig, build_model, trained_weights
 
 
 def load_checkpoint(path: str | Path) -> tuple[torch.nn.Module, TrainConfig, dict[str, Any]]:
     ck = torch.load(path, map_location="cpu", weights_only=False)
     cfg = TrainConfig.from_json(ck["config"])
     model = build_model(cfg, int(ck["num_landmarks"]))
-    model.load_state_dict(ck["model"])
+    model.load_state_dict(trained_weights(ck))
     model.eval()
     return model, cfg, ck
 
@@ -87,6 +87,8 @@ def export_checkpoint(
         "stages": json.dumps([[s.size, s.sigma, s.steps, s.lr] for s in cfg.stages]),
         "precision": cfg.precision,
     }
+    if cfg.ema > 0:  # the exported weights are the run's moving average
+        extra["ema"] = str(cfg.ema)
     lineage = ck.get("lineage", [])
     if lineage:  # a fine-tune (--init): the runs before it, and the steps of them all
         extra["init_lineage"] = json.dumps(lineage)

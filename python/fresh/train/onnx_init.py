@@ -131,6 +131,7 @@ def lineage_of_onnx(path: str | Path) -> list[dict[str, Any]]:
         "antialias": info.antialias,
         "precision": x.get("precision", ""),
         "steps": int(x["trained_steps"]) if x.get("trained_steps", "").isdigit() else 0,
+        **({"ema": x["ema"]} if x.get("ema") else {}),
     }
     return [*js("init_lineage", []), own]
 

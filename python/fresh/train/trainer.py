@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from fresh.exceptions import FreshValueError
 from fresh.geometry import iou as box_iou
@@ -90,6 +91,7 @@ class TrainConfig:
     heatmap_stride: int = 4  # landmarks: 4 or 2 (input pixels per heatmap cell)
     antialias: bool = False  # low-pass inputs that shrink the image (fresh.models.warp_crop)
     init: str | None = None  # a checkpoint or exported .onnx whose matching weights start the run
+    ema: float = 0.0  # decay of a moving average of the weights, per step (0: off); see train()
     log_every: int = 25
     recipe: str = RECIPE
 
@@ -101,6 +103,7 @@ class TrainConfig:
         d = dict(d)
         d["stages"] = [Stage(**s) for s in d["stages"]]
         d.setdefault("loss", "mse")  # runs from before the option trained with MSE
+        d.setdefault("ema", 0.0)
         return cls(**d)
 
 
@@ -181,6 +184,7 @@ def lineage_of(ck: dict[str, Any]) -> list[dict[str, Any]]:
         "antialias": bool(c.get("antialias", False)),
         "precision": c.get("precision", "fp32"),
         "steps": int(ck.get("step", 0)),
+        **({"ema": c["ema"]} if c.get("ema") else {}),
     }
     return [*ck.get("lineage", []), own]
 
@@ -194,7 +198,7 @@ def init_from(
     and the new run's :func:`lineage_of`. Refuses a checkpoint that shares no tensor
     with the model."""
     src = torch.load(path, map_location=device, weights_only=False)
-    theirs = src.get("model") if isinstance(src, dict) else None
+    theirs = trained_weights(src) if isinstance(src, dict) else None
     if not isinstance(theirs, dict):
         raise FreshValueError(f"init: {path}: not a fresh training checkpoint (no 'model')")
     mine = model.state_dict()
@@ -203,6 +207,22 @@ def init_from(
         raise FreshValueError(f"init: {path}: no weight matches this model's names and shapes")
     model.load_state_dict(take, strict=False)
     return len(take), sorted(k for k in mine if k not in take), lineage_of(src)
+
+
+def trained_weights(ck: dict[str, Any]) -> Any:
+    """The weights a checkpoint stands for: its moving average where the run kept one
+    (``ema``), else the optimised weights (``model``); ``None`` if it has neither."""
+    return ck.get("ema") or ck.get("model")
+
+
+def make_ema(model: torch.nn.Module, decay: float) -> AveragedModel | None:
+    """The exponential moving average of ``model``'s parameters and buffers (BatchNorm
+    statistics too), ``None`` for ``decay`` 0."""
+    if decay == 0.0:
+        return None
+    if not 0.0 < decay < 1.0:
+        raise FreshValueError(f"ema: the decay must be in [0, 1), got {decay}")
+    return AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
 def seed_everything(seed: int) -> None:
@@ -370,7 +390,13 @@ def _plot(history: list[dict[str, Any]], path: Path) -> None:
 
 
 def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None = None) -> Path:
-    """Runs (or resumes) the curriculum of ``cfg``; returns the path of the last checkpoint."""
+    """Runs (or resumes) the curriculum of ``cfg``; returns the path of the last checkpoint.
+
+    With ``cfg.ema`` > 0 the run also keeps an exponential moving average of the weights
+    and BatchNorm statistics, updated after each step (``w ← ema·w + (1 − ema)·w_step``;
+    0.999 averages over about the last 1,000 steps). Validation, export and ``--init``
+    from the checkpoint use the average: it smooths the step-to-step noise of small-batch
+    training, while the optimiser goes on from the raw weights."""
     torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -394,6 +420,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
     z = train_seqs[0].labels.num_landmarks
     model = build_model(cfg, z).to(device, memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.stages[0].lr, weight_decay=1e-4)
+    ema = make_ema(model, cfg.ema)
     stage_i, step_in_stage, step, history = 0, 0, 0, []
     lineage: list[dict[str, Any]] = []  # the runs this one was --init'ed from
     init_note: dict[str, Any] | None = None
@@ -411,6 +438,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
         )
         torch.set_rng_state(ck["torch_rng"])
         lineage = ck.get("lineage", [])
+        if ema is not None:
+            if "ema" not in ck:
+                raise FreshValueError(
+                    f"resume: {last} was trained without --ema; resume it without, or "
+                    "start a new run from it with --init"
+                )
+            ema.module.load_state_dict(ck["ema"])
+            ema.n_averaged.fill_(int(ck["ema_n"]))
     elif cfg.init is not None:
         if Path(cfg.init).suffix.lower() == ".onnx":  # an exported model (fine-tuning it)
             loaded, new, lineage, calibrate = init_from_onnx(model, cfg.init)
@@ -435,6 +470,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             "history": history,
             "lineage": lineage,
             "torch_rng": torch.get_rng_state(),
+            **(
+                {"ema": ema.module.state_dict(), "ema_n": int(ema.n_averaged)}
+                if ema is not None
+                else {}
+            ),
             "config": cfg.to_json(),
             "num_landmarks": z,
             "landmarks_3d": train_seqs[0].labels.landmarks_3d.tolist(),
@@ -515,6 +555,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            if ema is not None:
+                ema.update_parameters(model)
             step += 1
             step_in_stage += 1
             seen += 1
@@ -535,7 +577,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                         "step": step,
                         "stage": stage_i,
                         "size": st.size,
-                        **validate(model, cfg, val_seqs, st.size, device),
+                        **validate(
+                            model if ema is None else ema.module, cfg, val_seqs, st.size, device
+                        ),
                     }
                 )
                 _plot(history, out / "curves.png")
