@@ -607,6 +607,48 @@ def test_module_path_of_exported_nodes() -> None:
     assert module_path("/Conv") == "" and module_path("") == ""
 
 
+def test_conv_weights_from_constants_and_identity_chains(tmp_path: Path) -> None:
+    """Weights held by Constant nodes or reached through Identity chains (other exporters'
+    graphs) are read like initializers; a Conv whose weight is computed is left out."""
+    pytest.importorskip("torch")
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    from fresh.train.onnx_init import _conv_weights
+
+    rng = np.random.default_rng(3)
+    w1 = rng.standard_normal((4, 3, 3, 3)).astype(np.float32)
+    b1 = rng.standard_normal(4).astype(np.float32)
+    w2 = rng.standard_normal((2, 4, 1, 1)).astype(np.float32)
+    nodes = [
+        helper.make_node("Identity", ["w1_init"], ["w1_a"]),
+        helper.make_node("Identity", ["w1_a"], ["w1"]),
+        helper.make_node("Constant", [], ["b1"], value=numpy_helper.from_array(b1)),
+        helper.make_node("Conv", ["x", "w1", "b1"], ["y1"], name="/net/stem/Conv", pads=[1] * 4),
+        helper.make_node("Constant", [], ["w2"], value=numpy_helper.from_array(w2)),
+        helper.make_node("Conv", ["y1", "w2"], ["y2"], name="/net/head/Conv"),
+        helper.make_node("Mul", ["w2", "w2"], ["w3"]),
+        helper.make_node("Conv", ["y1", "w3"], ["y3"], name="/net/aux/Conv"),
+    ]
+    g = helper.make_graph(
+        nodes,
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 8, 8])],
+        [
+            helper.make_tensor_value_info("y2", TensorProto.FLOAT, None),
+            helper.make_tensor_value_info("y3", TensorProto.FLOAT, None),
+        ],
+        initializer=[numpy_helper.from_array(w1, "w1_init")],
+    )
+    path = tmp_path / "g.onnx"
+    onnx.save(helper.make_model(g), str(path))
+    got = _conv_weights(path)
+    assert [p for p, _, _ in got] == ["net.stem", "net.head"]
+    assert np.array_equal(got[0][1], w1) and got[0][2] is not None
+    assert np.array_equal(got[0][2], b1)
+    assert np.array_equal(got[1][1], w2) and got[1][2] is None
+
+
 def test_init_from_exported_onnx(fixture_data: tuple[Path, Path], tmp_path: Path) -> None:
     """--init MODEL.onnx: the convolutions of an exported model (BatchNorms folded into
     them) set every tensor of the same network; the inference-mode function equals the
