@@ -9,7 +9,9 @@ Measures, per channel, with the shipped models (or the models in ``--models``):
   (the issue's target: ≥ 95 % of frames);
 - landmarks on the clean close frames (camera distance ‖t‖ ≤ ``--close-mm``): the
   median error in full-image pixels, with the detector's box (end to end) and with the
-  label box (target: ≤ 6 px);
+  label box (target: ≤ 6 px), and with the detector's box split into the landmarks in
+  view and those the target's own body hides (``fresh.geometry.points_in_view`` on the
+  labels' wireframe);
 - pose: OpenCV RANSAC + EPnP (10,000 iterations, 20 px, confidence 0.99) on one channel's
   keypoints, success when ≥ 4 inliers and ω < 10 mm and θ < 10° (target: ≥ half of the
   clean close frames);
@@ -44,6 +46,7 @@ except ImportError:  # not installed: the source tree's python/, extension built
 import fresh.models as fm  # noqa: E402
 from fresh.dataset import Sequence  # noqa: E402
 from fresh.geometry import iou as box_iou  # noqa: E402
+from fresh.geometry import points_in_view  # noqa: E402
 
 
 def pose_errors(
@@ -119,6 +122,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         ious: list[float] = []
         err_det: list[float] = []
         err_lab: list[float] = []
+        in_view: list[bool] = []  # per landmark of err_det: not hidden by the target's body
         pose_ok: list[bool] = []
         n_close = 0
         t_det: list[float] = []
@@ -146,6 +150,15 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 out = lm.predict(img, box)
                 t_lm.append(time.perf_counter() - t0)
                 err_det += list(np.linalg.norm(out.keypoints - lab.keypoints[i], axis=1))
+                if lab.wireframe_faces:
+                    in_view += list(
+                        points_in_view(
+                            lab.landmarks_3d,
+                            lab.wireframe_points,
+                            lab.wireframe_faces,
+                            lab.camera_from_model[i],
+                        )
+                    )
                 if det is not None:
                     o2 = lm.predict(img, box_gt)
                     err_lab += list(np.linalg.norm(o2.keypoints - lab.keypoints[i], axis=1))
@@ -178,6 +191,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 "share_beyond_50px_label_box": (
                     round(float(np.mean(np.asarray(err_lab) > 50.0)), 4) if err_lab else None
                 ),
+                # Landmarks in view against those the target's body hides (inferred by
+                # the net from the rest): fresh.geometry.points_in_view on the wireframe.
+                **_split_by_view(err_det, in_view),
                 "pnp_success_10mm_10deg": round(float(np.mean(pose_ok)), 4),
                 "latency_ms_per_crop": round(1000 * float(np.median(t_lm)), 2),
             }
@@ -198,6 +214,21 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             }
         res["channels"][channel] = r
     return res
+
+
+def _split_by_view(err: list[float], in_view: list[bool]) -> dict[str, Any]:
+    if len(in_view) != len(err):  # a sequence without a wireframe
+        return {}
+    e, v = np.asarray(err), np.asarray(in_view, dtype=bool)
+
+    def med(x: np.ndarray) -> float | None:
+        return round(float(np.median(x)), 3) if len(x) else None
+
+    return {
+        "share_in_view": round(float(v.mean()), 4),
+        "median_px_in_view_detector_box": med(e[v]),
+        "median_px_hidden_detector_box": med(e[~v]),
+    }
 
 
 def update_defaults(res: dict[str, Any], directory: Path) -> None:

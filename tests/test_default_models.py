@@ -122,3 +122,7 @@ def test_eval_script_leaves_out_psi_frames(tmp_path: Path) -> None:
         assert clean["channels"][ch]["detector"]["frames"] == int((~psi).sum())
         assert every["channels"][ch]["detector"]["frames"] == len(seq)
         assert clean["channels"][ch]["landmarks"]["close_frames"] == int((~psi).sum())
+        lm = clean["channels"][ch]["landmarks"]
+        assert 0.0 < lm["share_in_view"] < 1.0  # satty always hides some landmarks
+        assert lm["median_px_in_view_detector_box"] is not None
+        assert lm["median_px_hidden_detector_box"] is not None

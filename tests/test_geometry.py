@@ -336,3 +336,87 @@ def test_native_errors_are_fresh_value_errors():
     K, _R, _t, P, _uv = make_problem(0, n=10)
     with pytest.raises(FreshValueError, match="points_2d"):
         _fresh.geometry_solve_pnp(np.full((10, 2), np.nan), P, K, None, True)
+
+
+def _cube() -> tuple[np.ndarray, list[list[int]]]:
+    v = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], dtype=float)
+    f = [[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]]
+    return v, f
+
+
+def test_points_in_view_of_a_cube() -> None:
+    v, f = _cube()
+    pose = np.eye(4)
+    pose[2, 3] = 10.0  # the camera at z = -10 in model coordinates sees the z = -1 face
+    seen = g.points_in_view(v, v, f, pose)
+    assert seen.tolist() == [True] * 4 + [False] * 4
+    flipped = pose.copy()
+    flipped[:3, :3] = np.diag([-1.0, 1.0, -1.0])  # turned by 180° about y
+    both = g.points_in_view(v, v, f, np.stack([pose, flipped]))
+    assert both.shape == (2, 8) and both[1].tolist() == [False] * 4 + [True] * 4
+    behind = pose.copy()
+    behind[2, 3] = -10.0
+    assert not g.points_in_view(v, v, f, behind).any()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"faces": [[0, 1]]}, "at least three"),
+        ({"faces": [[0, 1, 99]]}, "index 99"),
+        ({"faces": [[0, -1, 2]]}, "face 0"),
+        ({"vertices": np.full((8, 2), 1.0)}, "vertices"),
+        ({"camera_from_model": np.eye(3)}, "camera_from_model"),
+        ({"tolerance": -1.0}, "tolerance"),
+    ],
+)
+def test_points_in_view_names_bad_inputs(kwargs: dict, message: str) -> None:
+    v, f = _cube()
+    args = {"points_3d": v, "vertices": v, "faces": f, "camera_from_model": np.eye(4)}
+    args.update(kwargs)
+    with pytest.raises(FreshValueError, match=message):
+        g.points_in_view(**args)
+
+
+def test_points_in_view_agrees_with_the_renderers_depth_buffer() -> None:
+    """On the procedural satty, seen from random directions: a landmark is in view where
+    the rendered depth at its pixel is its own depth (not a nearer surface)."""
+    from fresh import _fresh
+    from fresh.synth import HEIGHT, K_FRESH, WIDTH
+
+    tgt = _fresh.SynthTarget("satty")
+    verts = tgt.vertices_mm.astype(np.float64)
+    tris = [list(map(int, t)) for t in tgt.triangles]
+    lms = np.asarray(tgt.landmarks_mm, dtype=np.float64)
+    rng = np.random.default_rng(4)
+    agree, n, hidden = 0, 0, 0
+    for _ in range(12):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        w, x, y, z = q
+        R = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = R, [0.0, 0.0, 600.0]
+        _, depth = tgt.render(
+            pose, K=K_FRESH, width=WIDTH, height=HEIGHT, sun_direction_cam=[0, 0, -1]
+        )
+        seen = g.points_in_view(lms, verts, tris, pose)
+        cam = lms @ R.T + pose[:3, 3]
+        px = cam @ K_FRESH.T
+        uv = np.rint(px[:, :2] / px[:, 2:]).astype(int)
+        for i, (u, v) in enumerate(uv):
+            d = depth[
+                v - 1 : v + 2, u - 1 : u + 2
+            ]  # the 3×3 neighbourhood: edges land on either side
+            by_depth = bool((d >= cam[i, 2] - 1.0).any())
+            agree += by_depth == bool(seen[i])
+            n += 1
+            hidden += not seen[i]
+    assert 0.2 * n < hidden < 0.8 * n  # both kinds occur
+    assert agree / n >= 0.95, (agree, n)

@@ -27,6 +27,7 @@ __all__ = [
     "geometry_fuse",
     "geometry_iou",
     "geometry_kelvins_scores",
+    "geometry_points_in_view",
     "geometry_quaternions_from_rotations",
     "geometry_ransac_pnp",
     "geometry_ransac_pnp_batch",
@@ -182,6 +183,13 @@ def geometry_kelvins_scores(
     valid: _Bool | None = None,
     spec2021: bool = False,
 ) -> _F64: ...
+def geometry_points_in_view(
+    points: _F64,
+    vertices: _F64,
+    faces: list[list[int]],
+    camera_from_model: _F64,
+    tolerance: float,
+) -> _Bool: ...
 
 @final
 class BoxGate:

@@ -46,6 +46,7 @@ __all__ = [
     "iou",
     "iou_metrics",
     "kelvins_score",
+    "points_in_view",
     "pose_metrics",
     "quaternions_from_rotations",
     "ransac_pnp",
@@ -702,6 +703,57 @@ def quaternions_from_rotations(rotations: ArrayLike) -> np.ndarray:
     """Rotation matrices (F, 3, 3) → scalar-first unit quaternions (F, 4) with w ≥ 0."""
     r = _array("rotations", rotations, (None, 3, 3))
     return _fresh.geometry_quaternions_from_rotations(r)
+
+
+def points_in_view(
+    points_3d: ArrayLike,
+    vertices: ArrayLike,
+    faces: Sequence[ArrayLike],
+    camera_from_model: ArrayLike,
+    tolerance: float | None = None,
+) -> np.ndarray:
+    """Which model points each camera sees past the target's own surface.
+
+    A point is in view when it is in front of the camera (``z > 0``) and no face of the
+    surface crosses the line of sight from the camera centre to it, except within
+    ``tolerance`` of the point (points on the surface are not hidden by the faces they
+    lie on). Use it to split landmark errors into the landmarks in view and those the
+    body hides, which a regressor has to infer from the rest.
+
+    Parameters
+    ----------
+    points_3d : (N, 3)
+        Model points (e.g. ``Labels.landmarks_3d``).
+    vertices : (M, 3)
+        The surface's vertices in model coordinates (``Labels.wireframe_points``).
+    faces : sequence of (k,) integer arrays, k ≥ 3
+        Planar convex polygons as vertex indices (``Labels.wireframe_faces``).
+    camera_from_model : (4, 4) or (F, 4, 4)
+        Poses (``x_cam = R x_model + t``); ``R`` is taken as given.
+    tolerance : float, optional
+        In model units (FRESH: mm); default 0.1 % of the diagonal of the vertices'
+        bounding box.
+
+    Returns
+    -------
+    (N,) or (F, N) bool
+    """
+    p = _array("points_3d", points_3d, (None, 3))
+    v = _array("vertices", vertices, (None, 3))
+    t = np.asarray(camera_from_model, dtype=np.float64)
+    single = t.ndim == 2
+    t = _array("camera_from_model", t[None] if single else t, (None, 4, 4))
+    fs: list[list[int]] = []
+    for k, f in enumerate(faces):
+        a = np.asarray(f)
+        if a.ndim != 1 or not np.issubdtype(a.dtype, np.integer) or (a < 0).any():
+            raise FreshValueError(f"faces: face {k} is not a list of vertex indices ({f!r})")
+        fs.append([int(i) for i in a])
+    if tolerance is None:
+        ext = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
+        tolerance = 1e-3 * ext
+    seen = _fresh.geometry_points_in_view(p, v, fs, t, float(tolerance))
+    return seen[0] if single else seen
 
 
 def _quaternions(name: str, value: ArrayLike, valid: np.ndarray | None = None) -> np.ndarray:

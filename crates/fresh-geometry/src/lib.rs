@@ -10,7 +10,8 @@
 //!   the rayon batch entry point;
 //! - [`gating`]: IoU and the paper's Alg. 1 box gate;
 //! - [`fusion`]: CMKD, α calibration, channel uncertainty and the fusion decision;
-//! - [`metrics`]: ω, θ, Ω, Θ, IoU success and the Kelvins score.
+//! - [`metrics`]: ω, θ, Ω, Θ, IoU success and the Kelvins score;
+//! - [`visibility`]: which model points a camera sees past the target's own surface.
 //!
 //! Pure Rust, no Python: the bindings live in `fresh-py`.
 
@@ -25,6 +26,7 @@ pub mod metrics;
 pub mod p3p;
 pub mod ransac;
 pub mod refine;
+pub mod visibility;
 
 pub use camera::{BrownConrady, CameraFromModel, PinholeCamera};
 pub use error::{GeometryError, Result};
@@ -36,3 +38,4 @@ pub use ransac::{
     BatchProblem, FinalRefit, Iterations, MinimalSolver, PnpOptions, PnpResult, PoseStatus,
     RansacOptions, ransac_pnp, ransac_pnp_batch, solve_pnp,
 };
+pub use visibility::{Surface, points_in_view};

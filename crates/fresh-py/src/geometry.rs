@@ -5,11 +5,12 @@
 
 use fresh_geometry::fusion::{self, Aggregation, FusionOptions, UncertaintyOptions};
 use fresh_geometry::gating::{BoxGate as CoreGate, BoxGateOptions};
-use fresh_geometry::nalgebra::Matrix3;
+use fresh_geometry::nalgebra::{Matrix3, Vector3};
 use fresh_geometry::{
     BatchProblem, BrownConrady, FinalRefit, GeometryError, Iterations, MinimalSolver,
     PinholeCamera, PnpOptions, PnpResult, RansacOptions, metrics,
 };
+use fresh_geometry::{CameraFromModel, Surface, points_in_view};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
@@ -291,6 +292,63 @@ fn geometry_ransac_pnp_batch<'py>(
         out.push(result_dict(py, &r?)?);
     }
     Ok(out)
+}
+
+/// Which of `points` (N×3, model) each camera (`camera_from_model`, F×4×4) sees past the
+/// surface (`vertices` M×3, `faces` index lists): F×N booleans.
+#[pyfunction]
+fn geometry_points_in_view<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<'py, f64>,
+    vertices: PyReadonlyArray2<'py, f64>,
+    faces: Vec<Vec<usize>>,
+    camera_from_model: PyReadonlyArray3<'py, f64>,
+    tolerance: f64,
+) -> PyFreshResult<Bound<'py, numpy::PyArray2<bool>>> {
+    let p = rows::<3>("points", &points)?;
+    let v = rows::<3>("vertices", &vertices)?;
+    let t = camera_from_model.as_array();
+    if t.shape()[1..] != [4, 4] {
+        return Err(bad(
+            "camera_from_model",
+            format!("shape {:?}", t.shape()),
+            "must have shape (F, 4, 4)",
+        )
+        .into());
+    }
+    let poses: Vec<CameraFromModel> = (0..t.shape()[0])
+        .map(|f| {
+            CameraFromModel::new(
+                Matrix3::from_fn(|r, c| t[(f, r, c)]),
+                Vector3::from_fn(|r, _| t[(f, r, 3)]),
+            )
+        })
+        .collect();
+    let surface = Surface::new(&v, &faces)?;
+    for (f, pose) in poses.iter().enumerate() {
+        let finite = pose.rotation.iter().chain(pose.translation.iter());
+        if let Some(&value) = finite.clone().find(|x| !x.is_finite()) {
+            return Err(GeometryError::NonFinite {
+                argument: "camera_from_model",
+                index: f,
+                value,
+            }
+            .into());
+        }
+    }
+    let seen = py.detach(|| {
+        poses
+            .iter()
+            .map(|pose| points_in_view(&p, &surface, pose, tolerance))
+            .collect::<Result<Vec<_>, _>>()
+    })?;
+    let mut out = Array2::<bool>::from_elem((poses.len(), p.len()), false);
+    for (f, row) in seen.iter().enumerate() {
+        for (i, &x) in row.iter().enumerate() {
+            out[(f, i)] = x;
+        }
+    }
+    Ok(out.into_pyarray(py))
 }
 
 /// CMKD, px.
@@ -686,6 +744,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(geometry_quaternions_from_rotations, m)?)?;
     m.add_function(wrap_pyfunction!(geometry_success_rate, m)?)?;
     m.add_function(wrap_pyfunction!(geometry_kelvins_scores, m)?)?;
+    m.add_function(wrap_pyfunction!(geometry_points_in_view, m)?)?;
     m.add_class::<PyBoxGate>()?;
     Ok(())
 }
