@@ -410,6 +410,10 @@ def test_ema_refuses_a_bad_decay_and_a_resume_without_average(
     train(base, max_minutes=0.0)
     with pytest.raises(FreshValueError, match="without --ema"):
         train(replace(base, ema=0.9), resume=True)
+    averaged = replace(base, out=str(tmp_path / "averaged"), ema=0.9)
+    train(averaged, max_minutes=0.0)
+    with pytest.raises(FreshValueError, match="same --ema"):
+        train(replace(averaged, ema=0.0), resume=True)
 
 
 def test_distribution_loss_soft_argmax_and_minimum() -> None:

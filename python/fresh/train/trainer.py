@@ -446,6 +446,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                 )
             ema.module.load_state_dict(ck["ema"])
             ema.n_averaged.fill_(int(ck["ema_n"]))
+        elif "ema" in ck:  # resuming without it would drop the average it has kept
+            was = ck.get("config", {}).get("ema")
+            raise FreshValueError(
+                f"resume: {last} keeps a moving average of its weights (--ema {was}); "
+                "resume it with the same --ema"
+            )
     elif cfg.init is not None:
         if Path(cfg.init).suffix.lower() == ".onnx":  # an exported model (fine-tuning it)
             loaded, new, lineage, calibrate = init_from_onnx(model, cfg.init)
