@@ -129,6 +129,17 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         t_lm: list[float] = []
         for seq in seqs:
             lab = seq.labels
+            # per frame and landmark: not hidden by the target's body (None: no wireframe)
+            seen = (
+                points_in_view(
+                    lab.landmarks_3d,
+                    lab.wireframe_points,
+                    lab.wireframe_faces,
+                    lab.camera_from_model,
+                )
+                if lab.wireframe_faces
+                else None
+            )
             for i in range(len(seq)) if args.include_psi else seq.clean_frames():
                 img = seq.rgb(i) if channel == "rgb" else seq.event(i)
                 box_gt = lab.bbox[i].astype(np.float64)
@@ -150,15 +161,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 out = lm.predict(img, box)
                 t_lm.append(time.perf_counter() - t0)
                 err_det += list(np.linalg.norm(out.keypoints - lab.keypoints[i], axis=1))
-                if lab.wireframe_faces:
-                    in_view += list(
-                        points_in_view(
-                            lab.landmarks_3d,
-                            lab.wireframe_points,
-                            lab.wireframe_faces,
-                            lab.camera_from_model[i],
-                        )
-                    )
+                if seen is not None:
+                    in_view += list(seen[i])
                 if det is not None:
                     o2 = lm.predict(img, box_gt)
                     err_lab += list(np.linalg.norm(o2.keypoints - lab.keypoints[i], axis=1))

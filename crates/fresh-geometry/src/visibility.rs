@@ -105,7 +105,7 @@ fn crossing(
 /// Whether each of `points_model` is in view of a camera at `camera_from_model` (see the
 /// module's description), with `tolerance` in model units (FRESH: millimetres): a face
 /// that crosses the line of sight less than `tolerance` before the point does not hide
-/// it. Fails on non-finite points or a negative or non-finite tolerance.
+/// it. Fails on non-finite points or poses, or a negative or non-finite tolerance.
 pub fn points_in_view(
     points_model: &[[f64; 3]],
     surface: &Surface<'_>,
@@ -113,6 +113,13 @@ pub fn points_in_view(
     tolerance: f64,
 ) -> Result<Vec<bool>> {
     check_finite("points", points_model.iter().flatten())?;
+    check_finite(
+        "camera_from_model",
+        camera_from_model
+            .rotation
+            .iter()
+            .chain(camera_from_model.translation.iter()),
+    )?;
     if !(tolerance.is_finite() && tolerance >= 0.0) {
         return Err(invalid(
             "tolerance",
@@ -257,6 +264,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("points"), "{e}");
+        let mut nan_pose = pose;
+        nan_pose.translation.x = f64::NAN;
+        let e = points_in_view(&v, &s, &nan_pose, 0.0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("camera_from_model"), "{e}");
     }
 
     #[test]

@@ -325,29 +325,15 @@ fn geometry_points_in_view<'py>(
         })
         .collect();
     let surface = Surface::new(&v, &faces)?;
-    for (f, pose) in poses.iter().enumerate() {
-        let finite = pose.rotation.iter().chain(pose.translation.iter());
-        if let Some(&value) = finite.clone().find(|x| !x.is_finite()) {
-            return Err(GeometryError::NonFinite {
-                argument: "camera_from_model",
-                index: f,
-                value,
-            }
-            .into());
-        }
-    }
     let seen = py.detach(|| {
         poses
             .iter()
             .map(|pose| points_in_view(&p, &surface, pose, tolerance))
             .collect::<Result<Vec<_>, _>>()
     })?;
-    let mut out = Array2::<bool>::from_elem((poses.len(), p.len()), false);
-    for (f, row) in seen.iter().enumerate() {
-        for (i, &x) in row.iter().enumerate() {
-            out[(f, i)] = x;
-        }
-    }
+    let flat: Vec<bool> = seen.concat();
+    let out = Array2::from_shape_vec((poses.len(), p.len()), flat)
+        .map_err(|e| bad("points_in_view", e.to_string(), "internal shape error"))?;
     Ok(out.into_pyarray(py))
 }
 
