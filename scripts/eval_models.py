@@ -1,7 +1,8 @@
 """Accuracy of fresh's models on held-out synthetic sequences (ONNX Runtime, one thread).
 
     python scripts/eval_models.py --seq DIR... [--models DIR] [--target satty]
-        [--close-mm 650] [--include-psi] [--json OUT.json] [--update-defaults]
+        [--close-mm 650] [--include-psi] [--refine MODE] [--json OUT.json]
+        [--update-defaults]
 
 Measures, per channel, with the shipped models (or the models in ``--models``):
 
@@ -11,7 +12,9 @@ Measures, per channel, with the shipped models (or the models in ``--models``):
   median error in full-image pixels, with the detector's box (end to end) and with the
   label box (target: ≤ 6 px), and with the detector's box split into the landmarks in
   view and those the target's own body hides (``fresh.geometry.points_in_view`` on the
-  labels' wireframe);
+  labels' wireframe); keypoints decoded the way each model declares (``fresh.refine``;
+  ``--refine`` overrides), with the authors' quarter-cell decoding of the same heatmaps
+  reported beside it;
 - pose: OpenCV RANSAC + EPnP (10,000 iterations, 20 px, confidence 0.99) on one channel's
   keypoints, success when ≥ 4 inliers and ω < 10 mm and θ < 10° (target: ≥ half of the
   clean close frames);
@@ -101,7 +104,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     res: dict[str, Any] = {
         "sequences": [s.name for s in seqs],
         "close_mm": args.close_mm,
-        "refine": args.refine,
+        "refine": args.refine or "each model's own",
         "psi_frames_skipped": 0
         if args.include_psi
         else sum(len(s) - len(s.clean_frames()) for s in seqs),
@@ -122,6 +125,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         ious: list[float] = []
         err_det: list[float] = []
         err_lab: list[float] = []
+        err_quarter: list[float] = []  # detector box, the authors' quarter-cell decoding
         in_view: list[bool] = []  # per landmark of err_det: not hidden by the target's body
         pose_ok: list[bool] = []
         n_close = 0
@@ -158,15 +162,20 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                     continue
                 n_close += 1
                 t0 = time.perf_counter()
-                out = lm.predict(img, box)
+                crop, A = lm.preprocess(img, box)
+                hm = lm.heatmaps(crop[None])
+                kp = lm.decode(hm, A)[0][0]
                 t_lm.append(time.perf_counter() - t0)
-                err_det += list(np.linalg.norm(out.keypoints - lab.keypoints[i], axis=1))
+                err_det += list(np.linalg.norm(kp - lab.keypoints[i], axis=1))
+                # the authors' decoding of the same maps, for comparison
+                kp_q = lm.decode(hm, A, "quarter")[0][0]
+                err_quarter += list(np.linalg.norm(kp_q - lab.keypoints[i], axis=1))
                 if seen is not None:
                     in_view += list(seen[i])
                 if det is not None:
                     o2 = lm.predict(img, box_gt)
                     err_lab += list(np.linalg.norm(o2.keypoints - lab.keypoints[i], axis=1))
-                ok, R, t, _ = solve_pose(out.keypoints, lab.landmarks_3d, lab.K)
+                ok, R, t, _ = solve_pose(kp, lab.landmarks_3d, lab.K)
                 if ok:
                     w, th = pose_errors(R, t, lab.rotation[i], lab.translation[i])
                     ok = w < 10.0 and th < 10.0
@@ -184,10 +193,12 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         if err_det:
             r["landmarks"] = {
                 "file": lm_i.path.name if lm_i and lm_i.path else None,
+                "refine": lm.refine if lm else None,
                 "close_frames": n_close,
                 "median_px_detector_box": round(float(np.median(err_det)), 3),
                 "median_px_label_box": round(float(np.median(err_lab)), 3) if err_lab else None,
                 "p90_px_detector_box": round(float(np.percentile(err_det, 90)), 3),
+                "median_px_detector_box_quarter_decoding": round(float(np.median(err_quarter)), 3),
                 # Precision against gross misplacement (label boxes, per landmark).
                 "share_within_10px_label_box": (
                     round(float(np.mean(np.asarray(err_lab) <= 10.0)), 4) if err_lab else None
@@ -236,9 +247,6 @@ def _split_by_view(err: list[float], in_view: list[bool]) -> dict[str, Any]:
 
 
 def update_defaults(res: dict[str, Any], directory: Path) -> None:
-    import onnx
-    from onnx import helper
-
     entries = []
     for p in sorted(directory.glob("*.onnx")):
         info = fm.read_info(p)
@@ -249,27 +257,22 @@ def update_defaults(res: dict[str, Any], directory: Path) -> None:
             acc["landmarks_of_deterministic_twin"] = ch.get("landmarks", {})
         acc["sequences"] = res["sequences"]
         acc["close_mm"] = res["close_mm"]
-        m = onnx.load(str(p))
-        meta = {e.key: e.value for e in m.metadata_props}
-        meta["fresh.accuracy"] = json.dumps(acc)
-        del m.metadata_props[:]
-        helper.set_model_props(m, meta)
-        onnx.save(m, str(p))
-        info = fm.read_info(p)
+        info = fm.write_metadata(p, {"accuracy": acc})
         entries.append({"file": p.name, "metadata": info.to_json()})
     (directory / "index.json").write_text(json.dumps({"models": entries}, indent=2) + "\n")
 
 
 def markdown(res: dict[str, Any]) -> str:
     lines = [
-        "| channel | det. IoU > 0.5 | mean IoU | median err. (det. box) | median err. (label box) | PnP 10 mm/10° | crop ms | MC Q=32 s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| channel | det. IoU > 0.5 | mean IoU | median err. (det. box) | median err. (label box) | same, quarter decoding (det. box) | PnP 10 mm/10° | crop ms | MC Q=32 s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for ch, r in res["channels"].items():
         d, lm, mc = r.get("detector", {}), r.get("landmarks", {}), r.get("mc", {})
         lines.append(
             f"| {ch} | {d.get('iou_success_0.5', '–')} | {d.get('mean_iou', '–')} | "
             f"{lm.get('median_px_detector_box', '–')} px | {lm.get('median_px_label_box', '–')} px | "
+            f"{lm.get('median_px_detector_box_quarter_decoding', '–')} px | "
             f"{lm.get('pnp_success_10mm_10deg', '–')} | {lm.get('latency_ms_per_crop', '–')} | "
             f"{mc.get('batch_latency_s', '–')} |"
         )
@@ -298,9 +301,9 @@ def main() -> int:
     )
     ap.add_argument(
         "--refine",
-        choices=["quarter", "quadratic", "local", "none"],
-        default="quarter",
-        help="heatmap decoding (default: the authors' quarter-pixel shift)",
+        choices=fm.REFINE_MODES,
+        default=None,
+        help="heatmap decoding (default: the one each model declares, fresh.refine)",
     )
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--update-defaults", action="store_true")

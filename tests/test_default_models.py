@@ -47,6 +47,8 @@ def test_index_matches_file_metadata() -> None:
     for m in fm.list_default():
         assert m.path is not None and m.path.is_file()
         assert fm.read_info(m.path) == m, m.path.name
+        if m.kind == "landmarks":  # each declares the decoding matched to its loss
+            assert m.refine == ("local" if "loss=dist" in m.recipe else "quarter"), m.path.name
 
 
 @pytest.mark.parametrize("channel", CHANNELS)
@@ -126,3 +128,6 @@ def test_eval_script_leaves_out_psi_frames(tmp_path: Path) -> None:
         assert 0.0 < lm["share_in_view"] < 1.0  # satty always hides some landmarks
         assert lm["median_px_in_view_detector_box"] is not None
         assert lm["median_px_hidden_detector_box"] is not None
+        # decoded the way the shipped models declare, with the authors' decoding beside it
+        assert lm["refine"] == "local" and clean["refine"] == "each model's own"
+        assert lm["median_px_detector_box_quarter_decoding"] > 0

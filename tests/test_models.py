@@ -190,6 +190,53 @@ def test_bad_metadata_value(tmp_path: Path) -> None:
         fm.read_info(p)
 
 
+def test_model_declares_its_decoding(tmp_path: Path, rng: np.random.Generator) -> None:
+    """fresh.refine: a regressor decodes the way its model declares unless told
+    otherwise; a model that declares nothing gets the authors' quarter shift."""
+    assert (
+        fm.LandmarkRegressor(_save(landmark_graph(), tmp_path / "q.onnx", lm_meta())).refine
+        == "quarter"
+    )
+    meta = {**lm_meta(), "fresh.refine": "local"}
+    p = _save(landmark_graph(), tmp_path / "l.onnx", meta)
+    info = fm.read_info(p)
+    assert info.refine == "local" and info.to_metadata()["fresh.refine"] == "local"
+    assert fm.ModelInfo.from_mapping(info.to_json()) == info
+    m = fm.LandmarkRegressor(p, threads=1)
+    assert m.refine == "local"
+    assert fm.LandmarkRegressor(p, threads=1, refine="quarter").refine == "quarter"
+    img = rng.integers(0, 256, (90, 100, 3), dtype=np.uint8)
+    box = [20, 15, 70, 65]
+    crop, A = m.preprocess(img, box)
+    hm = m.heatmaps(crop[None])
+    kp = m.predict(img, box).keypoints
+    np.testing.assert_array_equal(kp, m.decode(hm, A, "local")[0][0])
+    assert not np.array_equal(kp, m.decode(hm, A, "quarter")[0][0])
+    with pytest.raises(fm.FreshValueError, match="refine: expected one of"):
+        fm.LandmarkRegressor(p, refine="soft")  # type: ignore[arg-type]
+    bad = _save(landmark_graph(), tmp_path / "b.onnx", {**lm_meta(), "fresh.refine": "soft"})
+    with pytest.raises(fm.ModelContractError, match="refine must be one of"):
+        fm.read_info(bad)
+
+
+def test_write_metadata_checks_before_it_writes(lm_path: Path) -> None:
+    before = lm_path.read_bytes()
+    with pytest.raises(fm.ModelContractError, match="refine must be one of"):
+        fm.write_metadata(lm_path, {"refine": "soft"})
+    assert lm_path.read_bytes() == before  # refused: the file is as it was
+    info = fm.write_metadata(lm_path, {"refine": "local", "fresh.accuracy": {"median_px": 1.5}})
+    assert info.refine == "local" and info.accuracy == {"median_px": 1.5}
+    again = fm.read_info(lm_path)
+    assert again == info and again.seed == 1  # the other keys are kept
+    assert not lm_path.with_name(lm_path.name + ".tmp").exists()
+    with pytest.raises(fm.FreshValueError, match="no such model file"):
+        fm.write_metadata(lm_path.with_name("absent.onnx"), {"refine": "local"})
+    junk = lm_path.with_name("junk.onnx")
+    junk.write_bytes(b"not a model")
+    with pytest.raises(fm.ModelContractError, match="not an ONNX model"):
+        fm.write_metadata(junk, {"refine": "local"})
+
+
 # --------------------------------------------------------------------------- geometry
 
 

@@ -418,7 +418,7 @@ def test_ema_refuses_a_bad_decay_and_a_resume_without_average(
 
 def test_distribution_loss_soft_argmax_and_minimum() -> None:
     torch = pytest.importorskip("torch")
-    from fresh.train.trainer import landmark_loss, soft_argmax
+    from fresh.train.trainer import heatmap_decoding, landmark_loss, soft_argmax
 
     # a sharp peak at cell (5, 3) of an 8×12 map: the soft-argmax is that cell
     logits = torch.full((1, 2, 8, 12), -50.0)
@@ -438,6 +438,8 @@ def test_distribution_loss_soft_argmax_and_minimum() -> None:
     assert float(landmark_loss(target, target, kp, "mse")) == 0.0
     with pytest.raises(ValueError, match="dist or mse"):
         landmark_loss(target, target, kp, "l2")
+    # the decoding each loss's exported maps declare (fresh.refine)
+    assert heatmap_decoding("dist") == "local" and heatmap_decoding("mse") == "quarter"
 
 
 def test_detector_training_and_export(fixture_data: tuple[Path, Path], tmp_path: Path) -> None:
@@ -587,8 +589,10 @@ def test_stride_2_heatmaps_train_export_and_decode(
         ref = net(torch.from_numpy(crop[None].transpose(0, 3, 1, 2).astype(np.float32) / 255))
         ref = torch.softmax(ref.flatten(2), dim=2).reshape(ref.shape).numpy()
     np.testing.assert_allclose(hm, ref, atol=1e-5)
-    # keypoints: the decoded cells times 2, through the inverse crop transform
-    xy, _ = fm.decode_heatmaps(hm[0])
+    # keypoints: the decoded cells times 2, through the inverse crop transform; a
+    # dist-loss net declares the decoding matched to it (the maps' local centre of mass)
+    assert info.refine == "local" and m.refine == "local"
+    xy, _ = fm.decode_heatmaps(hm[0], "local")
     kp = m.predict(img, box).keypoints
     np.testing.assert_allclose(kp, fm.transform_points(fm.invert_affine(A), xy * 2), atol=1e-6)
 

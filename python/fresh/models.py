@@ -40,6 +40,7 @@ from fresh.exceptions import FreshValueError
 __all__ = [
     "DEFAULT_MODELS_DIR",
     "METADATA_PREFIX",
+    "REFINE_MODES",
     "SCHEMA_VERSION",
     "Detection",
     "Detector",
@@ -65,6 +66,7 @@ __all__ = [
     "square_box",
     "transform_points",
     "warp_crop",
+    "write_metadata",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -74,6 +76,8 @@ U8 = npt.NDArray[np.uint8]
 Kind = Literal["detector", "landmarks"]
 Channel = Literal["rgb", "event"]
 Refine = Literal["quarter", "quadratic", "local", "none"]
+#: The heatmap decodings of :func:`decode_heatmaps`.
+REFINE_MODES: tuple[Refine, ...] = ("quarter", "quadratic", "local", "none")
 
 #: Prefix of fresh's keys in the ONNX ``metadata_props``.
 METADATA_PREFIX = "fresh."
@@ -123,6 +127,11 @@ class ModelInfo:
         Q, the number of MC samples run as one batch (the paper: 32).
     box_scale : float
         Square box scale about its centre before cropping (the authors: 1.2).
+    refine : {"quarter", "quadratic", "local", "none"}
+        The heatmap decoding the model was trained for (:func:`decode_heatmaps`), what a
+        :class:`LandmarkRegressor` uses unless told otherwise. Default ``"quarter"``, the
+        authors' (argmax plus a quarter cell); fresh's own ``dist``-loss models, trained on
+        the expectation of their maps, declare ``"local"``.
     antialias : bool
         Whether inputs that shrink the image (landmark crops, a detector's letterbox) are
         low-pass filtered first, with event contrast kept for edges (:func:`warp_crop`);
@@ -154,6 +163,7 @@ class ModelInfo:
     mc_dropout: bool = False
     mc_samples: int = 32
     box_scale: float = 1.2
+    refine: Refine = "quarter"
     antialias: bool = False
     recipe: str = ""
     seed: int | None = None
@@ -277,6 +287,12 @@ class ModelInfo:
                 kw["mc_samples"] = int(v.pop("mc_samples"))
             if "box_scale" in v:
                 kw["box_scale"] = float(v.pop("box_scale"))
+            if "refine" in v:
+                kw["refine"] = str(v.pop("refine"))
+                if kw["refine"] not in REFINE_MODES:
+                    raise ValueError(
+                        f"refine must be one of {', '.join(REFINE_MODES)}, got {kw['refine']!r}"
+                    )
             if "antialias" in v:
                 kw["antialias"] = as_bool(v.pop("antialias"))
             if "recipe" in v:
@@ -336,6 +352,45 @@ def read_info(
         f"{p}: missing metadata: the file has no {METADATA_PREFIX}* metadata_props and no "
         f"sidecar {p.name}.json; describe the model with one (see docs/models.md)"
     )
+
+
+def write_metadata(path: PathLike, values: Mapping[str, Any]) -> ModelInfo:
+    """Sets ``fresh.*`` metadata keys of the ONNX file ``path`` in place (keys with or
+    without the prefix; JSON values for lists and dicts) and returns the new
+    :class:`ModelInfo`. The merged metadata is checked first, so a bad value is refused
+    (:class:`ModelContractError`) with the file left as it was; the file is replaced in
+    one rename. Needs the ``onnx`` package (``pip install onnx``)."""
+    try:
+        import onnx
+        from onnx import helper
+    except ImportError:
+        raise FreshValueError(
+            "write_metadata needs the onnx package: pip install onnx (or fresh[test])"
+        ) from None
+    p = Path(path)
+    if not p.is_file():
+        raise FreshValueError(f"{p}: no such model file")
+    try:
+        model = onnx.load(str(p))
+    except Exception as e:  # onnx raises DecodeError and others
+        raise ModelContractError(f"{p}: not an ONNX model: {e}") from None
+    meta = {e.key: e.value for e in model.metadata_props}
+    for k, x in values.items():
+        key = k if k.startswith(METADATA_PREFIX) else METADATA_PREFIX + k
+        if isinstance(x, bool):
+            meta[key] = "true" if x else "false"
+        elif isinstance(x, (list, tuple, dict)):
+            meta[key] = json.dumps(list(x) if isinstance(x, tuple) else x)
+        else:
+            meta[key] = str(x)
+    fresh_meta = {k: x for k, x in meta.items() if k.startswith(METADATA_PREFIX)}
+    info = ModelInfo.from_mapping(fresh_meta, source=f"{p} (new metadata)", path=p)
+    del model.metadata_props[:]
+    helper.set_model_props(model, meta)
+    tmp = p.with_name(p.name + ".tmp")
+    onnx.save(model, str(tmp))
+    tmp.replace(p)
+    return info
 
 
 def _read_json(p: Path) -> dict[str, Any]:
@@ -736,7 +791,7 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
     elif refine != "none":
         if refine not in ("quarter", "quadratic"):
             raise FreshValueError(
-                f"refine: expected quarter, quadratic, local or none, got {refine!r}"
+                f"refine: expected one of {', '.join(REFINE_MODES)}, got {refine!r}"
             )
         maps = hm.reshape(-1, h, w)
         r = np.arange(flat.shape[0])
@@ -928,7 +983,8 @@ class LandmarkRegressor(_Model):
     """A landmark-heatmap ONNX model (see the module docs for the contract).
 
     Parameters as for :class:`Detector`. ``refine`` chooses the heatmap decoding
-    (:func:`decode_heatmaps`).
+    (:func:`decode_heatmaps`); ``None`` (default): the one the model declares
+    (:attr:`ModelInfo.refine`, the authors' quarter shift when it declares none).
     """
 
     kind: Kind = "landmarks"
@@ -940,10 +996,14 @@ class LandmarkRegressor(_Model):
         metadata: Mapping[str, Any] | PathLike | None = None,
         threads: int | None = None,
         providers: Sequence[str] | None = None,
-        refine: Refine = "quarter",
+        refine: Refine | None = None,
     ) -> None:
         super().__init__(path, metadata=metadata, threads=threads, providers=providers)
-        self.refine: Refine = refine
+        if refine is not None and refine not in REFINE_MODES:
+            raise FreshValueError(
+                f"refine: expected one of {', '.join(REFINE_MODES)}, got {refine!r}"
+            )
+        self.refine: Refine = self.info.refine if refine is None else refine
 
     @property
     def crop_size(self) -> int:
@@ -967,15 +1027,20 @@ class LandmarkRegressor(_Model):
         out = self._run(_to_input(crops, self.info))[0]
         return np.asarray(out, dtype=np.float32)
 
-    def _decode(self, hm: F32, A: F64) -> tuple[F64, F64]:
-        xy, conf = decode_heatmaps(hm, self.refine)
+    def decode(
+        self, heatmaps: npt.ArrayLike, A: npt.ArrayLike, refine: Refine | None = None
+    ) -> tuple[F64, F64]:
+        """((…, Z, 2) keypoints in full-image pixels, (…, Z) peak values) of heatmaps
+        (…, Z, h, w) of a crop made by the 2×3 affine ``A`` (image → crop), decoded with
+        ``refine`` (default: :attr:`refine`)."""
+        xy, conf = decode_heatmaps(heatmaps, self.refine if refine is None else refine)
         crop_xy = xy * self.info.heatmap_stride
         return transform_points(invert_affine(A), crop_xy), conf
 
     def predict(self, image: npt.ArrayLike, box: npt.ArrayLike) -> Landmarks:
         """Keypoints (full-image pixels) of the object in ``box`` ([x1, y1, x2, y2])."""
         crop, A = self.preprocess(image, box)
-        kp, conf = self._decode(self.heatmaps(crop[None]), A)
+        kp, conf = self.decode(self.heatmaps(crop[None]), A)
         return Landmarks(kp[0], conf[0], A)
 
     def predict_mc(
@@ -993,7 +1058,7 @@ class LandmarkRegressor(_Model):
             raise FreshValueError(f"samples must be >= 2, got {q}")
         crop, A = self.preprocess(image, box)
         batch = np.repeat(crop[None], q, axis=0)
-        kp, conf = self._decode(self.heatmaps(batch), A)
+        kp, conf = self.decode(self.heatmaps(batch), A)
         return MCLandmarks(kp, conf, A)
 
 

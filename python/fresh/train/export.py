@@ -19,7 +19,7 @@ import torch
 
 from fresh.models import ModelInfo
 from fresh.train.nets import DetectorExport, SpatialSoftmax, set_dropout_mode
-from fresh.train.trainer import TrainConfig, build_model, trained_weights
+from fresh.train.trainer import TrainConfig, build_model, heatmap_decoding, trained_weights
 
 
 def load_checkpoint(path: str | Path) -> tuple[torch.nn.Module, TrainConfig, dict[str, Any]]:
@@ -109,6 +109,7 @@ def export_checkpoint(
             input_size=(size, size),
             num_landmarks=int(ck["num_landmarks"]),
             heatmap_stride=cfg.heatmap_stride,
+            refine=heatmap_decoding(cfg.loss),
             antialias=cfg.antialias,
             mc_dropout=mc,
             recipe=f"{cfg.recipe} heatmap-unet stride={cfg.heatmap_stride} antialias={cfg.antialias} loss={cfg.loss} stages={[(s.size, s.sigma, s.steps) for s in cfg.stages]}",

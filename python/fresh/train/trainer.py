@@ -42,6 +42,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from fresh.exceptions import FreshValueError
 from fresh.geometry import iou as box_iou
 from fresh.models import (
+    Refine,
     crop_transform,
     decode_heatmaps,
     invert_affine,
@@ -257,6 +258,14 @@ def soft_argmax(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return logp.reshape(n, z, h, w), torch.stack([ex, ey], dim=2)
 
 
+def heatmap_decoding(loss: str) -> Refine:
+    """The decoding (:func:`fresh.models.decode_heatmaps`) that matches a landmark loss:
+    a ``dist`` net is trained on the expectation of its (softmax) maps, so its estimate
+    is their local centre of mass; an ``mse`` net regresses Gaussians, decoded the
+    authors' way (argmax plus a quarter cell)."""
+    return "local" if loss == "dist" else "quarter"
+
+
 def landmark_loss(
     logits: torch.Tensor, heatmaps: torch.Tensor, kp_cells: torch.Tensor, kind: str
 ) -> torch.Tensor:
@@ -334,8 +343,10 @@ def validate(
                 antialias=cfg.antialias,
             )
             x, _, _ = ds[i]
-            hm = model(torch.from_numpy(x)[None].to(device)).float().cpu().numpy()
-            xy, _ = decode_heatmaps(hm[0])
+            out = model(torch.from_numpy(x)[None].to(device)).float()
+            if cfg.loss == "dist":  # the exported maps: the softmax of the logits
+                out = torch.softmax(out.flatten(2), dim=2).reshape(out.shape)
+            xy, _ = decode_heatmaps(out.cpu().numpy()[0], heatmap_decoding(cfg.loss))
             A = crop_transform(lab.bbox[i].astype(np.float64), size)
             kp = transform_points(invert_affine(A), xy * cfg.heatmap_stride)
             errs += list(np.linalg.norm(kp - lab.keypoints[i], axis=1))
