@@ -416,6 +416,18 @@ def test_ema_refuses_a_bad_decay_and_a_resume_without_average(
         train(replace(averaged, ema=0.0), resume=True)
 
 
+def test_export_names_training_sets_apart(tmp_path: Path) -> None:
+    """fresh.train_data: sets of the same name under different parents stay apart."""
+    pytest.importorskip("torch")
+    from fresh.train.export import data_names
+
+    a, b = tmp_path / "tumble-21" / "seq", tmp_path / "tumble-22" / "seq"
+    assert data_names([str(a), str(b)]) == ["tumble-21/seq", "tumble-22/seq"]
+    assert data_names([str(a)]) == ["seq"]
+    assert data_names([str(tmp_path), str(a)]) == [tmp_path.name, "tumble-21/seq"]
+    assert data_names([]) == []
+
+
 def test_distribution_loss_soft_argmax_and_minimum() -> None:
     torch = pytest.importorskip("torch")
     from fresh.train.trainer import heatmap_decoding, landmark_loss, soft_argmax

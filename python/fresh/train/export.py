@@ -11,6 +11,7 @@ Both have a dynamic batch dimension, so Q = 32 MC samples run as one batch.
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,17 @@ import torch
 from fresh.models import ModelInfo
 from fresh.train.nets import DetectorExport, SpatialSoftmax, set_dropout_mode
 from fresh.train.trainer import TrainConfig, build_model, heatmap_decoding, trained_weights
+
+
+def data_names(dirs: list[str]) -> list[str]:
+    """How an export names its training data (``fresh.train_data``): each folder relative
+    to the folders' common parent, or its name alone when there is one, so that sets
+    made under the same name in different places (one per tumbling seed) stay apart."""
+    paths = [Path(d).resolve() for d in dirs]
+    if len(paths) < 2:
+        return [p.name for p in paths]
+    root = Path(os.path.commonpath(paths))
+    return [p.relative_to(root).as_posix() if p != root else p.name for p in paths]
 
 
 def load_checkpoint(path: str | Path) -> tuple[torch.nn.Module, TrainConfig, dict[str, Any]]:
@@ -83,7 +95,7 @@ def export_checkpoint(
         "params": str(sum(p.numel() for p in model.parameters())),
         "trained_steps": str(ck["step"]),
         # what a later fine-tune from this file (--init MODEL.onnx) records as its lineage
-        "train_data": json.dumps([Path(d).name for d in cfg.data]),
+        "train_data": json.dumps(data_names(cfg.data)),
         "stages": json.dumps([[s.size, s.sigma, s.steps, s.lr] for s in cfg.stages]),
         "precision": cfg.precision,
     }
