@@ -388,8 +388,11 @@ def write_metadata(path: PathLike, values: Mapping[str, Any]) -> ModelInfo:
     del model.metadata_props[:]
     helper.set_model_props(model, meta)
     tmp = p.with_name(p.name + ".tmp")
-    onnx.save(model, str(tmp))
-    tmp.replace(p)
+    try:
+        onnx.save(model, str(tmp))
+        tmp.replace(p)
+    finally:
+        tmp.unlink(missing_ok=True)  # only left when the save or the rename failed
     return info
 
 
