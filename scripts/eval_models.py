@@ -110,6 +110,18 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         else sum(len(s) - len(s.clean_frames()) for s in seqs),
         "channels": {},
     }
+    # per sequence, frame and landmark: not hidden by the target's body (None: no wireframe)
+    visible = [
+        points_in_view(
+            s.labels.landmarks_3d,
+            s.labels.wireframe_points,
+            s.labels.wireframe_faces,
+            s.labels.camera_from_model,
+        )
+        if s.labels.wireframe_faces
+        else None
+        for s in seqs
+    ]
     for channel in ("event", "rgb"):
         det_i = find_model(models, args.target, channel, "detector")
         lm_i = find_model(models, args.target, channel, "landmarks")
@@ -131,19 +143,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         n_close = 0
         t_det: list[float] = []
         t_lm: list[float] = []
-        for seq in seqs:
+        for seq, seen in zip(seqs, visible, strict=True):
             lab = seq.labels
-            # per frame and landmark: not hidden by the target's body (None: no wireframe)
-            seen = (
-                points_in_view(
-                    lab.landmarks_3d,
-                    lab.wireframe_points,
-                    lab.wireframe_faces,
-                    lab.camera_from_model,
-                )
-                if lab.wireframe_faces
-                else None
-            )
             for i in range(len(seq)) if args.include_psi else seq.clean_frames():
                 img = seq.rgb(i) if channel == "rgb" else seq.event(i)
                 box_gt = lab.bbox[i].astype(np.float64)

@@ -215,13 +215,13 @@ def test_model_declares_its_decoding(tmp_path: Path, rng: np.random.Generator) -
     with pytest.raises(fm.FreshValueError, match="refine: expected one of"):
         fm.LandmarkRegressor(p, refine="soft")  # type: ignore[arg-type]
     bad = _save(landmark_graph(), tmp_path / "b.onnx", {**lm_meta(), "fresh.refine": "soft"})
-    with pytest.raises(fm.ModelContractError, match="refine must be one of"):
+    with pytest.raises(fm.ModelContractError, match="bad metadata: refine: expected one of"):
         fm.read_info(bad)
 
 
 def test_write_metadata_checks_before_it_writes(lm_path: Path) -> None:
     before = lm_path.read_bytes()
-    with pytest.raises(fm.ModelContractError, match="refine must be one of"):
+    with pytest.raises(fm.ModelContractError, match="bad metadata: refine: expected one of"):
         fm.write_metadata(lm_path, {"refine": "soft"})
     assert lm_path.read_bytes() == before  # refused: the file is as it was
     info = fm.write_metadata(lm_path, {"refine": "local", "fresh.accuracy": {"median_px": 1.5}})

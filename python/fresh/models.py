@@ -50,6 +50,7 @@ __all__ = [
     "ModelContractError",
     "ModelInfo",
     "available_providers",
+    "check_refine",
     "crop_transform",
     "decode_heatmaps",
     "fold_polarity",
@@ -194,13 +195,7 @@ class ModelInfo:
         for k, v in d.items():
             if v is None or (k == "landmark_names" and not v) or (k == "accuracy" and not v):
                 continue
-            if isinstance(v, bool):
-                s = "true" if v else "false"
-            elif isinstance(v, (list, tuple, dict)):
-                s = json.dumps(list(v) if isinstance(v, tuple) else v)
-            else:
-                s = str(v)
-            out[METADATA_PREFIX + k] = s
+            out[METADATA_PREFIX + k] = _metadata_string(v)
         for k, v in extra.items():
             out[METADATA_PREFIX + k] = str(v)
         return out
@@ -288,11 +283,7 @@ class ModelInfo:
             if "box_scale" in v:
                 kw["box_scale"] = float(v.pop("box_scale"))
             if "refine" in v:
-                kw["refine"] = str(v.pop("refine"))
-                if kw["refine"] not in REFINE_MODES:
-                    raise ValueError(
-                        f"refine must be one of {', '.join(REFINE_MODES)}, got {kw['refine']!r}"
-                    )
+                kw["refine"] = check_refine(str(v.pop("refine")))
             if "antialias" in v:
                 kw["antialias"] = as_bool(v.pop("antialias"))
             if "recipe" in v:
@@ -308,6 +299,24 @@ class ModelInfo:
             raise ModelContractError(f"{source}: bad metadata: {e}") from None
         kw["extra"] = {k: (x if isinstance(x, str) else json.dumps(x)) for k, x in v.items()}
         return cls(path=path, **kw)
+
+
+def _metadata_string(v: Any) -> str:
+    """A metadata value as ONNX stores it: booleans as true/false, lists and dicts as
+    JSON, the rest as str."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(list(v) if isinstance(v, tuple) else v)
+    return str(v)
+
+
+def check_refine(refine: Any) -> Refine:
+    """``refine`` if it names a heatmap decoding of :func:`decode_heatmaps`; else a
+    :class:`FreshValueError` naming the choices."""
+    if refine not in REFINE_MODES:
+        raise FreshValueError(f"refine: expected one of {', '.join(REFINE_MODES)}, got {refine!r}")
+    return refine  # type: ignore[no-any-return]
 
 
 def _sidecar(path: Path) -> Path | None:
@@ -376,13 +385,7 @@ def write_metadata(path: PathLike, values: Mapping[str, Any]) -> ModelInfo:
         raise ModelContractError(f"{p}: not an ONNX model: {e}") from None
     meta = {e.key: e.value for e in model.metadata_props}
     for k, x in values.items():
-        key = k if k.startswith(METADATA_PREFIX) else METADATA_PREFIX + k
-        if isinstance(x, bool):
-            meta[key] = "true" if x else "false"
-        elif isinstance(x, (list, tuple, dict)):
-            meta[key] = json.dumps(list(x) if isinstance(x, tuple) else x)
-        else:
-            meta[key] = str(x)
+        meta[k if k.startswith(METADATA_PREFIX) else METADATA_PREFIX + k] = _metadata_string(x)
     fresh_meta = {k: x for k, x in meta.items() if k.startswith(METADATA_PREFIX)}
     info = ModelInfo.from_mapping(fresh_meta, source=f"{p} (new metadata)", path=p)
     del model.metadata_props[:]
@@ -768,6 +771,7 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
     ``dist`` loss), unbiased where the quarter shift rounds to ±0.25; ``"none"``: the
     argmax.
     """
+    check_refine(refine)
     hm = np.asarray(heatmaps, dtype=np.float64)
     if hm.ndim < 3:
         raise FreshValueError(f"heatmaps: expected (…, Z, h, w), got shape {hm.shape}")
@@ -792,10 +796,6 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
         xy[:, 0] += np.where(ok, (win * dx[None]).sum(axis=(1, 2)) / safe, 0.0)
         xy[:, 1] += np.where(ok, (win * dy[None]).sum(axis=(1, 2)) / safe, 0.0)
     elif refine != "none":
-        if refine not in ("quarter", "quadratic"):
-            raise FreshValueError(
-                f"refine: expected one of {', '.join(REFINE_MODES)}, got {refine!r}"
-            )
         maps = hm.reshape(-1, h, w)
         r = np.arange(flat.shape[0])
         for axis, n in ((0, w), (1, h)):
@@ -1002,11 +1002,7 @@ class LandmarkRegressor(_Model):
         refine: Refine | None = None,
     ) -> None:
         super().__init__(path, metadata=metadata, threads=threads, providers=providers)
-        if refine is not None and refine not in REFINE_MODES:
-            raise FreshValueError(
-                f"refine: expected one of {', '.join(REFINE_MODES)}, got {refine!r}"
-            )
-        self.refine: Refine = self.info.refine if refine is None else refine
+        self.refine: Refine = self.info.refine if refine is None else check_refine(refine)
 
     @property
     def crop_size(self) -> int:

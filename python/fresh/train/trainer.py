@@ -50,7 +50,13 @@ from fresh.models import (
     transform_points,
 )
 from fresh.train.data import DetectorSamples, FrameCache, LandmarkSamples, find_sequences
-from fresh.train.nets import CenterNet, DetectorExport, HeatmapNet, count_parameters
+from fresh.train.nets import (
+    CenterNet,
+    DetectorExport,
+    HeatmapNet,
+    SpatialSoftmax,
+    count_parameters,
+)
 from fresh.train.onnx_init import calibrate_batchnorm, init_from_onnx
 
 RECIPE = "fresh-train-1"
@@ -321,6 +327,8 @@ def validate(
     augmentation); detector: mean IoU and the fraction of frames with IoU > 0.5; on up to
     ``cfg.val_frames`` frames outside the sequences' periods."""
     model.eval()
+    # landmarks: the maps as exported (a dist net's: the softmax of its logits)
+    head = SpatialSoftmax(model) if cfg.loss == "dist" else model  # type: ignore[arg-type]
     rng = np.random.default_rng(12345)
     # Frames inside a harsh-lighting or low-motion period (``fresh synth --kind test``
     # sequences have both) are left out: the recipe trains without harsh effects.
@@ -343,10 +351,8 @@ def validate(
                 antialias=cfg.antialias,
             )
             x, _, _ = ds[i]
-            out = model(torch.from_numpy(x)[None].to(device)).float()
-            if cfg.loss == "dist":  # the exported maps: the softmax of the logits
-                out = torch.softmax(out.flatten(2), dim=2).reshape(out.shape)
-            xy, _ = decode_heatmaps(out.cpu().numpy()[0], heatmap_decoding(cfg.loss))
+            out = head(torch.from_numpy(x)[None].to(device)).float().cpu().numpy()
+            xy, _ = decode_heatmaps(out[0], heatmap_decoding(cfg.loss))
             A = crop_transform(lab.bbox[i].astype(np.float64), size)
             kp = transform_points(invert_affine(A), xy * cfg.heatmap_stride)
             errs += list(np.linalg.norm(kp - lab.keypoints[i], axis=1))
