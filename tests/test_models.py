@@ -136,6 +136,19 @@ def test_metadata_round_trip(lm_path: Path) -> None:
     assert ev.pad_value == 127
 
 
+def test_detector_metadata_leaves_out_heatmap_facts(tmp_path: Path) -> None:
+    det = fm.ModelInfo(kind="detector", channel="event", target="toy", input_size=(64, 64))
+    meta, side = det.to_metadata(), det.to_json()
+    for k in fm.HEATMAP_FIELDS:
+        assert fm.METADATA_PREFIX + k not in meta and k not in side
+    assert fm.ModelInfo.from_mapping(meta) == det == fm.ModelInfo.from_mapping(side)
+    # a detector file written with them (as earlier fresh did) reads the same
+    legacy = {**meta, "fresh.heatmap_stride": "4", "fresh.refine": "quarter"}
+    assert fm.ModelInfo.from_mapping(legacy) == det
+    p = _save(detector_graph(), tmp_path / "det.onnx", meta)
+    assert fm.read_info(p) == det
+
+
 def test_missing_metadata_is_named(tmp_path: Path) -> None:
     p = _save(landmark_graph(), tmp_path / "bare.onnx", None)
     with pytest.raises(fm.ModelContractError, match="missing metadata"):

@@ -39,6 +39,7 @@ from fresh.exceptions import FreshValueError
 
 __all__ = [
     "DEFAULT_MODELS_DIR",
+    "HEATMAP_FIELDS",
     "METADATA_PREFIX",
     "REFINE_MODES",
     "SCHEMA_VERSION",
@@ -79,6 +80,10 @@ Channel = Literal["rgb", "event"]
 Refine = Literal["quarter", "quadratic", "local", "none"]
 #: The heatmap decodings of :func:`decode_heatmaps`.
 REFINE_MODES: tuple[Refine, ...] = ("quarter", "quadratic", "local", "none")
+
+#: Fields of :class:`ModelInfo` that only landmark models have (their heatmaps): a
+#: detector's metadata leaves them out, and reading one ignores them.
+HEATMAP_FIELDS: tuple[str, ...] = ("num_landmarks", "heatmap_stride", "refine")
 
 #: Prefix of fresh's keys in the ONNX ``metadata_props``.
 METADATA_PREFIX = "fresh."
@@ -186,10 +191,19 @@ class ModelInfo:
             self.input_size[1] // self.heatmap_stride,
         )
 
-    def to_metadata(self) -> dict[str, str]:
-        """The ``fresh.*`` key/value strings to store in an ONNX file."""
+    def _facts(self) -> dict[str, Any]:
+        """The fields as a dict, less ``path`` and, for a detector, the heatmap facts
+        (:data:`HEATMAP_FIELDS`), which describe landmark models only."""
         d = asdict(self)
         d.pop("path")
+        if self.kind == "detector":
+            for k in HEATMAP_FIELDS:
+                d.pop(k)
+        return d
+
+    def to_metadata(self) -> dict[str, str]:
+        """The ``fresh.*`` key/value strings to store in an ONNX file."""
+        d = self._facts()
         extra = d.pop("extra")
         out: dict[str, str] = {f"{METADATA_PREFIX}schema": str(SCHEMA_VERSION)}
         for k, v in d.items():
@@ -202,8 +216,7 @@ class ModelInfo:
 
     def to_json(self) -> dict[str, Any]:
         """The metadata as a sidecar JSON object (keys without the prefix)."""
-        d = asdict(self)
-        d.pop("path")
+        d = self._facts()
         d.update(d.pop("extra"))
         return d
 
@@ -263,8 +276,8 @@ class ModelInfo:
                 if size[0] != size[1]:
                     raise ValueError(f"a landmark model's input must be square, got {size}")
             else:
-                v.pop("num_landmarks", None)
-                v.pop("heatmap_stride", None)
+                for k in HEATMAP_FIELDS:
+                    v.pop(k, None)
             if "input_range" in v:
                 lo, hi = (float(x) for x in as_json(v.pop("input_range")))
                 kw["input_range"] = (lo, hi)
