@@ -6,8 +6,8 @@
 #   scripts/ship_default_models.sh CKPT_ROOT HELDOUT_SEQ...
 #
 # CKPT_ROOT holds <target>-<channel>-{detector,landmarks}/last.pt (fresh train --out).
-# Needs the training environment (torch, onnx): PYTHON=/path/to/python. CKPT=stage0.pt
-# ships that checkpoint of each run instead of last.pt (when it exists).
+# Needs the training environment (torch, onnx): PYTHON=/path/to/python. CKPT=best.pt
+# (or stage0.pt) ships that checkpoint of each run instead of last.pt (when it exists).
 set -euo pipefail
 PY=${PYTHON:-python3}
 ROOT=$1; shift

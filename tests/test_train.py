@@ -310,6 +310,17 @@ def test_landmark_training_resume_reproducible_and_export(
     )
     log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert any("val_median_px" in e for e in log)
+    # best.pt: the checkpoint of the lowest validation median, marked in the log; the
+    # resumed run picks the same one
+    vals = [e for e in log if "val_median_px" in e]
+    first_min = min(vals, key=lambda e: e["val_median_px"])
+    best = torch.load(out / "best.pt", weights_only=False)
+    assert best["step"] == first_min["step"] and first_min.get("best") is True
+    assert [e["step"] for e in vals if e.get("best")][-1] == first_min["step"]
+    best_part = torch.load(tmp_path / "part" / "best.pt", weights_only=False)
+    assert best_part["step"] == best["step"]
+    for k in best["model"]:
+        assert torch.equal(best["model"][k], best_part["model"][k]), k
 
     det_path = export_checkpoint(full, tmp_path / "lm.onnx").path
     del det_path
@@ -338,6 +349,19 @@ def test_landmark_training_resume_reproducible_and_export(
         ref = torch.softmax(ref.flatten(2), dim=2).reshape(ref.shape).numpy()
     np.testing.assert_allclose(h1[:1], ref, atol=1e-5)
     np.testing.assert_allclose(h1.sum(axis=(2, 3)), 1.0, atol=1e-4)
+
+
+def test_validation_score_orders_log_entries() -> None:
+    pytest.importorskip("torch")
+    from fresh.train.trainer import validation_score
+
+    assert validation_score({"step": 3, "loss": 1.0}) is None
+    lo, hi = validation_score({"val_median_px": 4.0}), validation_score({"val_median_px": 5.0})
+    assert lo is not None and hi is not None and lo < hi
+    a = validation_score({"val_iou_success": 0.9, "val_mean_iou": 0.6})
+    b = validation_score({"val_iou_success": 0.9, "val_mean_iou": 0.7})
+    c = validation_score({"val_iou_success": 1.0, "val_mean_iou": 0.5})
+    assert a is not None and b is not None and c is not None and c < b < a
 
 
 def test_ema_weights_resume_and_export(fixture_data: tuple[Path, Path], tmp_path: Path) -> None:
@@ -468,6 +492,9 @@ def test_detector_training_and_export(fixture_data: tuple[Path, Path], tmp_path:
     last = train(cfg)
     info = export_checkpoint(last, tmp_path / "det.onnx")
     assert info.kind == "detector" and info.input_size == (64, 64) and info.antialias
+    assert export_checkpoint(tmp_path / "det" / "best.pt", tmp_path / "best.onnx").kind == (
+        "detector"
+    )
     d = fm.Detector(tmp_path / "det.onnx", threads=1)
     assert d.info.antialias
     det = d.detect(ds.Sequence(val).event(0))

@@ -5,6 +5,7 @@ the same command runs on a GPU (``--device auto`` picks CUDA when present). A ru
 writes into its output folder::
 
     last.pt            the latest checkpoint (resumed from with --resume)
+    best.pt            the checkpoint at the best validation so far (validation_score)
     stage<k>.pt        the checkpoint at the end of curriculum stage k
     log.jsonl          one JSON object per logged step and per validation
     curves.csv         step, stage, size, loss, validation metrics
@@ -30,6 +31,7 @@ import math
 import random
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -379,6 +381,18 @@ def validate(
     return {"val_mean_iou": float(v.mean()), "val_iou_success": float((v > 0.5).mean())}
 
 
+def validation_score(entry: Mapping[str, Any]) -> tuple[float, ...] | None:
+    """How good a validation entry of the log is, lower better, or None for an entry
+    that is not a validation: a landmark run's median error (px); a detector's share of
+    frames with IoU > 0.5, then its mean IoU, both negated. ``best.pt`` is the
+    checkpoint of the lowest score so far."""
+    if "val_median_px" in entry:
+        return (float(entry["val_median_px"]),)
+    if "val_iou_success" in entry:
+        return (-float(entry["val_iou_success"]), -float(entry["val_mean_iou"]))
+    return None
+
+
 def _plot(history: list[dict[str, Any]], path: Path) -> None:
     try:
         import matplotlib
@@ -506,6 +520,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
         torch.save(ck, tmp)
         tmp.replace(path)
 
+    # the best validation so far: a resumed run goes on from its history's
+    best = min((sc for sc in map(validation_score, history) if sc is not None), default=None)
     if step == 0:
         record(
             {
@@ -595,16 +611,21 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                     }
                 )
             if val_seqs and (step % cfg.val_every == 0 or step_in_stage == st.steps):
-                record(
-                    {
-                        "step": step,
-                        "stage": stage_i,
-                        "size": st.size,
-                        **validate(
-                            model if ema is None else ema.module, cfg, val_seqs, st.size, device
-                        ),
-                    }
-                )
+                entry = {
+                    "step": step,
+                    "stage": stage_i,
+                    "size": st.size,
+                    **validate(
+                        model if ema is None else ema.module, cfg, val_seqs, st.size, device
+                    ),
+                }
+                score = validation_score(entry)
+                is_best = score is not None and (best is None or score < best)
+                if is_best:
+                    best, entry["best"] = score, True
+                record(entry)
+                if is_best:
+                    save(out / "best.pt")
                 _plot(history, out / "curves.png")
             if step % cfg.ckpt_every == 0:
                 save(last)
