@@ -215,14 +215,24 @@ def test_iteration_waits_without_the_gil_and_times_out() -> None:
 
 def test_keyboard_interrupt_stops_the_session() -> None:
     import _thread
+    import signal
 
+    # interrupt_main does nothing while SIGINT is ignored, which a process started in
+    # the background by a non-interactive shell inherits (CI): handle it as Python does
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     s = Session(width=W, height=H, window_us=1000)
     timer = threading.Timer(0.2, _thread.interrupt_main)
+    guard = threading.Timer(10.0, s.stop)  # no interrupt: the loop ends and the test fails
     timer.start()
+    guard.start()
     t = time.perf_counter()
-    with pytest.raises(KeyboardInterrupt):
-        for _ in s:
-            pass
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            for _ in s:
+                pass
+    finally:
+        guard.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert time.perf_counter() - t < 2.0
     assert s.next_pair() is None  # stopped, threads joined
     with pytest.raises(FreshError):
