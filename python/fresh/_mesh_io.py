@@ -25,7 +25,7 @@ PathLike = Union[str, "os.PathLike[str]"]
 Vertices = npt.NDArray[np.float64]
 Triangles = npt.NDArray[np.int64]
 
-__all__ = ["MESH_SUFFIXES", "read_landmarks", "read_mesh"]
+__all__ = ["MESH_SUFFIXES", "read_landmarks", "read_mesh", "read_obj_groups"]
 
 MESH_SUFFIXES = (".stl", ".obj", ".ply")
 
@@ -124,6 +124,30 @@ def _read_obj(text: str) -> tuple[Vertices, Triangles]:
     v = np.array(verts, dtype=np.float64).reshape(-1, 3)
     t = np.array(tris, dtype=np.int64).reshape(-1, 3)
     return v, t
+
+
+def read_obj_groups(path: PathLike) -> list[str]:
+    """The group of each triangle of an OBJ file, in :func:`read_mesh`'s order: the
+    latest ``usemtl`` name if the file has any, else the latest ``g`` name ("" before
+    the first)."""
+    p = Path(path)
+    try:
+        text = p.read_bytes().decode("utf-8", errors="replace")
+    except OSError as e:
+        raise FreshValueError(f"{p}: cannot read the mesh: {e}") from e
+    use_mtl = re.search(r"^\s*usemtl\s", text, flags=re.M) is not None
+    key = "usemtl" if use_mtl else "g"
+    group = ""
+    out: list[str] = []
+    for line in text.splitlines():
+        parts = line.split("#", 1)[0].split()
+        if not parts:
+            continue
+        if parts[0] == key:
+            group = " ".join(parts[1:])
+        elif parts[0] == "f":
+            out += [group] * max(0, len(parts) - 3)
+    return out
 
 
 _PLY_TYPES = {
