@@ -229,7 +229,7 @@ def test_bad_meshes_raise_clear_errors(tmp_path: Path) -> None:
     write_obj(ok)
     with pytest.raises(FreshValueError, match="landmarks"):
         synth.load_target(ok)
-    with pytest.raises(FreshValueError, match="procedural"):
+    with pytest.raises(FreshValueError, match="taken by a shipped target"):
         synth.register_target(_fresh.SynthTarget.from_mesh("satty", CORNERS, TRIS, LANDMARKS))
 
 

@@ -47,6 +47,7 @@ import numpy.typing as npt
 
 from fresh import _fresh
 from fresh import events as fresh_events
+from fresh import targets as targets_data
 from fresh.dataset import Labels, Periods, bbox_from_keypoints, project, write_labels, write_periods
 from fresh.exceptions import FreshValueError
 
@@ -73,10 +74,15 @@ __all__ = [
     "run_sequence",
 ]
 
-TargetLike = Union[str, "_fresh.SynthTarget"]
-"""A procedural target's name, a registered user target's name, or a target object."""
+TargetLike = Union[str, "_fresh.SynthTarget", "targets_data.Target"]
+"""A shipped target's name, a procedural fixture's, a registered user target's name,
+a target folder, or a target object."""
 
-TARGETS = ("satty", "cassini", "soho")
+TARGETS = targets_data.BUILTIN
+"""The shipped targets, the FRESH dataset's objects (:mod:`fresh.targets`)."""
+PROCEDURAL = {"proc-satty": "satty", "proc-cassini": "cassini", "proc-soho": "soho"}
+"""fresh-render's procedural stand-ins (boxes, cylinders, a dish), kept as small test
+fixtures; they are not the real objects and their landmarks are other points."""
 LANDMARK_COUNTS = {"satty": 18, "cassini": 18, "soho": 26}
 WIDTH, HEIGHT = 800, 720
 K_FRESH = np.array([[1289.07, 0.0, 400.0], [0.0, 1289.07, 360.0], [0.0, 0.0, 1.0]])
@@ -86,12 +92,13 @@ FRAME_PERIOD_US = 33_333
 EVENT_FRAME_BATCH = 256
 """Event frames made (and handed to a sink) at a time by :func:`run_sequence`."""
 DISTANCES_MM = {
-    "satty": {"close": 450.0, "far": 700.0},
-    "cassini": {"close": 1000.0, "far": 1300.0},
-    "soho": {"close": 1000.0, "far": 1300.0},
+    "proc-satty": {"close": 450.0, "far": 700.0},
+    "proc-cassini": {"close": 1000.0, "far": 1300.0},
+    "proc-soho": {"close": 1000.0, "far": 1300.0},
 }
-"""Camera-target distance per target and distance class, millimetres (the lab's
-0.3/0.7 m and 0.8/1.2 m, lengthened so that the larger procedural meshes stay in frame)."""
+"""Camera-target distance of the procedural fixtures per distance class, millimetres
+(the shipped targets carry theirs: the paper's 0.3/0.7 m for Satty, 0.8/1.2 m for
+Cassini and SOHO)."""
 
 EVENT_DTYPE = np.dtype(
     {
@@ -201,14 +208,16 @@ def _mirror_sun(normal_cam: npt.NDArray[np.float64], view: npt.NDArray[np.float6
 
 
 def _glossy_faces(target: Any) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Outward unit normals (model frame) and areas (mm²) of the target's most specular
-    triangles (outward: away from the model's centre, right for its convex parts)."""
+    """Outward unit normals (model frame) and areas (mm²) of the target's glossy
+    triangles, those with a specular weight of at least 80 % of its largest (solar
+    panels under film as well as chrome; outward: away from the model's centre, right
+    for its convex parts)."""
     v = np.asarray(target.vertices_mm, dtype=np.float64)
     t = np.asarray(target.triangles, dtype=np.int64)
     mat = np.asarray(target.materials)
     tm = np.asarray(target.triangle_material, dtype=np.int64)
     spec = mat[tm, 3]
-    glossy = np.flatnonzero(spec >= spec.max() - 1e-6)
+    glossy = np.flatnonzero(spec >= 0.8 * spec.max() - 1e-6)
     a, b, c = v[t[glossy, 0]], v[t[glossy, 1]], v[t[glossy, 2]]
     cr = np.cross(b - a, c - a)
     area = np.linalg.norm(cr, axis=1)
@@ -225,16 +234,23 @@ _REGISTRY: dict[str, _fresh.SynthTarget] = {}
 def register_target(target: _fresh.SynthTarget) -> str:
     """Registers a user target under ``target.name`` (replacing one of that name) so
     that the planners and ``run_sequence`` find it by name; returns the name."""
-    if target.name.lower() in TARGETS:
+    if target.name.lower() in TARGETS or target.name.lower() in PROCEDURAL:
         raise FreshValueError(
-            f"target name {target.name!r} is taken by a procedural target; pick another"
+            f"target name {target.name!r} is taken by a shipped target; pick another"
         )
     _REGISTRY[target.name] = target
     return target.name
 
 
+_BUILTIN_CACHE: dict[str, _fresh.SynthTarget] = {}
+
+
 def get_target(target: TargetLike) -> _fresh.SynthTarget:
-    """The target object for a name (procedural or registered) or the object itself."""
+    """The target object for a name (shipped, procedural fixture or registered), a
+    target folder (:mod:`fresh.targets`, registered under its name) or the object
+    itself."""
+    if isinstance(target, targets_data.Target):
+        return target.synth_target()
     if not isinstance(target, str):
         if not isinstance(target, _fresh.SynthTarget):
             raise FreshValueError(
@@ -243,38 +259,79 @@ def get_target(target: TargetLike) -> _fresh.SynthTarget:
         return target
     if target in _REGISTRY:
         return _REGISTRY[target]
-    if target in TARGETS:
-        return _fresh.SynthTarget(target)
-    known = list(TARGETS) + sorted(_REGISTRY)
+    if target in TARGETS or target in PROCEDURAL:
+        if target not in _BUILTIN_CACHE:
+            if target in TARGETS:
+                _BUILTIN_CACHE[target] = targets_data.load(target).synth_target()
+            else:
+                base = _fresh.SynthTarget(PROCEDURAL[target])
+                _BUILTIN_CACHE[target] = _fresh.SynthTarget.from_mesh(
+                    target,
+                    base.vertices_mm,
+                    base.triangles,
+                    base.landmarks_mm,
+                    wireframe_points_mm=base.wireframe_points_mm,
+                    wireframe_faces=base.wireframe_faces,
+                    triangle_material=base.triangle_material,
+                    materials=[tuple(float(c) for c in m) for m in base.materials],
+                )
+        return _BUILTIN_CACHE[target]
+    if Path(target).is_dir() or Path(target).name == "target.json":
+        data = targets_data.load(target)
+        obj = data.synth_target()
+        _REGISTRY[data.name] = obj
+        _USER_DISTANCES[data.name] = dict(data.distances_mm)
+        return obj
+    known = list(TARGETS) + sorted(PROCEDURAL) + sorted(_REGISTRY)
     raise FreshValueError(
-        f"target: expected one of {known} (or a SynthTarget from load_target), got {target!r}"
+        f"target: expected one of {known}, a target folder (fresh.targets), or a "
+        f"SynthTarget from load_target, got {target!r}"
     )
 
 
+_USER_DISTANCES: dict[str, dict[str, float]] = {}
+
+
 def _procedural(target: TargetLike) -> bool:
-    """Whether ``target`` names a procedural target (objects count as user targets)."""
-    return isinstance(target, str) and target in TARGETS and target not in _REGISTRY
+    """Whether ``target`` names a shipped target or a procedural fixture (looked up by
+    name again when rendering; objects count as user targets)."""
+    return (
+        isinstance(target, str)
+        and (target in TARGETS or target in PROCEDURAL)
+        and target not in _REGISTRY
+    )
 
 
 def _target_index(name: str) -> int:
-    """Stream index of the planners' RNG (procedural targets keep theirs)."""
-    return TARGETS.index(name) if name in TARGETS else 1000 + zlib.crc32(name.encode())
+    """Stream index of the planners' RNG (shipped targets and fixtures keep theirs)."""
+    if name in TARGETS:
+        return TARGETS.index(name)
+    if name in PROCEDURAL:
+        return 10 + list(PROCEDURAL).index(name)
+    return 1000 + zlib.crc32(name.encode())
 
 
 def distances_mm(target: TargetLike) -> dict[str, float]:
-    """Camera-target distance (mm) per distance class: :data:`DISTANCES_MM` for the
-    procedural targets; for a user target, the distance at which the mesh's bounding
-    sphere about the model origin (the planners rotate about it) spans 80 % of the
-    image height ("close", at least 2.5 radii), and 1.5 × that ("far"). Target objects
-    count as user targets: pass procedural ones by name."""
+    """Camera-target distance (mm) per distance class: a shipped target's own (the
+    paper's 0.3 / 0.7 m for Satty, 0.8 / 1.2 m for Cassini and SOHO), a target folder's
+    ``distances_mm``, :data:`DISTANCES_MM` for the procedural fixtures; for any other
+    user target, the distance at which the mesh's bounding sphere about the model
+    origin (the planners rotate about it) spans 80 % of the image height ("close", at
+    least 2.5 radii), and 1.5 × that ("far"). Target objects count as user targets:
+    pass shipped ones by name."""
+    if isinstance(target, targets_data.Target):
+        return dict(target.distances_mm)
     if _procedural(target):
         assert isinstance(target, str)
+        if target in TARGETS:
+            return dict(targets_data.load(target).distances_mm)
         return dict(DISTANCES_MM[target])
     tgt = get_target(target)
-    v = np.asarray(tgt.vertices_mm, dtype=np.float64)
-    r = float(np.linalg.norm(v, axis=1).max())
-    close = max(float(K_FRESH[1, 1]) * 2.0 * r / (0.8 * HEIGHT), 2.5 * r)
-    return {"close": round(close, 1), "far": round(1.5 * close, 1)}
+    if _BUILTIN_CACHE.get(tgt.name) is tgt:
+        return distances_mm(tgt.name)
+    if tgt.name in _USER_DISTANCES and _REGISTRY.get(tgt.name) is tgt:
+        return dict(_USER_DISTANCES[tgt.name])
+    return targets_data.default_distances_mm(np.asarray(tgt.vertices_mm, dtype=np.float64))
 
 
 def _box_wireframe(v: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], list[list[int]]]:
@@ -369,6 +426,11 @@ ROUTINE_AMBIENT_IRRADIANCE = 2.2
 LIGHTINGS = ("sun", "routine")
 
 
+TEST_PATH_PX = (40.0, 14.0)
+"""Amplitudes (x, y; pixels) of the test trajectories' path of the target across the
+image."""
+
+
 def plan_test(
     target: TargetLike,
     trajectory: int,
@@ -424,9 +486,17 @@ def plan_test(
     ang = _angle_profile(frames, substeps, prof)
     steps = len(ang)
     poses = np.zeros((steps, 4, 4))
+    # The target also moves in the image (the real satty-4-far box moves by about
+    # 27 x 80 px), along a path driven by the rotation angle, so it pauses with it.
+    phase = rng.uniform(0.0, 2.0 * math.pi, 2)
+    total = max(float(ang[-1] - ang[0]), 1e-9)
+    f_px = float(K_FRESH[0, 0])
     for j in range(steps):
+        u = float(ang[j] - ang[0]) / total
+        du = TEST_PATH_PX[0] * math.sin(2.0 * math.pi * 0.75 * u + phase[0])
+        dv = TEST_PATH_PX[1] * math.sin(2.0 * math.pi * 0.5 * u + phase[1])
         poses[j, :3, :3] = rotation_matrix(axis, math.radians(ang[j])) @ tilt
-        poses[j, :3, 3] = [0.0, 0.0, z_mm]
+        poses[j, :3, 3] = [du * z_mm / f_px, dv * z_mm / f_px, z_mm]
         poses[j, 3, 3] = 1.0
     sun = np.zeros((steps, 3))
     if trajectory == 3:
@@ -443,13 +513,14 @@ def plan_test(
         normals, area = _glossy_faces(tgt)
         normals = normals @ poses[g, :3, :3].T
         facing = normals @ view
-        # A large glossy face turned toward the camera, whose mirror sun lies behind
-        # the camera (front lighting, as in the lab).
+        # A large glossy face turned toward the camera, whose mirror sun lies on the
+        # camera's side of the target (front or side lighting, as in the lab; a face
+        # turned 40-50 degrees away, as at trajectory 2's pause, needs a grazing sun).
         score = area * np.clip(facing, 0.0, None) ** 4
         s = view.copy()
         for i in np.argsort(-score, kind="stable")[:64]:
             cand = _mirror_sun(normals[i], view)
-            if facing[i] > 0 and cand[2] < -0.3:
+            if facing[i] > 0 and cand[2] < 0.0:
                 s = cand
                 break
         sun[:] = s
@@ -475,7 +546,7 @@ def plan_test(
     )
 
 
-MOTIONS = ("routine", "tumble")
+MOTIONS = ("routine", "tumble", "random")
 TUMBLE_SEGMENT_FRAMES = 60
 """Frames per segment of the tumbling training set (2 s at 30 fps)."""
 TUMBLE_FRAMES = 60 * TUMBLE_SEGMENT_FRAMES
@@ -487,6 +558,53 @@ TUMBLE_SUN_CONE_DEG = 70.0
 camera, so it lights the side the camera sees and never enters the flare cone."""
 TUMBLE_SUN_IRRADIANCE = math.pi
 TUMBLE_AMBIENT_IRRADIANCE = 0.3
+RANDOM_FRAMES = 30 * TUMBLE_SEGMENT_FRAMES
+"""Frames of a domain-randomised training set (``motion="random"``)."""
+RANDOM_SUN_CONE_DEG = 100.0
+"""The sun of a randomised segment: within this angle of the direction behind the
+camera (side and grazing light included)."""
+RANDOM_CENTRE_FRACTION = 0.5
+"""A randomised segment puts the target's origin anywhere in the central half of the
+image (width and height), drifting by up to :data:`RANDOM_DRIFT_PX` over the segment."""
+RANDOM_DRIFT_PX = 60.0
+
+
+def _with_materials(
+    tgt: _fresh.SynthTarget, materials: Sequence[tuple[float, ...]]
+) -> _fresh.SynthTarget:
+    """The same target with another palette."""
+    return _fresh.SynthTarget.from_mesh(
+        tgt.name,
+        tgt.vertices_mm,
+        tgt.triangles,
+        tgt.landmarks_mm,
+        wireframe_points_mm=tgt.wireframe_points_mm,
+        wireframe_faces=tgt.wireframe_faces,
+        triangle_material=tgt.triangle_material,
+        materials=materials,
+    )
+
+
+def random_materials(
+    tgt: _fresh.SynthTarget, rng: np.random.Generator, strength: float = 1.0
+) -> _fresh.SynthTarget:
+    """A copy of ``tgt`` whose materials are drawn about its own
+    (:meth:`fresh.targets.Target.randomized_materials`: albedo, specular weight and
+    shininess scaled by log-normal factors)."""
+    mats = [
+        targets_data.Material(
+            f"m{i}", (float(m[0]), float(m[1]), float(m[2])), float(m[3]), float(m[4])
+        )
+        for i, m in enumerate(np.asarray(tgt.materials, dtype=np.float64))
+    ]
+    out = []
+    for m in mats:
+        a = np.asarray(m.albedo) * np.exp(rng.normal(0, 0.35 * strength, 3))
+        a = np.clip(a * math.exp(rng.normal(0, 0.35 * strength)), 0.005, 0.95)
+        spec = float(np.clip(m.specular * math.exp(rng.normal(0, 0.5 * strength)), 0.0, 1.5))
+        shin = float(np.clip(m.shininess * math.exp(rng.normal(0, 0.7 * strength)), 2, 3000))
+        out.append((float(a[0]), float(a[1]), float(a[2]), spec, shin))
+    return _with_materials(tgt, out)
 
 
 def _random_rotation(rng: np.random.Generator) -> npt.NDArray[np.float64]:
@@ -551,7 +669,9 @@ def plan_train(
         raise FreshValueError(f"distance: expected close or far, got {distance!r}")
     if motion not in MOTIONS:
         raise FreshValueError(f"motion: expected routine or tumble, got {motion!r}")
-    default = 18 * 360 if motion == "routine" else TUMBLE_FRAMES
+    default = {"routine": 18 * 360, "tumble": TUMBLE_FRAMES, "random": RANDOM_FRAMES}[motion]
+    exposure = 1.0
+    offsets: list[npt.NDArray[np.float64]] = []
     total = default if frames is None else frames
     if total < 1:
         raise FreshValueError(f"frames: expected at least 1, got {total}")
@@ -571,7 +691,7 @@ def plan_train(
         suns = [ROUTINE_SUN_DIRECTION_CAM] * len(rots)
         light = (ROUTINE_SUN_IRRADIANCE, ROUTINE_AMBIENT_IRRADIANCE)
         label = "train"
-    else:
+    elif motion == "tumble":
         rng = np.random.default_rng([seed, _target_index(name), ("close", "far").index(distance)])
         behind_camera = np.array([0.0, 0.0, -1.0])
         for n0 in range(0, total, TUMBLE_SEGMENT_FRAMES):
@@ -586,9 +706,55 @@ def plan_train(
                 suns.append(sun)
         light = (TUMBLE_SUN_IRRADIANCE, TUMBLE_AMBIENT_IRRADIANCE)
         label = "train-tumble"
+    else:
+        # Domain randomisation: per sequence the materials, light levels and exposure;
+        # per segment the view, the spin, the sun, the distance over the class's range
+        # and the target's place in the image (drifting across it).
+        rng = np.random.default_rng(
+            [seed, _target_index(name), ("close", "far").index(distance), 2]
+        )
+        d = distances_mm(target)
+        mid = 0.5 * (d["close"] + d["far"])
+        z_range = (0.75 * d["close"], mid) if distance == "close" else (mid, 1.25 * d["far"])
+        behind_camera = np.array([0.0, 0.0, -1.0])
+        f_px = float(K_FRESH[0, 0])
+        c_px = np.array([K_FRESH[0, 2], K_FRESH[1, 2]])
+        half = 0.5 * RANDOM_CENTRE_FRACTION * np.array([WIDTH, HEIGHT])
+        radius_mm = float(np.linalg.norm(np.asarray(tgt.landmarks_mm), axis=1).max())
+        for n0 in range(0, total, TUMBLE_SEGMENT_FRAMES):
+            start = _random_rotation(rng)
+            axis = _unit_in_cone(rng, [0.0, 0.0, 1.0], 180.0)
+            speed = rng.uniform(*TUMBLE_SPEED_DEG_PER_FRAME)
+            sun = _unit_in_cone(rng, behind_camera, RANDOM_SUN_CONE_DEG)
+            z = float(np.exp(rng.uniform(np.log(z_range[0]), np.log(z_range[1]))))
+            # the landmarks' sphere stays (nearly) in the image: the centre moves by at
+            # most what the image leaves around it
+            r_px = f_px * radius_mm / z
+            room = np.maximum(0.0, 0.5 * np.array([WIDTH, HEIGHT]) - 0.9 * r_px - RANDOM_DRIFT_PX)
+            lim = np.minimum(half, room)
+            uv0 = c_px + rng.uniform(-lim, lim)
+            drift = np.clip(
+                rng.normal(0, RANDOM_DRIFT_PX / 2, 2), -RANDOM_DRIFT_PX, RANDOM_DRIFT_PX
+            )
+            count = min(TUMBLE_SEGMENT_FRAMES, total - n0)
+            restarts.append(len(rots))
+            for k in range(-1, count):
+                rots.append(rotation_matrix(axis, math.radians(speed * k)) @ start)
+                suns.append(sun)
+                uv = uv0 + drift * (k / TUMBLE_SEGMENT_FRAMES)
+                offsets.append(
+                    np.array([(uv[0] - c_px[0]) * z / f_px, (uv[1] - c_px[1]) * z / f_px, z])
+                )
+        light = (
+            float(rng.uniform(0.5, 1.5)) * math.pi,
+            float(rng.uniform(0.05, 0.6)),
+        )
+        exposure = float(np.exp(rng.uniform(np.log(0.6), np.log(1.6))))
+        tgt = random_materials(tgt, rng)
+        label = "train-random"
     mats = np.zeros((len(rots), 4, 4))
     mats[:, :3, :3] = rots
-    mats[:, :3, 3] = [0.0, 0.0, z_mm]
+    mats[:, :3, 3] = np.asarray(offsets) if offsets else [0.0, 0.0, z_mm]
     mats[:, 3, 3] = 1.0
     return SequenceSpec(
         name=f"{name}-{label}-{distance}",
@@ -600,10 +766,11 @@ def plan_train(
         substeps=1,
         sun_irradiance=light[0],
         ambient_irradiance=light[1],
+        exposure=exposure,
         camera_effects=False,
         restart_steps=tuple(restarts),
         seed=seed,
-        target_object=None if _procedural(target) else tgt,
+        target_object=tgt if motion == "random" or not _procedural(target) else None,
     )
 
 

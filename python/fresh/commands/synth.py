@@ -1,8 +1,8 @@
 """``fresh synth``: synthetic FRESH-layout sequences with harsh lighting and low motion.
 
-``fresh synth --out DIR [--target satty|cassini|soho|all] [--kind test|train]
+``fresh synth --out DIR [--target satty|cassini|soho|all|TARGET_DIR] [--kind test|train]
 [--trajectory 1|2|3|4|all] [--distance close|far|all] [--lighting sun|routine]
-[--motion routine|tumble] [--frames N] [--substeps S] [--seed S] [--no-progress]``
+[--motion routine|tumble|random] [--frames N] [--substeps S] [--seed S] [--no-progress]``
 writes one folder per sequence (see :mod:`fresh.synth`).
 ``--mesh FILE --landmarks FILE [--labels LABELS.json] [--name NAME] [--scale-to-mm S]
 [--material M]`` renders a user mesh (STL, OBJ, PLY) instead of ``--target``; with
@@ -17,7 +17,7 @@ import argparse
 from pathlib import Path
 
 # The choices, without importing fresh.synth (and the native module) at parse time.
-MOTIONS = ("routine", "tumble")
+MOTIONS = ("routine", "tumble", "random")
 
 NAME = "synth"
 HELP = "render synthetic FRESH sequences (RGB, events, labels, periods)"
@@ -38,9 +38,11 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.add_argument(
         "--target",
-        choices=["satty", "cassini", "soho", "all"],
         default="satty",
-        help="target (default satty)",
+        metavar="NAME|DIR",
+        help="satty, cassini, soho (the FRESH objects, default satty), all three, the "
+        "procedural fixtures proc-satty|proc-cassini|proc-soho, or a target folder "
+        "(target.json + mesh; docs/targets.md)",
     )
     parser.add_argument(
         "--kind",
@@ -68,15 +70,18 @@ def register(parser: argparse.ArgumentParser) -> None:
         "--motion",
         choices=list(MOTIONS),
         default=None,
-        help="train: routine (default; the paper's x-step, y-turn routine) or tumble "
-        "(2-s segments of random orientations, axes and speeds, sun-lit, no camera effects)",
+        help="train: routine (default; the paper's x-step, y-turn routine), tumble "
+        "(2-s segments of random orientations, axes and speeds, sun-lit, no camera effects) "
+        "or random (tumble plus domain randomisation: materials, light, exposure, "
+        "distance over the class's range, the target anywhere in the image)",
     )
     parser.add_argument(
         "--frames",
         type=_positive,
         default=None,
         metavar="N",
-        help="frames per sequence (default 60 for test, all 6480 for the routine, 3600 for tumble)",
+        help="frames per sequence (default 60 for test, all 6480 for the routine, 3600 for tumble, "
+        "1800 for random)",
     )
     parser.add_argument(
         "--substeps",
