@@ -177,6 +177,6 @@ def test_pipeline_checks_its_inputs(models: PipelineModels) -> None:
 
 
 def synth_landmarks() -> np.ndarray:
-    from fresh import _fresh
+    from fresh import targets
 
-    return np.asarray(_fresh.SynthTarget("satty").landmarks_mm)
+    return targets.load("satty").landmarks_mm

@@ -20,6 +20,7 @@ option of :class:`PipelineOptions` with the paper's value as default
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -32,6 +33,7 @@ from fresh import geometry
 from fresh.exceptions import FreshValueError
 
 __all__ = [
+    "LANDMARK_TOLERANCE_MM",
     "METHODS",
     "Detection",
     "FrameInputs",
@@ -39,6 +41,7 @@ __all__ = [
     "Pipeline",
     "PipelineModels",
     "PipelineOptions",
+    "check_landmark_agreement",
 ]
 
 METHODS = ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")
@@ -261,6 +264,58 @@ def _l(v: Any) -> list[float] | None:
     return None if v is None else [float(x) for x in np.asarray(v).reshape(-1)]
 
 
+LANDMARK_TOLERANCE_MM = 1.0
+"""Largest difference (mm) between a landmark model's ``landmarks_3d`` and the
+sequence's that :class:`Pipeline` accepts."""
+
+
+def check_landmark_agreement(
+    info: Any,
+    landmarks_3d: npt.ArrayLike,
+    *,
+    tolerance_mm: float = LANDMARK_TOLERANCE_MM,
+    what: str = "model",
+) -> float | None:
+    """Checks that a landmark model was trained for these landmarks.
+
+    ``info`` is the model's :class:`fresh.models.ModelInfo` (or ``None``); its metadata
+    key ``fresh.landmarks_3d`` lists the (Z, 3) model points it predicts, in mm. Returns
+    the largest difference (mm), or ``None`` when the model declares no landmarks (it
+    cannot be checked). Raises :class:`FreshValueError` naming the target, the largest
+    difference and the landmark when it exceeds ``tolerance_mm``: keypoints of other
+    points fed to PnP give wrong poses without a sign."""
+    if info is None:
+        return None
+    raw = getattr(info, "extra", {}).get("landmarks_3d")
+    if raw in (None, "", "[]"):
+        return None
+    try:
+        declared = np.asarray(json.loads(raw) if isinstance(raw, str) else raw, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise FreshValueError(f"{what}: unreadable fresh.landmarks_3d metadata ({e})") from None
+    ours = np.asarray(landmarks_3d, dtype=np.float64)
+    target = getattr(info, "target", "?")
+    if declared.shape != ours.shape:
+        raise FreshValueError(
+            f"{what} (target {target!r}) was trained for {declared.shape[0]} landmarks, "
+            f"the sequence's labels have {ours.shape[0]}"
+        )
+    diff = np.linalg.norm(declared - ours, axis=1)
+    worst = int(np.argmax(diff))
+    if diff[worst] > tolerance_mm:
+        names = getattr(info, "landmark_names", ()) or ()
+        label = f"{worst} ({names[worst]})" if worst < len(names) else str(worst)
+        raise FreshValueError(
+            f"{what} (target {target!r}) was trained for other landmarks than the "
+            f"sequence's labels: landmark {label} differs by {diff[worst]:.1f} mm "
+            f"(tolerance {tolerance_mm:g} mm; model {np.round(declared[worst], 2).tolist()}, "
+            f"labels {np.round(ours[worst], 2).tolist()}). Use models trained for this "
+            "target, or override the check explicitly (fresh run --allow-landmark-mismatch, "
+            "Pipeline(check_landmarks=False))"
+        )
+    return float(diff[worst])
+
+
 class Pipeline:
     """The per-frame pipeline for one target; keeps the box gate's state across frames.
 
@@ -274,6 +329,12 @@ class Pipeline:
     options : PipelineOptions, optional
     methods : sequence of str, optional
         Which of :data:`METHODS` to run (default all).
+    check_landmarks : bool
+        Refuse models whose ``landmarks_3d`` (the points they were trained to find)
+        differ from ``landmarks_3d`` by more than ``landmark_tolerance_mm``
+        (:func:`check_landmark_agreement`); ``False`` skips the check.
+    landmark_tolerance_mm : float
+        Default :data:`LANDMARK_TOLERANCE_MM` (1 mm).
     """
 
     def __init__(
@@ -284,6 +345,8 @@ class Pipeline:
         *,
         options: PipelineOptions | None = None,
         methods: Sequence[str] | None = None,
+        check_landmarks: bool = True,
+        landmark_tolerance_mm: float = LANDMARK_TOLERANCE_MM,
     ) -> None:
         self.models = models
         self.landmarks_3d = np.ascontiguousarray(landmarks_3d, dtype=np.float64)
@@ -303,6 +366,19 @@ class Pipeline:
             n = getattr(getattr(net, "info", None), "num_landmarks", z)
             if n != z:
                 raise FreshValueError(f"{name} predicts {n} landmarks but landmarks_3d has {z}")
+        if check_landmarks:
+            for name in (
+                "landmarks_rgb",
+                "landmarks_event",
+                "landmarks_rgb_mc",
+                "landmarks_event_mc",
+            ):
+                check_landmark_agreement(
+                    getattr(getattr(models, name), "info", None),
+                    self.landmarks_3d,
+                    tolerance_mm=landmark_tolerance_mm,
+                    what=name,
+                )
         if "ransac-fusion" in self.methods and (
             models.landmarks_rgb_mc is None or models.landmarks_event_mc is None
         ):

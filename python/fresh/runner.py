@@ -17,10 +17,9 @@ from typing import Any
 
 from fresh.exceptions import FreshValueError
 from fresh.pipeline import METHODS, FrameInputs, Pipeline, PipelineModels, PipelineOptions
+from fresh.targets import BUILTIN as TARGETS
 
 __all__ = ["guess_target", "run_sequence"]
-
-TARGETS = ("satty", "cassini", "soho")
 
 
 def guess_target(sequence: Path) -> str:
@@ -77,11 +76,14 @@ def run_sequence(
     progress: bool = True,
     max_frames: int | None = None,
     workers: int = 1,
+    check_landmarks: bool = True,
 ) -> Path:
     """Runs ``methods`` on every frame pair of ``sequence``; returns the run directory.
 
     ``workers`` > 1 runs the per-frame work after detection on that many threads
-    (:meth:`Pipeline.run`); give the models one ONNX Runtime thread each then."""
+    (:meth:`Pipeline.run`); give the models one ONNX Runtime thread each then.
+    ``check_landmarks=False`` runs models whose ``landmarks_3d`` differ from the
+    labels' (:func:`fresh.pipeline.check_landmark_agreement`; refused by default)."""
     from fresh.dataset import Sequence as FreshSequence
 
     seq = FreshSequence(sequence, labels_override=labels_override)
@@ -89,7 +91,14 @@ def run_sequence(
     target = target or guess_target(Path(sequence))
     models = models or PipelineModels.default(target)
     options = options or PipelineOptions()
-    pipe = Pipeline(models, labels.landmarks_3d, labels.K, options=options, methods=methods)
+    pipe = Pipeline(
+        models,
+        labels.landmarks_3d,
+        labels.K,
+        options=options,
+        methods=methods,
+        check_landmarks=check_landmarks,
+    )
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
@@ -115,6 +124,7 @@ def run_sequence(
         "versions": _versions(),
         "seed": options.seed,
         "workers": workers,
+        "check_landmarks": check_landmarks,
         "wall_time_s": time.time() - started,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")

@@ -38,6 +38,12 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--override", type=Path, help="label file replacing the sequence's")
     parser.add_argument("--max-frames", type=int, help="only the first N frames")
+    parser.add_argument(
+        "--allow-landmark-mismatch",
+        action="store_true",
+        help="run models trained for other landmarks than the labels' (refused by default: "
+        "keypoints of other points give wrong poses)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -74,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         max_frames=args.max_frames,
         workers=workers,
+        check_landmarks=not args.allow_landmark_mismatch,
     )
     print(f"fresh run: wrote {out / 'predictions.jsonl'} and {out / 'manifest.json'}")
     return 0

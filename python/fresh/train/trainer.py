@@ -234,6 +234,26 @@ def make_ema(model: torch.nn.Module, decay: float) -> AveragedModel | None:
     return AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
+def check_same_landmarks(seqs: list[Any], tolerance_mm: float = 1e-3) -> None:
+    """Refuses training and validation sets whose labels have other landmarks than the
+    first's: one model learns one set of points (the export records them as
+    ``fresh.landmarks_3d``, which ``fresh run`` checks)."""
+    ref = np.asarray(seqs[0].labels.landmarks_3d, dtype=np.float64)
+    for s in seqs[1:]:
+        lm = np.asarray(s.labels.landmarks_3d, dtype=np.float64)
+        if lm.shape != ref.shape or np.abs(lm - ref).max() > tolerance_mm:
+            raise FreshValueError(
+                f"{s.path}: its landmarks differ from those of {seqs[0].path} "
+                f"({lm.shape[0]} against {ref.shape[0]} points"
+                + (
+                    f", up to {np.linalg.norm(lm - ref, axis=1).max():.3g} mm"
+                    if lm.shape == ref.shape
+                    else ""
+                )
+                + "): train one model per target"
+            )
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)  # noqa: NPY002  (third-party code that uses the global state)
@@ -448,6 +468,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
             "val: every frame of the validation sequences is inside a harsh-lighting or "
             "low-motion period (periods.json); validation uses the frames outside them"
         )
+    check_same_landmarks(train_seqs + val_seqs)
     z = train_seqs[0].labels.num_landmarks
     model = build_model(cfg, z).to(device, memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.stages[0].lr, weight_decay=1e-4)
