@@ -26,6 +26,7 @@ neighbour (:func:`decode_heatmaps`) and mapped back through the exact inverse tr
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -51,9 +52,11 @@ __all__ = [
     "ModelContractError",
     "ModelInfo",
     "available_providers",
+    "calibrate_scores",
     "check_refine",
     "crop_transform",
     "decode_heatmaps",
+    "fit_score_calibration",
     "fold_polarity",
     "invert_affine",
     "letterbox_transform",
@@ -62,6 +65,7 @@ __all__ = [
     "load_default",
     "make_session",
     "mc_uncertainty",
+    "parse_score_calibration",
     "prepare_crop",
     "read_info",
     "shrink_factor",
@@ -952,8 +956,77 @@ class _Model:
         return [np.concatenate([p[j] for p in parts]) for j in range(len(self.output_names))]
 
 
+def parse_score_calibration(raw: Any, source: str = "model") -> tuple[float, float] | None:
+    """The ``(a, b)`` of a detector's ``fresh.score_calibration`` metadata
+    (``{"method": "platt", "a": …, "b": …}``, a JSON string or a mapping), or ``None``
+    when there is none. A bad value is a :class:`ModelContractError` naming it."""
+    if raw in (None, "", "{}"):
+        return None
+    try:
+        d = json.loads(raw) if isinstance(raw, str) else dict(raw)
+        if d.get("method") != "platt":
+            raise ValueError(f"method must be 'platt', got {d.get('method')!r}")
+        a, b = float(d["a"]), float(d["b"])
+        if not (math.isfinite(a) and math.isfinite(b) and a > 0):
+            raise ValueError(f"a must be positive and b finite, got a={a}, b={b}")
+    except (TypeError, ValueError, KeyError) as e:
+        raise ModelContractError(f"{source}: bad fresh.score_calibration {raw!r}: {e}") from None
+    return a, b
+
+
+def calibrate_scores(raw: npt.ArrayLike, ab: tuple[float, float] | None) -> F64:
+    """Calibrated detector scores: ``sigmoid(a·logit(raw) + b)`` (Platt scaling on the
+    score's logit; ``a = 1, b = 0`` is the identity), ``raw`` unchanged without ``ab``."""
+    s = np.asarray(raw, dtype=np.float64)
+    if ab is None:
+        return s
+    a, b = ab
+    eps = 1e-7
+    z = np.log(np.clip(s, eps, 1 - eps)) - np.log1p(-np.clip(s, eps, 1 - eps))
+    return np.asarray(1.0 / (1.0 + np.exp(-(a * z + b))), dtype=np.float64)
+
+
+def fit_score_calibration(
+    raw_scores: npt.ArrayLike, correct: npt.ArrayLike, *, l2: float = 1e-2
+) -> tuple[float, float]:
+    """Platt scaling: the ``(a, b)`` for which ``sigmoid(a·logit(score) + b)`` is the
+    maximum-likelihood estimate of P(correct) (a box with IoU > 0.5), by Newton's method
+    with a small ridge ``l2`` on ``(a - 1, b)`` so that separable data stays finite.
+    Needs both outcomes among the samples."""
+    s = np.clip(np.asarray(raw_scores, dtype=np.float64).reshape(-1), 1e-7, 1 - 1e-7)
+    y = np.asarray(correct, dtype=np.float64).reshape(-1)
+    if s.shape != y.shape or len(s) < 2:
+        raise FreshValueError("fit_score_calibration: needs matching scores and outcomes")
+    if y.min() == y.max():
+        raise FreshValueError(
+            "fit_score_calibration: the samples need both correct and wrong detections"
+        )
+    z = np.log(s) - np.log1p(-s)
+    X = np.stack([z, np.ones_like(z)], axis=1)
+    w = np.array([1.0, 0.0])
+    prior = np.array([1.0, 0.0])
+    for _ in range(100):
+        p = 1.0 / (1.0 + np.exp(-(X @ w)))
+        grad = X.T @ (p - y) + l2 * len(y) * (w - prior)
+        H = (X * (p * (1 - p))[:, None]).T @ X + l2 * len(y) * np.eye(2)
+        step = np.linalg.solve(H, grad)
+        w = w - step
+        if np.abs(step).max() < 1e-10:
+            break
+    if w[0] <= 0:
+        raise FreshValueError(
+            f"fit_score_calibration: the scores do not rank the detections (slope {w[0]:.3g})"
+        )
+    return float(w[0]), float(w[1])
+
+
 class Detector(_Model):
     """A detector ONNX model (see the module docs for the contract).
+
+    Scores are calibrated by the model's ``fresh.score_calibration`` when it has one
+    (Platt scaling fitted on held-out frames, so that a score estimates the probability
+    that the box has IoU > 0.5 with the target: what Alg. 1's thresholds assume);
+    ``raw_scores=True`` keeps the network's own.
 
     Parameters
     ----------
@@ -968,6 +1041,19 @@ class Detector(_Model):
     """
 
     kind: Kind = "detector"
+
+    def __init__(
+        self,
+        path: PathLike,
+        *,
+        metadata: Mapping[str, Any] | PathLike | None = None,
+        threads: int | None = None,
+        providers: Sequence[str] | None = None,
+        raw_scores: bool = False,
+    ) -> None:
+        super().__init__(path, metadata=metadata, threads=threads, providers=providers)
+        cal = parse_score_calibration(self.info.extra.get("score_calibration"), str(self.path))
+        self.score_calibration = None if raw_scores else cal
 
     def input_transform(self, image_size: tuple[int, int]) -> F64:
         """The 2×3 affine from a (width, height) image to the network input."""
@@ -988,7 +1074,9 @@ class Detector(_Model):
         x, A = self.preprocess(image)
         boxes, scores = self._run(x)
         b = np.asarray(boxes, dtype=np.float64)[0].reshape(-1, 4)
-        s = np.asarray(scores, dtype=np.float64)[0].reshape(-1)
+        s = calibrate_scores(
+            np.asarray(scores, dtype=np.float64)[0].reshape(-1), self.score_calibration
+        )
         inv = invert_affine(A)
         full = transform_points(inv, b.reshape(-1, 2, 2)).reshape(-1, 4)
         order = np.argsort(-s, kind="stable")
