@@ -8,8 +8,9 @@
 3. Prints Table 2 and the PnP failure counts, and writes the tables, one error figure
    per sequence and an overlay video of RANSAC-fusion.
 
-The cache lives in ``$FRESH_CACHE`` (default ``~/.cache/fresh``); the data are seeded, so
-a cached set is the set that would be made again.
+The cache lives in ``$FRESH_CACHE`` (default ``~/.cache/fresh``); the data are seeded and
+stamped with :func:`fresh.synth.spec_fingerprint`, so a cached set is used only while it
+is the set that would be made again.
 """
 
 from __future__ import annotations
@@ -41,9 +42,11 @@ def make_demo_data(
         spec = synth.plan_test(DEMO_TARGET, trajectory, distance, frames=frames, seed=seed)
         path = root / f"{DEMO_TARGET}-{trajectory}-{distance}"
         done = path / ".complete"
-        if not done.is_file():
+        stamp = f"frames={frames} seed={seed} spec={synth.spec_fingerprint(spec)}\n"
+        if not done.is_file() or done.read_text() != stamp:
+            # made anew when the plan, the target or the generator changed
             synth.make_sequence(root, spec, progress=progress)
-            done.write_text(f"frames={frames} seed={seed}\n")
+            done.write_text(stamp)
         out.append(path)
     return out
 

@@ -72,6 +72,7 @@ __all__ = [
     "register_target",
     "rotation_matrix",
     "run_sequence",
+    "spec_fingerprint",
 ]
 
 TargetLike = Union[str, "_fresh.SynthTarget", "targets_data.Target"]
@@ -830,6 +831,36 @@ class SynthResult:
     angular_speed_deg_s: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     periods: Periods = field(default_factory=Periods)
     labels: Labels | None = None
+
+
+GENERATOR_VERSION = 2
+"""Bumped when the renderer, camera model or event simulator make other images from the
+same plan (cached sets made before are then made again)."""
+
+
+def spec_fingerprint(spec: SequenceSpec) -> str:
+    """A digest of everything that decides a sequence's images: the plan (poses, sun,
+    light, exposure, steps, seed), the target (mesh, materials, landmarks) and
+    :data:`GENERATOR_VERSION`."""
+    import hashlib
+
+    h = hashlib.sha256(f"v{GENERATOR_VERSION} {spec.name} {spec.split} {spec.frames} ".encode())
+    h.update(
+        f"{spec.substeps} {spec.period_us} {spec.sun_irradiance} {spec.ambient_irradiance} "
+        f"{spec.exposure} {spec.camera_effects} {spec.restart_steps} {spec.seed}".encode()
+    )
+    h.update(np.ascontiguousarray(spec.camera_from_model, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(spec.sun_direction_cam, dtype=np.float64).tobytes())
+    tgt = spec.target_object if spec.target_object is not None else get_target(spec.target)
+    for a in (
+        tgt.vertices_mm,
+        tgt.triangles,
+        tgt.triangle_material,
+        tgt.materials,
+        tgt.landmarks_mm,
+    ):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
 
 
 def _frame_steps(spec: SequenceSpec) -> list[int]:
