@@ -39,6 +39,7 @@ import numpy.typing as npt
 from fresh.exceptions import FreshValueError
 
 __all__ = [
+    "COLOR_ORDERS",
     "DEFAULT_MODELS_DIR",
     "HEATMAP_FIELDS",
     "METADATA_PREFIX",
@@ -53,6 +54,7 @@ __all__ = [
     "ModelInfo",
     "available_providers",
     "calibrate_scores",
+    "check_image",
     "check_refine",
     "crop_transform",
     "decode_heatmaps",
@@ -623,6 +625,60 @@ def _to_rgb_u8(image: npt.ArrayLike, channel: Channel) -> U8:
     return img
 
 
+COLOR_ORDERS = ("rgb", "bgr")
+"""Channel orders an RGB model's caller may hand over (``color_order=``); OpenCV's
+``cv2.imread`` gives ``bgr``."""
+
+
+def check_image(image: npt.ArrayLike, info: ModelInfo, color_order: str = "rgb") -> U8:
+    """The image a model of ``info`` takes, from what the caller has: an RGB model
+    takes H×W×3 colour in the order it was trained on (``fresh.color_order``, ``rgb``
+    by default; a ``bgr`` image is reordered); an event model takes the H×W event frame
+    (an H×W×3 frame with three equal planes is accepted). Anything else is refused with
+    a message naming the fix: a greyscale image given to an RGB model, or BGR pixels
+    read as RGB, gave keypoints many times worse without a sign."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise FreshValueError(f"image: expected uint8 pixels, got {img.dtype}")
+    if color_order not in COLOR_ORDERS:
+        raise FreshValueError(f"color_order: expected one of {COLOR_ORDERS}, got {color_order!r}")
+    if info.channel == "event":
+        if img.ndim == 3 and img.shape[2] in (1, 3):
+            if img.shape[2] == 3 and not (
+                np.array_equal(img[..., 0], img[..., 1])
+                and np.array_equal(img[..., 0], img[..., 2])
+            ):
+                raise FreshValueError(
+                    f"event model ({info.target}): expected the single-channel H×W event frame, "
+                    f"got a colour image of shape {img.shape}; pass the event frame, not the RGB one"
+                )
+            img = img[..., 0]
+        if img.ndim != 2:
+            raise FreshValueError(
+                f"event model ({info.target}): expected an H×W event frame, got shape {img.shape}"
+            )
+        return img
+    if img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 1):
+        raise FreshValueError(
+            f"RGB model ({info.target}): expected an H×W×3 colour image, got a greyscale one "
+            f"of shape {img.shape}; the model was trained on colour: pass the colour frame "
+            "(or np.repeat(img[..., None], 3, axis=2) to run it on grey anyway)"
+        )
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise FreshValueError(
+            f"RGB model ({info.target}): expected an H×W×3 image, got shape {img.shape}"
+            + (
+                "; drop the alpha channel (img[..., :3])"
+                if img.ndim == 3 and img.shape[2] == 4
+                else ""
+            )
+        )
+    wanted = str(info.extra.get("color_order", "rgb")).lower()
+    if color_order != wanted:
+        img = np.ascontiguousarray(img[..., ::-1])
+    return img
+
+
 def _warp(img: U8, A: F64, size: tuple[int, int], pad: int) -> U8:
     import cv2
 
@@ -1059,9 +1115,10 @@ class Detector(_Model):
         """The 2×3 affine from a (width, height) image to the network input."""
         return letterbox_transform(image_size, self.info.input_size)
 
-    def preprocess(self, image: npt.ArrayLike) -> tuple[F32, F64]:
-        """(1×… network input, the 2×3 affine image → input)."""
-        img = np.asarray(image)
+    def preprocess(self, image: npt.ArrayLike, color_order: str = "rgb") -> tuple[F32, F64]:
+        """(1×… network input, the 2×3 affine image → input); ``color_order`` of an RGB
+        image: ``rgb`` or ``bgr`` (:func:`check_image`)."""
+        img = check_image(image, self.info, color_order)
         A = self.input_transform((img.shape[1], img.shape[0]))
         i = self.info
         x = warp_crop(
@@ -1069,9 +1126,10 @@ class Detector(_Model):
         )
         return _to_input(x[None], self.info), A
 
-    def detect(self, image: npt.ArrayLike) -> Detection:
-        """Boxes and scores on one H×W×3 RGB (or H×W event) uint8 image, best first."""
-        x, A = self.preprocess(image)
+    def detect(self, image: npt.ArrayLike, color_order: str = "rgb") -> Detection:
+        """Boxes and scores on one H×W×3 RGB (``color_order="bgr"`` for OpenCV's order)
+        or H×W event uint8 image, best first."""
+        x, A = self.preprocess(image, color_order)
         boxes, scores = self._run(x)
         b = np.asarray(boxes, dtype=np.float64)[0].reshape(-1, 4)
         s = calibrate_scores(
@@ -1109,11 +1167,14 @@ class LandmarkRegressor(_Model):
     def crop_size(self) -> int:
         return self.info.input_size[0]
 
-    def preprocess(self, image: npt.ArrayLike, box: npt.ArrayLike) -> tuple[U8, F64]:
-        """(size×size×3 uint8 crop, the 2×3 affine image → crop)."""
+    def preprocess(
+        self, image: npt.ArrayLike, box: npt.ArrayLike, color_order: str = "rgb"
+    ) -> tuple[U8, F64]:
+        """(size×size×3 uint8 crop, the 2×3 affine image → crop); ``color_order`` of an
+        RGB image: ``rgb`` or ``bgr`` (:func:`check_image`)."""
         i = self.info
         return prepare_crop(
-            image,
+            check_image(image, i, color_order),
             box,
             size=self.crop_size,
             channel=i.channel,
@@ -1137,14 +1198,21 @@ class LandmarkRegressor(_Model):
         crop_xy = xy * self.info.heatmap_stride
         return transform_points(invert_affine(A), crop_xy), conf
 
-    def predict(self, image: npt.ArrayLike, box: npt.ArrayLike) -> Landmarks:
-        """Keypoints (full-image pixels) of the object in ``box`` ([x1, y1, x2, y2])."""
-        crop, A = self.preprocess(image, box)
+    def predict(
+        self, image: npt.ArrayLike, box: npt.ArrayLike, color_order: str = "rgb"
+    ) -> Landmarks:
+        """Keypoints (full-image pixels) of the object in ``box`` ([x1, y1, x2, y2]);
+        ``color_order="bgr"`` for an image read by OpenCV."""
+        crop, A = self.preprocess(image, box, color_order)
         kp, conf = self.decode(self.heatmaps(crop[None]), A)
         return Landmarks(kp[0], conf[0], A)
 
     def predict_mc(
-        self, image: npt.ArrayLike, box: npt.ArrayLike, samples: int | None = None
+        self,
+        image: npt.ArrayLike,
+        box: npt.ArrayLike,
+        samples: int | None = None,
+        color_order: str = "rgb",
     ) -> MCLandmarks:
         """Q MC-dropout samples (Q = ``samples`` or the metadata's ``mc_samples``), run as
         one batch. Raises :class:`ModelContractError` for a model without MC dropout."""
@@ -1156,7 +1224,7 @@ class LandmarkRegressor(_Model):
         q = self.info.mc_samples if samples is None else samples
         if q < 2:
             raise FreshValueError(f"samples must be >= 2, got {q}")
-        crop, A = self.preprocess(image, box)
+        crop, A = self.preprocess(image, box, color_order)
         batch = np.repeat(crop[None], q, axis=0)
         kp, conf = self.decode(self.heatmaps(batch), A)
         return MCLandmarks(kp, conf, A)

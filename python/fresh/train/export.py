@@ -99,6 +99,8 @@ def export_checkpoint(
         "stages": json.dumps([[s.size, s.sigma, s.steps, s.lr] for s in cfg.stages]),
         "precision": cfg.precision,
     }
+    if cfg.channel == "rgb":  # the order the training images were decoded in
+        extra["color_order"] = "rgb"
     if cfg.ema > 0:  # the exported weights are the run's moving average
         extra["ema"] = str(cfg.ema)
     lineage = ck.get("lineage", [])
