@@ -171,7 +171,7 @@ def test_tumbling_training_set():
     assert res.periods.harsh_lighting == [] and res.periods.low_motion == []
     assert len(res.rgb) == spec.frames and res.event_frames is not None
     assert all((f != 127).sum() > 1000 for f in res.event_frames)  # every frame has events
-    with pytest.raises(FreshValueError, match="motion: expected routine or tumble"):
+    with pytest.raises(FreshValueError, match="motion: expected routine, tumble or random"):
         synth.plan_train("satty", "close", motion="spin")
     from fresh.cli import main
     from fresh.commands import synth as synth_command
@@ -203,3 +203,43 @@ def test_ranges_from_mask():
     assert synth.ranges_from_mask([0, 1, 1, 0, 1]) == [(1, 2), (4, 4)]
     assert synth.ranges_from_mask([]) == []
     assert synth.ranges_from_mask([1, 1]) == [(0, 1)]
+
+
+def test_randomised_training_set():
+    """motion="random": seeded; the target's place in the image, its distance (over
+    the class's range), the light, the exposure and the materials vary; the landmarks'
+    sphere stays (nearly) in the image."""
+    seg = synth.TUMBLE_SEGMENT_FRAMES
+    spec = synth.plan_train("satty", "close", frames=4 * seg, seed=5, motion="random")
+    again = synth.plan_train("satty", "close", frames=4 * seg, seed=5, motion="random")
+    other = synth.plan_train("satty", "close", frames=4 * seg, seed=6, motion="random")
+    np.testing.assert_array_equal(spec.camera_from_model, again.camera_from_model)
+    assert not np.allclose(spec.camera_from_model, other.camera_from_model)
+    assert spec.name == "satty-train-random-close" and not spec.camera_effects
+    t = spec.camera_from_model[:, :3, 3]
+    d = synth.distances_mm("satty")
+    assert 0.75 * d["close"] <= t[:, 2].min() and t[:, 2].max() <= 0.5 * (d["close"] + d["far"])
+    uv = synth.K_FRESH[0, 0] * t[:, :2] / t[:, 2:] + synth.K_FRESH[:2, 2]
+    assert np.ptp(uv[:, 0]) > 50 and np.ptp(uv[:, 1]) > 20  # not always centred
+    far = synth.plan_train("satty", "far", frames=seg, seed=5, motion="random")
+    assert far.camera_from_model[:, 2, 3].min() >= 0.5 * (d["close"] + d["far"])
+    real = np.asarray(synth.get_target("satty").materials)
+    drawn = np.asarray(spec.target_object.materials)
+    assert drawn.shape == real.shape and not np.allclose(drawn, real)
+    assert spec.exposure != 1.0 and spec.sun_irradiance != synth.TUMBLE_SUN_IRRADIANCE
+
+
+def test_test_trajectories_move_the_target_and_trajectory_2_overlaps():
+    """The target moves across the image, pausing with the rotation; trajectory 2's glare
+    overlaps its pause (both channels degraded at once)."""
+    spec = synth.plan_test("satty", 2, "far", frames=40, substeps=1, seed=4000)
+    t = spec.camera_from_model[:, :3, 3]
+    u = synth.K_FRESH[0, 0] * t[:, 0] / t[:, 2]
+    assert np.ptp(u) > 40
+    res = synth.run_sequence(spec, progress=False)
+    harsh = res.periods.mask("harsh_lighting", spec.frames)
+    low = res.periods.mask("low_motion", spec.frames)
+    assert (harsh & low).sum() >= 3, res.periods
+    # the path stops with the rotation: no translation inside the pause
+    steps = [spec.frame_step(n) for n in np.flatnonzero(low)]
+    assert np.ptp(u[steps]) < 0.5

@@ -335,16 +335,6 @@ def distances_mm(target: TargetLike) -> dict[str, float]:
     return targets_data.default_distances_mm(np.asarray(tgt.vertices_mm, dtype=np.float64))
 
 
-def _box_wireframe(v: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], list[list[int]]]:
-    """The axis-aligned bounding box of ``v`` as a wireframe (8 points, 6 quads)."""
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    pts = np.array(
-        [[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)], dtype=np.float64
-    )
-    faces = [[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]]
-    return pts, faces
-
-
 def load_target(
     mesh_path: os.PathLike[str] | str,
     *,
@@ -404,7 +394,8 @@ def load_target(
         wire_pts = np.asarray(lab.wireframe_points, dtype=np.float64).reshape(-1, 3)
         wire_faces = [[int(i) for i in f] for f in lab.wireframe_faces]
     else:
-        wire_pts, wire_faces = _box_wireframe(verts)
+        wire_pts, boxes = targets_data.box_wireframe(verts)
+        wire_faces = [list(f) for f in boxes]
     target = _fresh.SynthTarget.from_mesh(
         name if name is not None else path.stem,
         verts,
@@ -590,21 +581,11 @@ def random_materials(
     tgt: _fresh.SynthTarget, rng: np.random.Generator, strength: float = 1.0
 ) -> _fresh.SynthTarget:
     """A copy of ``tgt`` whose materials are drawn about its own
-    (:meth:`fresh.targets.Target.randomized_materials`: albedo, specular weight and
-    shininess scaled by log-normal factors)."""
-    mats = [
-        targets_data.Material(
-            f"m{i}", (float(m[0]), float(m[1]), float(m[2])), float(m[3]), float(m[4])
-        )
-        for i, m in enumerate(np.asarray(tgt.materials, dtype=np.float64))
-    ]
+    (:func:`fresh.targets.randomize_material`)."""
     out = []
-    for m in mats:
-        a = np.asarray(m.albedo) * np.exp(rng.normal(0, 0.35 * strength, 3))
-        a = np.clip(a * math.exp(rng.normal(0, 0.35 * strength)), 0.005, 0.95)
-        spec = float(np.clip(m.specular * math.exp(rng.normal(0, 0.5 * strength)), 0.0, 1.5))
-        shin = float(np.clip(m.shininess * math.exp(rng.normal(0, 0.7 * strength)), 2, 3000))
-        out.append((float(a[0]), float(a[1]), float(a[2]), spec, shin))
+    for i, m in enumerate(np.asarray(tgt.materials, dtype=np.float64)):
+        base = targets_data.Material(f"m{i}", (m[0], m[1], m[2]), m[3], m[4])
+        out.append(targets_data.randomize_material(base, rng, strength).values())
     return _with_materials(tgt, out)
 
 
@@ -669,7 +650,7 @@ def plan_train(
     if distance not in ("close", "far"):
         raise FreshValueError(f"distance: expected close or far, got {distance!r}")
     if motion not in MOTIONS:
-        raise FreshValueError(f"motion: expected routine or tumble, got {motion!r}")
+        raise FreshValueError(f"motion: expected routine, tumble or random, got {motion!r}")
     default = {"routine": 18 * 360, "tumble": TUMBLE_FRAMES, "random": RANDOM_FRAMES}[motion]
     exposure = 1.0
     offsets: list[npt.NDArray[np.float64]] = []

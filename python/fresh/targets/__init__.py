@@ -44,8 +44,10 @@ __all__ = [
     "MATERIALS",
     "Material",
     "Target",
+    "box_wireframe",
     "builtin_dir",
     "load",
+    "randomize_material",
     "save",
     "symmetric_errors",
     "triangulate_polygons",
@@ -105,6 +107,18 @@ class Material:
         return m
 
 
+def randomize_material(m: Material, rng: np.random.Generator, strength: float = 1.0) -> Material:
+    """A material drawn about ``m``: albedo scaled by ×exp(N(0, 0.35·s)) per channel and
+    overall (clipped to [0.005, 0.95]), specular weight ×exp(N(0, 0.5·s)) (clipped to
+    [0, 1.5]), shininess ×exp(N(0, 0.7·s)) (clipped to [2, 3000]), s = ``strength``.
+    Training data drawn this way does not fit one renderer's idea of the paint."""
+    a = np.asarray(m.albedo) * np.exp(rng.normal(0, 0.35 * strength, 3))
+    a = np.clip(a * math.exp(rng.normal(0, 0.35 * strength)), 0.005, 0.95)
+    spec = float(np.clip(m.specular * math.exp(rng.normal(0, 0.5 * strength)), 0.0, 1.5))
+    shin = float(np.clip(m.shininess * math.exp(rng.normal(0, 0.7 * strength)), 2, 3000))
+    return Material(m.name, (float(a[0]), float(a[1]), float(a[2])), spec, shin)
+
+
 MATERIALS: dict[str, Material] = {
     # the renderer's named palette (fresh-render's `materials`)
     "plastic": Material("plastic", (0.55, 0.55, 0.55), 0.05, 10.0),
@@ -160,18 +174,9 @@ class Target:
         return replace(self, materials=tuple(materials))
 
     def randomized_materials(self, rng: np.random.Generator, strength: float = 1.0) -> Target:
-        """A copy whose materials are drawn about the target's own: albedo scaled by
-        ×exp(N(0, 0.35·s)) per channel and overall, specular weight ×exp(N(0, 0.5·s))
-        (clipped to [0, 1.5]), shininess ×exp(N(0, 0.7·s)) (clipped to [2, 3000]).
-        Training data drawn this way does not fit one renderer's idea of the paint."""
-        out = []
-        for m in self.materials:
-            a = np.asarray(m.albedo) * np.exp(rng.normal(0, 0.35 * strength, 3))
-            a = np.clip(a * math.exp(rng.normal(0, 0.35 * strength)), 0.005, 0.95)
-            spec = float(np.clip(m.specular * math.exp(rng.normal(0, 0.5 * strength)), 0.0, 1.5))
-            shin = float(np.clip(m.shininess * math.exp(rng.normal(0, 0.7 * strength)), 2, 3000))
-            out.append(Material(m.name, (float(a[0]), float(a[1]), float(a[2])), spec, shin))
-        return self.with_materials(out)
+        """A copy whose materials are drawn about the target's own
+        (:func:`randomize_material`)."""
+        return self.with_materials([randomize_material(m, rng, strength) for m in self.materials])
 
     def synth_target(self, name: str | None = None) -> Any:
         """The renderer's object (:class:`fresh._fresh.SynthTarget`)."""
@@ -518,7 +523,7 @@ def _load_file(path: Path) -> Target:
         except (TypeError, ValueError):
             raise FreshValueError(f"{where}: wireframe.faces: expected lists of indices") from None
     else:
-        wp, wf = _box_wireframe(v)
+        wp, wf = box_wireframe(v)
     dist = d.get("distances_mm")
     if dist is None:
         dist = default_distances_mm(v)
@@ -548,9 +553,10 @@ def _load_file(path: Path) -> Target:
     )
 
 
-def _box_wireframe(v: F64) -> tuple[F64, tuple[tuple[int, ...], ...]]:
+def box_wireframe(v: npt.ArrayLike) -> tuple[F64, tuple[tuple[int, ...], ...]]:
     """The axis-aligned bounding box of ``v`` as a wireframe (8 points, 6 quads)."""
-    lo, hi = v.min(axis=0), v.max(axis=0)
+    p = np.asarray(v, dtype=np.float64)
+    lo, hi = p.min(axis=0), p.max(axis=0)
     pts = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
     faces = ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))
     return pts, faces
