@@ -1,20 +1,24 @@
 """Accuracy of fresh's models on held-out synthetic sequences (ONNX Runtime, one thread).
 
     python scripts/eval_models.py --seq DIR... [--models DIR] [--target satty]
-        [--close-mm 650] [--include-psi] [--refine MODE] [--json OUT.json]
+        [--close-mm MM] [--include-psi] [--refine MODE] [--json OUT.json]
         [--update-defaults]
 
 Measures, per channel, with the shipped models (or the models in ``--models``):
 
 - detection: IoU of the detector's box with the label box; success rate IoU > 0.5
   (the issue's target: ≥ 95 % of frames);
-- landmarks on the clean close frames (camera distance ‖t‖ ≤ ``--close-mm``): the
+- landmarks on the clean close frames (camera distance ‖t‖ ≤ ``--close-mm``, default
+  the middle of the target's close and far distances: 500 mm for Satty, 1,000 mm for
+  Cassini and SOHO), and the same measures on the far frames beside them: the
   median error in full-image pixels, with the detector's box (end to end) and with the
   label box (target: ≤ 6 px), and with the detector's box split into the landmarks in
   view and those the target's own body hides (``fresh.geometry.points_in_view`` on the
   labels' wireframe); keypoints decoded the way each model declares (``fresh.refine``;
   ``--refine`` overrides), with the authors' quarter-cell decoding of the same heatmaps
-  reported beside it;
+  reported beside it; for a symmetric target (SOHO) also under the relabelling of its
+  landmarks that fits best (``fresh.targets.symmetric_errors``), since a keypoint of one
+  landmark placed on its symmetric twin is the net seeing the object right;
 - pose: OpenCV RANSAC + EPnP (10,000 iterations, 20 px, confidence 0.99) on one channel's
   keypoints, success when ≥ 4 inliers and ω < 10 mm and θ < 10° (target: ≥ half of the
   clean close frames);
@@ -101,7 +105,18 @@ def scan(directory: Path) -> list[fm.ModelInfo]:
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     models = scan(args.models) if args.models else fm.list_default()
     seqs = [Sequence(p, split="test") for p in args.seq]
+    from fresh import targets
+
+    symmetries: tuple[tuple[int, ...], ...] = ()
+    if args.target in targets.BUILTIN:
+        tdata = targets.load(args.target)
+        symmetries = tdata.symmetries
+        if args.close_mm is None:
+            args.close_mm = 0.5 * (tdata.distances_mm["close"] + tdata.distances_mm["far"])
+    if args.close_mm is None:
+        args.close_mm = 650.0
     res: dict[str, Any] = {
+        "target": args.target,
         "sequences": [s.name for s in seqs],
         "close_mm": args.close_mm,
         "refine": args.refine or "each model's own",
@@ -140,6 +155,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         err_quarter: list[float] = []  # detector box, the authors' quarter-cell decoding
         in_view: list[bool] = []  # per landmark of err_det: not hidden by the target's body
         pose_ok: list[bool] = []
+        err_sym: list[float] = []  # detector box, best symmetric relabelling
+        flips: list[bool] = []  # that relabelling is not the identity
+        err_far: list[float] = []
+        pose_ok_far: list[bool] = []
         n_close = 0
         t_det: list[float] = []
         t_lm: list[float] = []
@@ -159,7 +178,16 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                     else:
                         ious.append(0.0)
                 close = float(np.linalg.norm(lab.translation[i])) <= args.close_mm
-                if lm is None or not close:
+                if lm is None:
+                    continue
+                if not close:
+                    kp = lm.predict(img, box).keypoints
+                    err_far += list(np.linalg.norm(kp - lab.keypoints[i], axis=1))
+                    ok, R, t, _ = solve_pose(kp, lab.landmarks_3d, lab.K)
+                    if ok:
+                        w, th = pose_errors(R, t, lab.rotation[i], lab.translation[i])
+                        ok = w < 10.0 and th < 10.0
+                    pose_ok_far.append(ok)
                     continue
                 n_close += 1
                 t0 = time.perf_counter()
@@ -168,6 +196,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 kp = lm.decode(hm, A)[0][0]
                 t_lm.append(time.perf_counter() - t0)
                 err_det += list(np.linalg.norm(kp - lab.keypoints[i], axis=1))
+                if symmetries:
+                    e_sym, which = targets.symmetric_errors(kp, lab.keypoints[i], symmetries)
+                    err_sym += list(e_sym)
+                    flips.append(which != 0)
                 # the authors' decoding of the same maps, for comparison
                 kp_q = lm.decode(hm, A, "quarter")[0][0]
                 err_quarter += list(np.linalg.norm(kp_q - lab.keypoints[i], axis=1))
@@ -211,6 +243,21 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 # the net from the rest): fresh.geometry.points_in_view on the wireframe.
                 **_split_by_view(err_det, in_view),
                 "pnp_success_10mm_10deg": round(float(np.mean(pose_ok)), 4),
+                **(
+                    {
+                        "median_px_detector_box_symmetric": round(float(np.median(err_sym)), 3),
+                        "symmetric_flip_share": round(float(np.mean(flips)), 4),
+                    }
+                    if err_sym
+                    else {}
+                ),
+                "far_frames": len(pose_ok_far),
+                "far_median_px_detector_box": (
+                    round(float(np.median(err_far)), 3) if err_far else None
+                ),
+                "far_pnp_success_10mm_10deg": (
+                    round(float(np.mean(pose_ok_far)), 4) if pose_ok_far else None
+                ),
                 "latency_ms_per_crop": round(1000 * float(np.median(t_lm)), 2),
             }
         if mc_i is not None and mc_i.path is not None and seqs:
@@ -251,6 +298,9 @@ def update_defaults(res: dict[str, Any], directory: Path) -> None:
     entries = []
     for p in sorted(directory.glob("*.onnx")):
         info = fm.read_info(p)
+        if info.target != res["target"]:  # another target's model: kept as it is
+            entries.append({"file": p.name, "metadata": info.to_json()})
+            continue
         ch = res["channels"].get(info.channel, {})
         part = "detector" if info.kind == "detector" else ("mc" if info.mc_dropout else "landmarks")
         acc = dict(ch.get(part, {}))
@@ -294,7 +344,12 @@ def main() -> int:
         help="folder of .onnx models (default: the shipped ones)",
     )
     ap.add_argument("--target", default="satty")
-    ap.add_argument("--close-mm", type=float, default=650.0)
+    ap.add_argument(
+        "--close-mm",
+        type=float,
+        default=None,
+        help="close frames: ‖t‖ ≤ this (default: the middle of the target's distances)",
+    )
     ap.add_argument(
         "--include-psi",
         action="store_true",

@@ -1,0 +1,85 @@
+#!/bin/bash
+# Replays the training of a target's shipped models (docs/models.md) on the sets that
+# scripts/make_model_data.sh makes, then exports, calibrates and measures them:
+#
+#   scripts/make_model_data.sh TARGET DATA          # the synthetic sets (once)
+#   scripts/train_target_models.sh TARGET DATA RUNS [detectors|landmarks|ship|all]
+#
+#   RUNS/TARGET-{event,rgb}-detector     fresh train detector runs
+#   RUNS/TARGET-{event,rgb}-landmarks    fresh train landmarks runs
+#
+# The two channels train side by side, one thread each (SEQUENTIAL=1: one after the
+# other; CACHE_GB: decoded frames kept per run, default 4 for detectors and 8 for
+# landmark nets; results do not depend on it); every run is checkpointed and
+# continues where it stopped when the script is called again (--resume). `ship` exports
+# the runs into python/fresh/default_models/ (scripts/ship_default_models.sh), fits the
+# detectors' score calibration on the calibration sequences and measures everything on
+# the held-out sets. INIT (default: the models in python/fresh/default_models/ at the
+# start of the run, copied to RUNS/init/) are the weights the runs start from (--init;
+# a fresh-trained ONNX of the same architecture, or empty for from scratch). Needs the
+# training environment (torch, onnx): PYTHON=/path/to/python.
+set -euo pipefail
+[ $# -ge 3 ] || { echo "usage: $0 TARGET DATA RUNS [detectors|landmarks|ship|all]" >&2; exit 2; }
+TARGET=$1
+DATA=$2
+RUNS=$3
+WHAT=${4:-all}
+PY=${PYTHON:-python3}
+REPO=$(cd "$(dirname "$0")/.." && pwd)
+export PYTHONPATH=$REPO/python OMP_NUM_THREADS=1 RAYON_NUM_THREADS=1
+mkdir -p "$RUNS/init"
+INIT=${INIT-$RUNS/init}
+if [ -n "$INIT" ] && [ "$INIT" = "$RUNS/init" ] && [ -z "$(ls -A "$RUNS/init")" ]; then
+  cp "$REPO"/python/fresh/default_models/*-detector.onnx "$REPO"/python/fresh/default_models/*-landmarks.onnx "$RUNS/init/" 2>/dev/null || true
+fi
+
+TRAIN_DET=("$DATA"/routine-close "$DATA"/random-31 "$DATA"/random-32 "$DATA"/random-35)
+TRAIN_LM=("$DATA"/routine-close "$DATA"/random-31 "$DATA"/random-32)
+VAL=("$DATA"/test-3000)
+
+init_of() {  # the --init argument for channel $1, kind $2 (the file of the same role)
+  local f
+  [ -n "$INIT" ] || return 0
+  f=$(ls "$INIT"/*-"$1"-"$2".onnx 2>/dev/null | head -1 || true)
+  [ -n "$f" ] && echo "--init $f"
+}
+
+detectors() {
+  for ch in event rgb; do
+    # shellcheck disable=SC2046
+    "$PY" -m fresh.cli train detector --data "${TRAIN_DET[@]}" --val "${VAL[@]}" \
+      --target "$TARGET" --channel "$ch" --out "$RUNS/$TARGET-$ch-detector" \
+      --stages 160:0:400:0.0005 --batch 16 --seed 2 --antialias --precision fp32 --widths 8,16,24,32,48 \
+      --cache-gb "${CACHE_GB:-4}" $(init_of "$ch" detector) --resume \
+      > "$RUNS/$TARGET-$ch-detector.log" 2>&1 &
+    [ -n "${SEQUENTIAL:-}" ] && wait
+  done
+  wait
+}
+
+landmarks() {
+  for ch in event rgb; do
+    # shellcheck disable=SC2046
+    "$PY" -m fresh.cli train landmarks --data "${TRAIN_LM[@]}" --val "${VAL[@]}" \
+      --target "$TARGET" --channel "$ch" --out "$RUNS/$TARGET-$ch-landmarks" \
+      --stages 256:1.0:3000:0.0006 --batch 16 --seed 51 --antialias --precision fp32 \
+      --dropout-where stem --ema 0.999 --widths 16,32,48,64,96 \
+      --cache-gb "${CACHE_GB:-8}" $(init_of "$ch" landmarks) --resume \
+      > "$RUNS/$TARGET-$ch-landmarks.log" 2>&1 &
+    [ -n "${SEQUENTIAL:-}" ] && wait
+  done
+  wait
+}
+
+ship() {
+  TARGET=$TARGET CKPT=${CKPT:-best.pt} PYTHON="$PY" bash "$REPO/scripts/ship_default_models.sh" "$RUNS" --calib "$DATA"/calib-3001/* -- \
+    "$DATA"/test-4000/* "$DATA"/test-4001/*
+}
+
+case $WHAT in
+  detectors) detectors ;;
+  landmarks) landmarks ;;
+  ship) ship ;;
+  all) detectors; landmarks; ship ;;
+  *) echo "unknown step $WHAT" >&2; exit 2 ;;
+esac
