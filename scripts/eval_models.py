@@ -315,8 +315,8 @@ def update_defaults(res: dict[str, Any], directory: Path) -> None:
 
 def markdown(res: dict[str, Any]) -> str:
     lines = [
-        "| channel | det. IoU > 0.5 | mean IoU | median err. (det. box) | median err. (label box) | same, quarter decoding (det. box) | PnP 10 mm/10° | crop ms | MC Q=32 s |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| channel | det. IoU > 0.5 | mean IoU | median err. (det. box) | median err. (label box) | same, quarter decoding (det. box) | PnP 10 mm/10° | far: median (det. box) | far: PnP | crop ms | MC Q=32 s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for ch, r in res["channels"].items():
         d, lm, mc = r.get("detector", {}), r.get("landmarks", {}), r.get("mc", {})
@@ -324,7 +324,8 @@ def markdown(res: dict[str, Any]) -> str:
             f"| {ch} | {d.get('iou_success_0.5', '–')} | {d.get('mean_iou', '–')} | "
             f"{lm.get('median_px_detector_box', '–')} px | {lm.get('median_px_label_box', '–')} px | "
             f"{lm.get('median_px_detector_box_quarter_decoding', '–')} px | "
-            f"{lm.get('pnp_success_10mm_10deg', '–')} | {lm.get('latency_ms_per_crop', '–')} | "
+            f"{lm.get('pnp_success_10mm_10deg', '–')} | {lm.get('far_median_px_detector_box', '–')} px | "
+            f"{lm.get('far_pnp_success_10mm_10deg', '–')} | {lm.get('latency_ms_per_crop', '–')} | "
             f"{mc.get('batch_latency_s', '–')} |"
         )
     return "\n".join(lines)

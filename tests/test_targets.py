@@ -296,3 +296,18 @@ def test_the_real_label_file_refuses_a_model_of_other_landmarks(tmp_path: Path) 
     with pytest.raises(FreshValueError, match=r"landmarks_event .*target 'satty'.*differs by"):
         Pipeline(bad, labels.landmarks_3d, labels.K)
     Pipeline(bad, labels.landmarks_3d, labels.K, check_landmarks=False)  # explicit override
+
+
+def test_units_scale_the_mesh_file_only(tmp_path: Path) -> None:
+    (tmp_path / "t.obj").write_text(
+        "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
+    )
+    lm = [[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 100]]
+    spec = {"name": "t", "mesh": "t.obj", "units": "m", "landmarks": lm}
+    (tmp_path / "target.json").write_text(json.dumps(spec))
+    t = targets.load(tmp_path)
+    np.testing.assert_allclose(t.vertices_mm.max(axis=0), [100, 100, 100])
+    np.testing.assert_array_equal(t.landmarks_mm, lm)  # target.json itself is in mm
+    # no distances given: from the mesh's size, in mm
+    assert t.distances_mm == targets.default_distances_mm(t.vertices_mm)
+    assert 200 < t.distances_mm["close"] < 1000

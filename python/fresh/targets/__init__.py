@@ -8,8 +8,8 @@ A target is one folder holding ``target.json`` and the mesh file it names::
       mesh.npz        vertices_mm (V, 3) float32, triangles (T, 3) uint32,
                       triangle_material (T,) uint16 (indices into "materials")
 
-The mesh may also be an STL, OBJ or PLY file (``"mesh": "my.stl"``), in ``units``
-(``mm`` or ``m``); an OBJ's ``g`` / ``usemtl`` groups pick materials through
+The mesh may also be an STL, OBJ or PLY file (``"mesh": "my.stl"``) in ``units``
+(``mm``, ``cm`` or ``m``; everything in ``target.json`` itself is in mm); an OBJ's ``g`` / ``usemtl`` groups pick materials through
 ``"material_groups": {"group": "material name"}``. Everything is in the mesh file's own
 frame, never re-centred or re-oriented, so that a pose means the same in fresh and in
 any other tool. The file format is documented in ``docs/targets.md``.
@@ -46,6 +46,7 @@ __all__ = [
     "Target",
     "box_wireframe",
     "builtin_dir",
+    "default_distances_mm",
     "load",
     "randomize_material",
     "save",
@@ -514,10 +515,10 @@ def _load_file(path: Path) -> Target:
         else:
             pts.append(lm)
             lnames.append(f"L{i}")
-    landmarks = _as_points(pts, f"{where}: landmarks") * to_mm
+    landmarks = _as_points(pts, f"{where}: landmarks")  # target.json is in mm
     wire = d.get("wireframe") or {}
     if wire:
-        wp = _as_points(wire.get("points_mm", []), f"{where}: wireframe.points_mm") * to_mm
+        wp = _as_points(wire.get("points_mm", []), f"{where}: wireframe.points_mm")
         try:
             wf = tuple(tuple(int(i) for i in f) for f in wire.get("faces", []))
         except (TypeError, ValueError):
@@ -528,9 +529,8 @@ def _load_file(path: Path) -> Target:
     if dist is None:
         dist = default_distances_mm(v)
     try:
-        distances = {
-            str(k): float(x) * (1.0 if "distances_mm" in d else to_mm)
-            for k, x in dict(dist).items()
+        distances = {  # always millimetres
+            str(k): float(x) for k, x in dict(dist).items()
         }
         sym = tuple(tuple(int(i) for i in s) for s in d.get("symmetries", []))
     except (TypeError, ValueError) as e:
