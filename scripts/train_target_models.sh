@@ -8,7 +8,8 @@
 #   RUNS/TARGET-{event,rgb}-detector     fresh train detector runs
 #   RUNS/TARGET-{event,rgb}-landmarks    fresh train landmarks runs
 #
-# The two channels train side by side, one thread each (SEQUENTIAL=1: one after the
+# The two channels train side by side, one thread each (CHANNELS="rgb": one channel
+# only; SEQUENTIAL=1: one after the
 # other; CACHE_GB: decoded frames kept per run, default 4 for detectors and 8 for
 # landmark nets; results do not depend on it); every run is checkpointed and
 # continues where it stopped when the script is called again (--resume). `ship` exports
@@ -45,7 +46,7 @@ init_of() {  # the --init argument for channel $1, kind $2 (the file of the same
 }
 
 detectors() {
-  for ch in event rgb; do
+  for ch in ${CHANNELS:-event rgb}; do
     # shellcheck disable=SC2046
     "$PY" -m fresh.cli train detector --data "${TRAIN_DET[@]}" --val "${VAL[@]}" \
       --target "$TARGET" --channel "$ch" --out "$RUNS/$TARGET-$ch-detector" \
@@ -57,12 +58,18 @@ detectors() {
   wait
 }
 
+# curriculum per channel: size:sigma:steps:peak_lr,...
+declare -A LM_STAGES=(
+  [event]=256:1.0:3000:0.0006
+  [rgb]=128:2.0:2000:0.0008,256:1.25:1200:0.0005
+)
+
 landmarks() {
-  for ch in event rgb; do
+  for ch in ${CHANNELS:-event rgb}; do
     # shellcheck disable=SC2046
     "$PY" -m fresh.cli train landmarks --data "${TRAIN_LM[@]}" --val "${VAL[@]}" \
       --target "$TARGET" --channel "$ch" --out "$RUNS/$TARGET-$ch-landmarks" \
-      --stages 256:1.0:3000:0.0006 --batch 16 --seed 51 --antialias --precision fp32 \
+      --stages "${LM_STAGES[$ch]}" --batch 16 --seed 51 --antialias --precision fp32 \
       --dropout-where stem --ema 0.999 --widths 16,32,48,64,96 \
       --cache-gb "${CACHE_GB:-8}" $(init_of "$ch" landmarks) --resume \
       > "$RUNS/$TARGET-$ch-landmarks.log" 2>&1 &
