@@ -6,7 +6,8 @@ probability that the box has IoU > 0.5 with the target (what Alg. 1's 0.98 assum
 
 For each detector in ``--models`` (default: the shipped ones) it runs every frame of
 the sequences (harsh and low-motion frames included) and the same frames with the
-target blanked out (its label box, grown by 30 %, filled with the background level:
+target blanked out (its label box, grown by 60 % to cover parts outside the landmarks'
+box, filled with the background level:
 there is nothing to find, so any box is wrong), and fits Platt scaling
 (``fresh.models.fit_score_calibration``) on the logits of the raw scores against
 IoU > 0.5. ``--write`` stores it as the model's ``fresh.score_calibration`` (needs
@@ -34,7 +35,7 @@ from fresh.geometry import iou as box_iou  # noqa: E402
 def blank(img: np.ndarray, box: np.ndarray, value: int) -> np.ndarray:
     out = img.copy()
     c = (box[:2] + box[2:]) / 2
-    half = (box[2:] - box[:2]) * 0.65
+    half = (box[2:] - box[:2]) * 0.8
     x1, y1 = np.maximum(0, np.floor(c - half)).astype(int)
     x2, y2 = np.ceil(c + half).astype(int)
     out[y1:y2, x1:x2] = value
@@ -67,7 +68,11 @@ def main() -> int:
     ap.add_argument("--threshold", type=float, default=0.98, help="Alg. 1's score threshold")
     ap.add_argument("--write", action="store_true", help="store the calibration in the models")
     args = ap.parse_args()
-    infos = fm.list_models(args.models) if args.models else fm.list_default()
+    infos = (
+        [fm.read_info(p) for p in sorted(args.models.glob("*.onnx"))]
+        if args.models
+        else fm.list_default()
+    )
     seqs = [Sequence(p, split="test") for p in args.seq]
     for info in infos:
         if info.kind != "detector" or info.path is None:

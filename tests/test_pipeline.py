@@ -180,3 +180,24 @@ def synth_landmarks() -> np.ndarray:
     from fresh import targets
 
     return targets.load("satty").landmarks_mm
+
+
+def test_alg1_accepts_the_calibrated_event_boxes_of_a_moving_target(
+    models: PipelineModels, tmp_path: Path
+) -> None:
+    """The shipped event detector's calibrated scores clear Alg. 1's 0.98 on clean frames
+    while the target moves across the image, so the gate takes its boxes (it never did
+    with raw scores of 0.93-0.96)."""
+    spec = synth.plan_test("satty", 1, "far", frames=16, substeps=1, seed=11)
+    synth.make_sequence(tmp_path, spec, progress=False)
+    seq = tmp_path / spec.name
+    t = spec.camera_from_model[:, :3, 3]
+    assert np.ptp(synth.K_FRESH[0, 0] * t[:, 0] / t[:, 2]) > 20  # it moves
+    run = run_sequence(seq, tmp_path / "run", models=models, methods=["event-only"], progress=False)
+    _, records = load_run(run)
+    from fresh.dataset import Sequence
+
+    clean = {int(i) for i in Sequence(seq).clean_frames()} - {0}  # frame 0 initialises
+    sources = {r["frame"]: r["box_source"] for r in records}
+    accepted = [sources[i] == "accepted" for i in sorted(clean)]
+    assert len(accepted) >= 5 and np.mean(accepted) >= 0.9, sources

@@ -1039,7 +1039,14 @@ def calibrate_scores(raw: npt.ArrayLike, ab: tuple[float, float] | None) -> F64:
     a, b = ab
     eps = 1e-7
     z = np.log(np.clip(s, eps, 1 - eps)) - np.log1p(-np.clip(s, eps, 1 - eps))
-    return np.asarray(1.0 / (1.0 + np.exp(-(a * z + b))), dtype=np.float64)
+    return _sigmoid(a * z + b)
+
+
+def _sigmoid(x: npt.ArrayLike) -> F64:
+    """1 / (1 + exp(−x)) without overflow."""
+    return np.asarray(
+        0.5 * (1.0 + np.tanh(0.5 * np.asarray(x, dtype=np.float64))), dtype=np.float64
+    )
 
 
 def fit_score_calibration(
@@ -1062,7 +1069,7 @@ def fit_score_calibration(
     w = np.array([1.0, 0.0])
     prior = np.array([1.0, 0.0])
     for _ in range(100):
-        p = 1.0 / (1.0 + np.exp(-(X @ w)))
+        p = _sigmoid(X @ w)
         grad = X.T @ (p - y) + l2 * len(y) * (w - prior)
         H = (X * (p * (1 - p))[:, None]).T @ X + l2 * len(y) * np.eye(2)
         step = np.linalg.solve(H, grad)
