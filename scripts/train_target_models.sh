@@ -15,10 +15,9 @@
 # continues where it stopped when the script is called again (--resume). `ship` exports
 # the runs into python/fresh/default_models/ (scripts/ship_default_models.sh), fits the
 # detectors' score calibration on the calibration sequences and measures everything on
-# the held-out sets. INIT (default: the models in python/fresh/default_models/ at the
-# start of the run, copied to RUNS/init/) are the weights the runs start from (--init;
-# a fresh-trained ONNX of the same architecture, or empty for from scratch). Needs the
-# training environment (torch, onnx): PYTHON=/path/to/python.
+# the held-out sets. INIT (default RUNS/init/, filled from the repository's history,
+# below) holds the models the runs start from (--init, by file role; INIT= empty: from
+# scratch). Needs the training environment (torch, onnx): PYTHON=/path/to/python.
 set -euo pipefail
 [ $# -ge 3 ] || { echo "usage: $0 TARGET DATA RUNS [detectors|landmarks|ship|all]" >&2; exit 2; }
 TARGET=$1
@@ -30,8 +29,14 @@ REPO=$(cd "$(dirname "$0")/.." && pwd)
 export PYTHONPATH=$REPO/python OMP_NUM_THREADS=1 RAYON_NUM_THREADS=1
 mkdir -p "$RUNS/init"
 INIT=${INIT-$RUNS/init}
+# The shipped Satty models started from the convolution weights of the models shipped
+# before them, trained for fresh-render's procedural Satty (their heads predicted other
+# points): the files of commit INIT_REV, taken from the repository's history.
+INIT_REV=${INIT_REV:-9379fa4}
 if [ -n "$INIT" ] && [ "$INIT" = "$RUNS/init" ] && [ -z "$(ls -A "$RUNS/init")" ]; then
-  cp "$REPO"/python/fresh/default_models/*-detector.onnx "$REPO"/python/fresh/default_models/*-landmarks.onnx "$RUNS/init/" 2>/dev/null || true
+  for f in satty-event-detector satty-rgb-detector satty-event-landmarks satty-rgb-landmarks; do
+    git -C "$REPO" show "$INIT_REV:python/fresh/default_models/$f.onnx" > "$RUNS/init/$f.onnx"
+  done
 fi
 
 TRAIN_DET=("$DATA"/routine-close "$DATA"/random-31 "$DATA"/random-32 "$DATA"/random-35)
