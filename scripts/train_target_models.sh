@@ -66,20 +66,34 @@ detectors() {
 # curriculum per channel: size:sigma:steps:peak_lr,...
 declare -A LM_STAGES=(
   [event]=256:1.0:3000:0.0006
-  [rgb]=128:2.0:2000:0.0008,256:1.25:1200:0.0005
+  [rgb]=256:1.0:1500:0.0004
 )
 
+# The RGB regressor starts from the event regressor's best checkpoint at step 2,250 of
+# its run (RGB_INIT_STEP): the event net had learnt which landmark is which on the real
+# Satty, which the RGB net, started from the procedural Satty's RGB weights, had not
+# after 2,500 steps (validation medians 225 px against the event net's 40 px).
+RGB_INIT_STEP=${RGB_INIT_STEP:-2250}
+
+lm_run() {  # channel, then extra arguments
+  local ch=$1
+  shift
+  # shellcheck disable=SC2046
+  "$PY" -m fresh.cli train landmarks --data "${TRAIN_LM[@]}" --val "${VAL[@]}" \
+    --target "$TARGET" --channel "$ch" --out "$RUNS/$TARGET-$ch-landmarks" \
+    --stages "${LM_STAGES[$ch]}" --batch 16 --seed 51 --antialias --precision fp32 \
+    --dropout-where stem --ema 0.999 --widths 16,32,48,64,96 \
+    --cache-gb "${CACHE_GB:-8}" --resume "$@" >> "$RUNS/$TARGET-$ch-landmarks.log" 2>&1
+}
+
 landmarks() {
-  for ch in ${CHANNELS:-event rgb}; do
-    # shellcheck disable=SC2046
-    "$PY" -m fresh.cli train landmarks --data "${TRAIN_LM[@]}" --val "${VAL[@]}" \
-      --target "$TARGET" --channel "$ch" --out "$RUNS/$TARGET-$ch-landmarks" \
-      --stages "${LM_STAGES[$ch]}" --batch 16 --seed 51 --antialias --precision fp32 \
-      --dropout-where stem --ema 0.999 --widths 16,32,48,64,96 \
-      --cache-gb "${CACHE_GB:-8}" $(init_of "$ch" landmarks) --resume \
-      > "$RUNS/$TARGET-$ch-landmarks.log" 2>&1 &
-    [ -n "${SEQUENTIAL:-}" ] && wait
-  done
+  local rgb_init=$RUNS/init-rgb-from-event.onnx
+  # the event run to RGB_INIT_STEP, exported as the RGB run's start
+  lm_run event $(init_of event landmarks) --stop-after "$RGB_INIT_STEP"
+  [ -f "$rgb_init" ] || "$PY" -m fresh.cli train export "$RUNS/$TARGET-event-landmarks/last.pt" "$rgb_init"
+  # then both to their ends, side by side
+  lm_run event $(init_of event landmarks) &
+  lm_run rgb --init "$rgb_init" &
   wait
 }
 

@@ -302,6 +302,14 @@ def test_landmark_training_resume_reproducible_and_export(
     assert a["step"] == b["step"] == 5
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
+    # --stop-after: a deterministic pause at a step, then the same end
+    paused = train(_config(train_dir, val, tmp_path / "paused", "landmarks"), stop_after=3)
+    assert torch.load(paused, weights_only=False)["step"] == 3
+    paused = train(_config(train_dir, val, tmp_path / "paused", "landmarks"), resume=True)
+    c = torch.load(paused, weights_only=False)
+    assert c["step"] == 5
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], c["model"][k]), k
     out = tmp_path / "full"
     assert (
         (out / "stage0.pt").is_file()

@@ -130,6 +130,14 @@ def register(parser: argparse.ArgumentParser) -> None:
         )
         p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
         p.add_argument(
+            "--stop-after",
+            type=int,
+            default=None,
+            metavar="STEP",
+            help="stop at this step (OUT/last.pt saved; --resume continues exactly as an "
+            "uninterrupted run), e.g. to export an intermediate model",
+        )
+        p.add_argument(
             "--max-minutes",
             type=float,
             default=None,
@@ -179,7 +187,7 @@ def _run_train(args: argparse.Namespace) -> int:
         cfg.widths = widths
     elif args.kind == "detector":
         cfg.widths = [8, 16, 24, 32, 48]
-    last = train(cfg, resume=args.resume, max_minutes=args.max_minutes)
+    last = train(cfg, resume=args.resume, max_minutes=args.max_minutes, stop_after=args.stop_after)
     print(f"checkpoint: {last}")
     return 0
 

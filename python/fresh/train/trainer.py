@@ -440,7 +440,13 @@ def _plot(history: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None = None) -> Path:
+def train(
+    cfg: TrainConfig,
+    *,
+    resume: bool = False,
+    max_minutes: float | None = None,
+    stop_after: int | None = None,
+) -> Path:
     """Runs (or resumes) the curriculum of ``cfg``; returns the path of the last checkpoint.
 
     With ``cfg.ema`` > 0 the run also keeps an exponential moving average of the weights
@@ -650,6 +656,13 @@ def train(cfg: TrainConfig, *, resume: bool = False, max_minutes: float | None =
                 _plot(history, out / "curves.png")
             if step % cfg.ckpt_every == 0:
                 save(last)
+            if stop_after is not None and step >= stop_after:
+                # deterministic pause: a later --resume goes on as if never stopped
+                save(last)
+                record({"event": "stopped", "step": step})
+                log.close()
+                _write_csv(history, out / "curves.csv")
+                return last
             if max_minutes is not None and time.time() - t_start > 60 * max_minutes:
                 save(last)
                 record({"event": "time limit", "step": step})
