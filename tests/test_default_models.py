@@ -1,5 +1,5 @@
 """The shipped default models: listed, consistent with their files, and they run on a
-held-out synthetic frame (tests/golden/synth-satty-close) and land near its labels."""
+held-out synthetic frame (tests/golden/synth-proc-satty-close) and land near its labels."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 import fresh.models as fm
 from fresh.dataset import Sequence
 
-FRAME = Path(__file__).resolve().parent / "golden" / "synth-satty-close"
+FRAME = Path(__file__).resolve().parent / "golden" / "synth-proc-satty-close"
 CHANNELS = ("event", "rgb")
 #: The budget of all shipped models together (the issue: 30 MB at most).
 MAX_TOTAL_BYTES = 30 * 1024 * 1024
@@ -34,9 +34,9 @@ def test_defaults_listed_and_within_budget() -> None:
     have = {(m.target, m.channel, m.kind, m.mc_dropout) for m in models}
     for ch in CHANNELS:
         for want in (
-            ("satty", ch, "detector", False),
-            ("satty", ch, "landmarks", False),
-            ("satty", ch, "landmarks", True),
+            ("proc-satty", ch, "detector", False),
+            ("proc-satty", ch, "landmarks", False),
+            ("proc-satty", ch, "landmarks", True),
         ):
             assert want in have, f"no shipped model {want}"
     total = sum(m.path.stat().st_size for m in models if m.path is not None)
@@ -53,7 +53,7 @@ def test_index_matches_file_metadata() -> None:
 
 @pytest.mark.parametrize("channel", CHANNELS)
 def test_detector_finds_the_object(frame: Sequence, channel: str) -> None:
-    det = fm.load_default("satty", channel, "detector", threads=1)
+    det = fm.load_default("proc-satty", channel, "detector", threads=1)
     assert isinstance(det, fm.Detector)
     img = frame.rgb(0) if channel == "rgb" else frame.event(0)
     d = det.detect(img)
@@ -63,7 +63,7 @@ def test_detector_finds_the_object(frame: Sequence, channel: str) -> None:
 
 @pytest.mark.parametrize("channel", CHANNELS)
 def test_landmarks_land_near_labels(frame: Sequence, channel: str) -> None:
-    lm = fm.load_default("satty", channel, "landmarks", threads=1)
+    lm = fm.load_default("proc-satty", channel, "landmarks", threads=1)
     assert isinstance(lm, fm.LandmarkRegressor)
     img = frame.rgb(0) if channel == "rgb" else frame.event(0)
     box = frame.labels.bbox[0]
@@ -79,7 +79,7 @@ def test_landmarks_land_near_labels(frame: Sequence, channel: str) -> None:
 
 @pytest.mark.parametrize("channel", CHANNELS)
 def test_mc_variant_varies(frame: Sequence, channel: str) -> None:
-    mc = fm.load_default("satty", channel, "landmarks", mc=True, threads=1)
+    mc = fm.load_default("proc-satty", channel, "landmarks", mc=True, threads=1)
     assert isinstance(mc, fm.LandmarkRegressor) and mc.info.mc_dropout
     img = frame.rgb(0) if channel == "rgb" else frame.event(0)
     s = mc.predict_mc(img, frame.labels.bbox[0])
@@ -97,7 +97,7 @@ def test_eval_script_leaves_out_psi_frames(tmp_path: Path) -> None:
     from fresh import synth
     from fresh.dataset import Periods, write_periods
 
-    spec = synth.plan_test("satty", 1, "close", frames=10, seed=5)
+    spec = synth.plan_test("proc-satty", 1, "close", frames=10, seed=5)
     synth.make_sequence(tmp_path, spec, progress=False)
     write_periods(
         Periods(harsh_lighting=[(2, 4)], low_motion=[(7, 7)]),
@@ -111,7 +111,17 @@ def test_eval_script_leaves_out_psi_frames(tmp_path: Path) -> None:
     for extra in ([], ["--include-psi"]):
         out = tmp_path / f"acc{len(extra)}.json"
         run = subprocess.run(
-            [sys.executable, str(script), "--seq", str(seq.path), "--json", str(out), *extra],
+            [
+                sys.executable,
+                str(script),
+                "--target",
+                "proc-satty",
+                "--seq",
+                str(seq.path),
+                "--json",
+                str(out),
+                *extra,
+            ],
             capture_output=True,
             text=True,
         )

@@ -13,7 +13,7 @@ import fresh.models as fm
 from fresh.dataset import Sequence
 from fresh.exceptions import FreshValueError
 
-FRAME = Path(__file__).resolve().parent / "golden" / "synth-satty-close"
+FRAME = Path(__file__).resolve().parent / "golden" / "synth-proc-satty-close"
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +22,7 @@ def frame() -> Sequence:
 
 
 def test_bgr_is_converted_when_said_and_grey_is_refused(frame: Sequence) -> None:
-    lm = fm.load_default("satty", "rgb", "landmarks", threads=1)
+    lm = fm.load_default("proc-satty", "rgb", "landmarks", threads=1)
     assert isinstance(lm, fm.LandmarkRegressor)
     rgb, box = frame.rgb(0), frame.labels.bbox[0]
     bgr = np.ascontiguousarray(rgb[..., ::-1])
@@ -35,13 +35,13 @@ def test_bgr_is_converted_when_said_and_grey_is_refused(frame: Sequence) -> None
         lm.predict(np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)]), box)
     with pytest.raises(FreshValueError, match="color_order"):
         lm.predict(rgb, box, color_order="yuv")
-    det = fm.load_default("satty", "rgb", "detector", threads=1)
+    det = fm.load_default("proc-satty", "rgb", "detector", threads=1)
     assert isinstance(det, fm.Detector)
     np.testing.assert_array_equal(det.detect(bgr, color_order="bgr").boxes, det.detect(rgb).boxes)
 
 
 def test_event_models_take_the_event_frame(frame: Sequence) -> None:
-    lm = fm.load_default("satty", "event", "landmarks", threads=1)
+    lm = fm.load_default("proc-satty", "event", "landmarks", threads=1)
     assert isinstance(lm, fm.LandmarkRegressor)
     ev, box = frame.event(0), frame.labels.bbox[0]
     want = lm.predict(ev, box).keypoints

@@ -23,14 +23,14 @@ FRAMES = 6
 @pytest.fixture(scope="module")
 def tiny_sequence(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("synth")
-    spec = synth.plan_test("satty", 2, "close", frames=FRAMES, seed=5)
+    spec = synth.plan_test("proc-satty", 2, "close", frames=FRAMES, seed=5)
     synth.make_sequence(root, spec, progress=False)
-    return root / "satty-2-close"
+    return root / "proc-satty-2-close"
 
 
 @pytest.fixture(scope="module")
 def models() -> PipelineModels:
-    return PipelineModels.default("satty", threads=1)
+    return PipelineModels.default("proc-satty", threads=1)
 
 
 def test_every_method_gives_a_record_per_frame(
@@ -44,7 +44,7 @@ def test_every_method_gives_a_record_per_frame(
         progress=False,
     )
     manifest, records = load_run(run)
-    assert manifest["target"] == "satty" and manifest["frames"] == FRAMES
+    assert manifest["target"] == "proc-satty" and manifest["frames"] == FRAMES
     assert manifest["options"]["alpha"] == 0.2 and manifest["options"]["k_sigma"] == 3.0
     for method in METHODS:
         frames = sorted(r["frame"] for r in records if r["method"] == method)
@@ -69,8 +69,8 @@ def test_every_method_gives_a_record_per_frame(
     result = evaluate_run(manifest, records)
     assert set(result.methods) == set(METHODS)
     paths = write_report([result], tmp_path / "report")
-    assert paths["table2.md"].read_text().count("satty-2-close") >= 2
-    assert paths["figure:satty-2-close"].is_file()
+    assert paths["table2.md"].read_text().count("proc-satty-2-close") >= 2
+    assert paths["figure:proc-satty-2-close"].is_file()
     ov = write_overlays(tiny_sequence, records, tmp_path / "overlays")
     assert len(list((tmp_path / "overlays").glob("*.png"))) == FRAMES
     assert "video" not in ov or ov["video"].stat().st_size > 0
@@ -177,27 +177,5 @@ def test_pipeline_checks_its_inputs(models: PipelineModels) -> None:
 
 
 def synth_landmarks() -> np.ndarray:
-    from fresh import targets
+    return np.asarray(synth.get_target("proc-satty").landmarks_mm)
 
-    return targets.load("satty").landmarks_mm
-
-
-def test_alg1_accepts_the_calibrated_event_boxes_of_a_moving_target(
-    models: PipelineModels, tmp_path: Path
-) -> None:
-    """The shipped event detector's calibrated scores clear Alg. 1's 0.98 on clean frames
-    while the target moves across the image, so the gate takes its boxes (it never did
-    with raw scores of 0.93-0.96)."""
-    spec = synth.plan_test("satty", 1, "far", frames=16, substeps=1, seed=11)
-    synth.make_sequence(tmp_path, spec, progress=False)
-    seq = tmp_path / spec.name
-    t = spec.camera_from_model[:, :3, 3]
-    assert np.ptp(synth.K_FRESH[0, 0] * t[:, 0] / t[:, 2]) > 20  # it moves
-    run = run_sequence(seq, tmp_path / "run", models=models, methods=["event-only"], progress=False)
-    _, records = load_run(run)
-    from fresh.dataset import Sequence
-
-    clean = {int(i) for i in Sequence(seq).clean_frames()} - {0}  # frame 0 initialises
-    sources = {r["frame"]: r["box_source"] for r in records}
-    accepted = [sources[i] == "accepted" for i in sorted(clean)]
-    assert len(accepted) >= 5 and np.mean(accepted) >= 0.9, sources

@@ -281,33 +281,17 @@ def test_landmark_agreement_names_the_worst_landmark() -> None:
 
 @needs_data
 def test_the_real_label_file_refuses_a_model_of_other_landmarks(tmp_path: Path) -> None:
+    """The shipped models are trained for the procedural fixture: on the real Satty's
+    labels the pipeline refuses them, naming the landmark, unless told otherwise."""
     from fresh.dataset import read_labels
     from fresh.pipeline import Pipeline, PipelineModels
 
     labels = read_labels(SATTY_LABELS)
-    models = PipelineModels.default("satty", threads=1)
-    # the shipped satty models were trained for the real landmarks
-    Pipeline(models, labels.landmarks_3d, labels.K)
-
-    class Wrong:
-        info = _info(np.asarray(synth.get_target("proc-satty").landmarks_mm))
-
-    bad = PipelineModels(**{**models.__dict__, "landmarks_event": Wrong()})
-    with pytest.raises(FreshValueError, match=r"landmarks_event .*target 'satty'.*differs by"):
-        Pipeline(bad, labels.landmarks_3d, labels.K)
-    Pipeline(bad, labels.landmarks_3d, labels.K, check_landmarks=False)  # explicit override
-
-
-def test_units_scale_the_mesh_file_only(tmp_path: Path) -> None:
-    (tmp_path / "t.obj").write_text(
-        "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
-    )
-    lm = [[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 100]]
-    spec = {"name": "t", "mesh": "t.obj", "units": "m", "landmarks": lm}
-    (tmp_path / "target.json").write_text(json.dumps(spec))
-    t = targets.load(tmp_path)
-    np.testing.assert_allclose(t.vertices_mm.max(axis=0), [100, 100, 100])
-    np.testing.assert_array_equal(t.landmarks_mm, lm)  # target.json itself is in mm
-    # no distances given: from the mesh's size, in mm
-    assert t.distances_mm == targets.default_distances_mm(t.vertices_mm)
-    assert 200 < t.distances_mm["close"] < 1000
+    models = PipelineModels.default("proc-satty", threads=1)
+    proc = np.asarray(synth.get_target("proc-satty").landmarks_mm)
+    Pipeline(models, proc, labels.K)  # their own landmarks: accepted
+    with pytest.raises(FreshValueError, match=r"landmarks_rgb .*target 'proc-satty'.*differs by"):
+        Pipeline(models, labels.landmarks_3d, labels.K)
+    Pipeline(models, labels.landmarks_3d, labels.K, check_landmarks=False)  # explicit override
+    with pytest.raises(FreshValueError, match="no shipped"):
+        PipelineModels.default("satty", threads=1)

@@ -22,7 +22,9 @@ from typing import Any
 
 __all__ = ["DEMO_SEQUENCES", "cache_dir", "make_demo_data", "run_demo"]
 
-DEMO_TARGET = "satty"
+DEMO_TARGET = "proc-satty"
+"""The target the shipped models are trained for: fresh-render's procedural Satty-like
+fixture (the models for the real Satty, Cassini and SOHO are not shipped yet)."""
 DEMO_SEQUENCES = ((1, "close"), (2, "close"))
 
 

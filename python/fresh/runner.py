@@ -23,13 +23,20 @@ __all__ = ["guess_target", "run_sequence"]
 
 
 def guess_target(sequence: Path) -> str:
-    """The target of a sequence named ``<target>-<trajectory>-<distance>``."""
-    name = sequence.name.split("-")[0].lower()
-    if name not in TARGETS:
-        raise FreshValueError(
-            f"cannot tell the target from the sequence name {sequence.name!r}; pass target="
-        )
-    return name
+    """The target of a sequence named ``<target>-<trajectory>-<distance>`` (or the
+    authors' ``<target>-<trajectory>-<lux>-<distance>``): the longest known target name
+    (shipped or procedural fixture) that starts the folder's name."""
+    from fresh.synth import PROCEDURAL
+
+    name = sequence.name.lower()
+    known = sorted([*TARGETS, *PROCEDURAL], key=len, reverse=True)
+    for t in known:
+        if name.startswith(t + "-"):
+            return t
+    raise FreshValueError(
+        f"cannot tell the target from the sequence name {sequence.name!r} (known: "
+        f"{', '.join(sorted(known))}); pass target="
+    )
 
 
 def _versions() -> dict[str, str]:
