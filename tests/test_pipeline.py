@@ -178,4 +178,3 @@ def test_pipeline_checks_its_inputs(models: PipelineModels) -> None:
 
 def synth_landmarks() -> np.ndarray:
     return np.asarray(synth.get_target("proc-satty").landmarks_mm)
-
