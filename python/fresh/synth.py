@@ -266,16 +266,8 @@ def get_target(target: TargetLike) -> _fresh.SynthTarget:
                 _BUILTIN_CACHE[target] = targets_data.load(target).synth_target()
             else:
                 base = _fresh.SynthTarget(PROCEDURAL[target])
-                _BUILTIN_CACHE[target] = _fresh.SynthTarget.from_mesh(
-                    target,
-                    base.vertices_mm,
-                    base.triangles,
-                    base.landmarks_mm,
-                    wireframe_points_mm=base.wireframe_points_mm,
-                    wireframe_faces=base.wireframe_faces,
-                    triangle_material=base.triangle_material,
-                    materials=[tuple(float(c) for c in m) for m in base.materials],
-                )
+                palette = [tuple(float(c) for c in m) for m in base.materials]
+                _BUILTIN_CACHE[target] = _with_materials(base, palette, name=target)
         return _BUILTIN_CACHE[target]
     if Path(target).is_dir() or Path(target).name == "target.json":
         data = targets_data.load(target)
@@ -562,11 +554,11 @@ RANDOM_DRIFT_PX = 60.0
 
 
 def _with_materials(
-    tgt: _fresh.SynthTarget, materials: Sequence[tuple[float, ...]]
+    tgt: _fresh.SynthTarget, materials: Sequence[tuple[float, ...]], name: str | None = None
 ) -> _fresh.SynthTarget:
-    """The same target with another palette."""
+    """The same target with another palette (and another name, if given)."""
     return _fresh.SynthTarget.from_mesh(
-        tgt.name,
+        tgt.name if name is None else name,
         tgt.vertices_mm,
         tgt.triangles,
         tgt.landmarks_mm,
