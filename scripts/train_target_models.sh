@@ -1,6 +1,7 @@
 #!/bin/bash
-# Replays the training of a target's shipped models (docs/models.md) on the sets that
-# scripts/make_model_data.sh makes, then exports, calibrates and measures them:
+# Trains a real target's models (docs/models.md: the recipe and where its runs stand; no
+# real-target model is shipped yet) on the sets that scripts/make_model_data.sh makes,
+# then exports, calibrates and measures them:
 #
 #   scripts/make_model_data.sh TARGET DATA          # the synthetic sets (once)
 #   scripts/train_target_models.sh TARGET DATA RUNS [detectors|landmarks|ship|all]
