@@ -136,9 +136,40 @@ def _feature_wireframe(v: np.ndarray, t: np.ndarray, angle_deg: float, max_edges
     return v[used], tuple((remap[a], remap[b]) for _, a, b in sharp)
 
 
+def _nasa_target(
+    name: str,
+    out: Path,
+    v: np.ndarray,
+    t: np.ndarray,
+    tm: np.ndarray,
+    materials: tuple[targets.Material, ...],
+    *,
+    source: str,
+    description: str,
+) -> targets.Target:
+    """A target of one of NASA's meshes: its landmark file, a sharp-edge wireframe and
+    the paper's Cassini / SOHO distances (0.8 / 1.2 m)."""
+    lm, names, sym = _landmark_file(out, name)
+    wp, wf = _feature_wireframe(v, t, 35.0, 900)
+    return targets.Target(
+        name=name,
+        vertices_mm=v,
+        triangles=t,
+        triangle_material=tm,
+        materials=materials,
+        landmarks_mm=lm,
+        landmark_names=names,
+        wireframe_points_mm=wp,
+        wireframe_faces=wf,
+        distances_mm={"close": 800.0, "far": 1200.0},
+        symmetries=tuple(tuple(s) for s in sym),
+        source=source,
+        description=description,
+    )
+
+
 def cassini(data: Path, out: Path) -> targets.Target:
     v, t = read_mesh(data / "meshes" / "cassini-mm.stl")
-    lm, names, sym = _landmark_file(out, "cassini")
     c = v[t].mean(axis=1)
     # regions: 0 chrome (the high-gain dish above the bus, the magnetometer boom, the
     # RTGs and thrusters), 1 gold (the bus's thermal blankets), 2 black (the engine
@@ -147,19 +178,13 @@ def cassini(data: Path, out: Path) -> targets.Target:
     r_xy = np.hypot(c[:, 0] - np.median(v[:, 0]), c[:, 1] - np.median(v[:, 1]))
     gold = (c[:, 2] < z_dish) & (r_xy < 45.0) & (np.abs(c[:, 1]) < 60.0)
     tm = np.where(gold, 1, 0).astype(np.int64)
-    wp, wf = _feature_wireframe(v, t, 35.0, 900)
-    return targets.Target(
-        name="cassini",
-        vertices_mm=v,
-        triangles=t,
-        triangle_material=tm,
-        materials=(M["chrome"], M["gold"]),
-        landmarks_mm=lm,
-        landmark_names=names,
-        wireframe_points_mm=wp,
-        wireframe_faces=wf,
-        distances_mm={"close": 800.0, "far": 1200.0},
-        symmetries=tuple(tuple(s) for s in sym),
+    return _nasa_target(
+        "cassini",
+        out,
+        v,
+        t,
+        tm,
+        (M["chrome"], M["gold"]),
         source="NASA 3D Resources, Cassini (NASA/JPL-Caltech VTAD) printable model at the "
         "printed size (meshes/cassini-mm.stl); landmarks chosen for fresh",
         description="Cassini, NASA's printable model as 3D-printed for the FRESH dataset",
@@ -189,20 +214,13 @@ def soho(data: Path, out: Path) -> targets.Target:
             if key in g:
                 tm[k] = names_m.index(mat)
                 break
-    lm, names, sym = _landmark_file(out, "soho")
-    wp, wf = _feature_wireframe(v, t, 35.0, 900)
-    return targets.Target(
-        name="soho",
-        vertices_mm=v,
-        triangles=t,
-        triangle_material=tm,
-        materials=mats,
-        landmarks_mm=lm,
-        landmark_names=names,
-        wireframe_points_mm=wp,
-        wireframe_faces=wf,
-        distances_mm={"close": 800.0, "far": 1200.0},
-        symmetries=tuple(tuple(s) for s in sym),
+    return _nasa_target(
+        "soho",
+        out,
+        v,
+        t,
+        tm,
+        mats,
         source="NASA 3D Resources, Solar and Heliospheric Observatory model at the printed "
         "size (meshes/soho-mm.obj, its material groups); landmarks chosen for fresh",
         description="SOHO, NASA's model as 3D-printed for the FRESH dataset",
