@@ -96,7 +96,7 @@ def test_ransac_agrees_with_opencv_ransac():
     assert agree >= 18
 
 
-@pytest.mark.parametrize("preset", ["fast", "paper"])
+@pytest.mark.parametrize("preset", ["fast", "fixed-10k"])
 def test_ransac_matches_the_inlier_oracle(preset):
     hits = 0
     for seed in range(20):
@@ -104,7 +104,7 @@ def test_ransac_matches_the_inlier_oracle(preset):
         uvo, mask = add_outliers(uv, 0.5, seed + 100)
         oracle = g.solve_pnp(uv[mask], P[mask], K)
         r = g.ransac_pnp(
-            uvo, P, K, preset=preset, iterations=2000 if preset == "paper" else None, seed=seed
+            uvo, P, K, preset=preset, iterations=2000 if preset == "fixed-10k" else None, seed=seed
         )
         assert r.success
         e_r = np.linalg.norm(r.translation - t)
@@ -130,7 +130,7 @@ def test_too_few_inliers_status_and_opencv_parity():
         assert not r.success
         assert r.status in ("too_few_inliers", "degenerate")
         assert r.rotation is None and r.translation is None and r.rmse_px is None
-        p = g.ransac_pnp(uv, P, K, threshold_px=0.5, preset="opencv", seed=seed)
+        p = g.ransac_pnp(uv, P, K, threshold_px=0.5, preset="paper", seed=seed)
         assert not p.success
         np.testing.assert_array_equal(p.rotation, np.eye(3))
         np.testing.assert_array_equal(p.translation, np.zeros(3))
@@ -140,6 +140,79 @@ def test_too_few_inliers_status_and_opencv_parity():
         n_cv = 0 if inl is None else len(inl)
         assert n_cv < 4 and not ok  # OpenCV fails on the same problem
         assert p.success == bool(ok)
+
+
+def _garbage(seed: int):
+    """Two channels of 18 landmarks with no true match: the 2D points are uniform in the
+    object's image box."""
+    K, _R, _t, P, uv = make_problem(seed, n=18, noise_px=0.0)
+    rng = np.random.default_rng(seed + 5)
+    lo, hi = uv.min(0), uv.max(0)
+    return K, np.vstack([P, P]), rng.uniform(lo, hi, (36, 2))
+
+
+def test_garbage_fails_where_opencv_reports_success():
+    ids = np.r_[np.arange(18), np.arange(18)]
+    ch = [0] * 18 + [1] * 18
+    fresh_ok = opencv_ok = paper_ok = 0
+    trials = 100
+    for seed in range(trials):
+        K, P, uv = _garbage(seed)
+        r = g.ransac_pnp(uv, P, K, channels=ch, landmark_ids=ids, seed=seed)
+        fresh_ok += r.success
+        assert r.success or r.status == "unsupported", r.status_detail
+        if not r.success:
+            assert "needed to rule out chance" in r.status_detail
+            assert r.log10_nfa is not None and r.log10_nfa > 0
+        if seed < 20:
+            cv2.setRNGSeed(seed)
+            ok, _, _, inl = cv2.solvePnPRansac(
+                P, uv, K, None, iterationsCount=10000, reprojectionError=20.0,
+                confidence=0.99, flags=cv2.SOLVEPNP_EPNP,
+            )  # fmt: skip
+            opencv_ok += bool(ok) and inl is not None and len(inl) >= 4
+            paper_ok += g.ransac_pnp(
+                uv, P, K, channels=ch, landmark_ids=ids, preset="paper", seed=seed
+            ).success
+    assert fresh_ok <= 1, f"{fresh_ok} of {trials} garbage problems succeeded"
+    # OpenCV (the paper's counting) takes chance inliers for a pose; so does the
+    # `paper` preset, which reproduces it.
+    assert opencv_ok >= 10 and paper_ok >= 10, (opencv_ok, paper_ok)
+
+
+def test_float32_copies_and_explicit_landmark_ids():
+    K, _R, _t, P, uv = make_problem(4, n=18, noise_px=1.0)
+    P32 = P.astype(np.float32).astype(np.float64)
+    assert (P32 != P).any()
+    p3 = np.vstack([P, P32])
+    p2 = np.vstack([uv, uv + 0.5])
+    ch = [0] * 18 + [1] * 18
+    implicit = g.ransac_pnp(p2, p3, K, channels=ch, seed=1)
+    explicit = g.ransac_pnp(
+        p2, p3, K, channels=ch, landmark_ids=np.r_[np.arange(18), np.arange(18)], seed=1
+    )
+    assert implicit.success and explicit.success
+    # One landmark seen twice: the same NFA (L = 18, c = 2) either way.
+    assert implicit.log10_nfa == pytest.approx(explicit.log10_nfa)
+    with pytest.raises(FreshValueError, match="landmark_ids"):
+        g.ransac_pnp(p2, p3, K, landmark_ids=np.arange(35))
+    with pytest.raises(FreshValueError, match="share this landmark id"):
+        g.ransac_pnp(p2, p3, K, landmark_ids=np.zeros(36, dtype=int))
+
+
+def test_presets_and_the_default():
+    assert set(g.PRESETS) == {"fast", "paper", "fixed-10k"}
+    K, _R, _t, P, uv = make_problem(2, n=18, noise_px=1.0)
+    a = g.ransac_pnp(uv, P, K, seed=3)
+    b = g.ransac_pnp(uv, P, K, preset="fast", seed=3)
+    assert a.iterations == b.iterations < 10_000
+    np.testing.assert_array_equal(a.rotation, b.rotation)
+    p = g.ransac_pnp(uv, P, K, preset="fixed-10k", seed=3)
+    assert p.iterations == 10_000
+    with pytest.raises(FreshValueError, match="preset"):
+        g.ransac_pnp(uv, P, K, preset="opencv")
+    with pytest.raises(FreshValueError, match="acceptance"):
+        g.ransac_pnp(uv, P, K, acceptance="any")  # type: ignore[arg-type]
 
 
 def clustered_frame(seed: int):

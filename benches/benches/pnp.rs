@@ -7,7 +7,9 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use fresh_benches::pnp_problem;
 use fresh_geometry::nalgebra::{Vector2, Vector3};
-use fresh_geometry::{Iterations, RansacOptions, epnp::epnp, p3p::p3p, ransac_pnp, solve_pnp};
+use fresh_geometry::{
+    Iterations, PointTags, RansacOptions, epnp::epnp, p3p::p3p, ransac_pnp, solve_pnp,
+};
 use std::hint::black_box;
 
 /// Normalised 5- and 3-point samples of a noise-free problem (the minimal solvers' input).
@@ -56,8 +58,10 @@ fn cases() -> Vec<(String, Box<dyn FnMut()>)> {
                     black_box(&p2),
                     &p3,
                     &camera,
-                    Some(&channels),
-                    None,
+                    &PointTags {
+                        channels: Some(&channels),
+                        ..PointTags::default()
+                    },
                     &fast,
                 ))
                 .ok();
@@ -66,16 +70,18 @@ fn cases() -> Vec<(String, Box<dyn FnMut()>)> {
     }
     {
         let (camera, p2, p3, channels) = pnp_problem(11, 0.5);
-        let paper = RansacOptions::default();
+        let paper = RansacOptions::fixed_10k();
         v.push((
-            "ransac_paper_epnp5_10k_50pct".into(),
+            "ransac_fixed_10k_epnp5_50pct".into(),
             Box::new(move || {
                 black_box(ransac_pnp(
                     black_box(&p2),
                     &p3,
                     &camera,
-                    Some(&channels),
-                    None,
+                    &PointTags {
+                        channels: Some(&channels),
+                        ..PointTags::default()
+                    },
                     &paper,
                 ))
                 .ok();
@@ -91,8 +97,10 @@ fn cases() -> Vec<(String, Box<dyn FnMut()>)> {
                     black_box(&p2),
                     &p3,
                     &camera,
-                    Some(&channels),
-                    None,
+                    &PointTags {
+                        channels: Some(&channels),
+                        ..PointTags::default()
+                    },
                     &fixed,
                 ))
                 .ok();

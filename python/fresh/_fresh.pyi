@@ -128,6 +128,8 @@ class _RansacSettings(TypedDict):
     local_optimisation: bool
     final_refit: Literal["none", "epnp", "epnp_lm", "lm"]
     min_inliers: int
+    acceptance: Literal["a_contrario", "min_inliers"]
+    max_nfa: float
     seed: int
     prosac: bool
     zero_pose_on_failure: bool
@@ -141,6 +143,7 @@ def geometry_ransac_pnp(
     k: _F64,
     distortion: _F64 | None,
     channels: _I64 | None,
+    landmarks: _I64 | None,
     point_confidence: _F64 | None,
     ransac: _RansacSettings,
 ) -> _PnpDict: ...
@@ -150,6 +153,7 @@ def geometry_ransac_pnp_batch(
     k: _F64,
     distortion: _F64 | None,
     channels: _I64 | None,
+    landmarks: _I64 | None,
     ransac: _RansacSettings,
 ) -> list[_PnpDict]: ...
 def geometry_cmkd(keypoints_rgb: _F64, keypoints_event: _F64) -> float: ...

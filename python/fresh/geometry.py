@@ -58,25 +58,17 @@ __all__ = [
 ]
 
 ArrayLike = npt.ArrayLike
-Preset = Literal["paper", "fast", "opencv"]
+Preset = Literal["fast", "paper", "fixed-10k"]
 
-#: RANSAC presets. ``paper``: the FRESH paper's values (20 px, exactly 10,000 EPnP-5
-#: samples) with an EPnP + Levenberg-Marquardt refit; ``fast``: P3P samples, MSAC, local
-#: optimisation, adaptive stop at 0.999 confidence (≤ 10,000 samples); ``opencv``: what
-#: OpenCV's ``solvePnPRansac`` did for the paper (EPnP-5, ≤ 10,000 samples at 0.99
-#: confidence, EPnP refit, zero pose on failure).
+#: RANSAC presets. ``fast`` (the default): P3P samples, MSAC, local optimisation,
+#: adaptive stop at 0.999 confidence (≤ 10,000 samples), an LM refit, and a success only
+#: when the inliers are more than chance explains (``acceptance="a_contrario"``, see
+#: :func:`ransac_pnp`). ``paper``: what the FRESH paper ran, OpenCV's ``solvePnPRansac``
+#: with EPnP (samples of 5, ≤ 10,000 iterations, 20 px, adaptive at OpenCV's 0.99
+#: confidence, EPnP refit, OpenCV's "at least 4 inliers" success rule, its zero pose on
+#: failure). ``fixed-10k``: exactly 10,000 EPnP-5 samples with an EPnP + LM refit and
+#: the a-contrario acceptance (0.2–0.6 s a problem: for comparisons).
 PRESETS: dict[str, dict[str, Any]] = {
-    "paper": dict(
-        iterations=10_000,
-        adaptive=False,
-        confidence=0.99,
-        min_iterations=1,
-        solver="epnp",
-        sample_size=5,
-        local_optimisation=False,
-        final_refit="epnp_lm",
-        zero_pose_on_failure=False,
-    ),
     "fast": dict(
         iterations=10_000,
         adaptive=True,
@@ -86,9 +78,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         sample_size=5,
         local_optimisation=True,
         final_refit="lm",
+        acceptance="a_contrario",
+        max_nfa=1.0,
         zero_pose_on_failure=False,
     ),
-    "opencv": dict(
+    "paper": dict(
         iterations=10_000,
         adaptive=True,
         confidence=0.99,
@@ -97,7 +91,22 @@ PRESETS: dict[str, dict[str, Any]] = {
         sample_size=5,
         local_optimisation=False,
         final_refit="epnp",
+        acceptance="min_inliers",
+        max_nfa=1.0,
         zero_pose_on_failure=True,
+    ),
+    "fixed-10k": dict(
+        iterations=10_000,
+        adaptive=False,
+        confidence=0.99,
+        min_iterations=1,
+        solver="epnp",
+        sample_size=5,
+        local_optimisation=False,
+        final_refit="epnp_lm",
+        acceptance="a_contrario",
+        max_nfa=1.0,
+        zero_pose_on_failure=False,
     ),
 }
 
@@ -181,6 +190,21 @@ def _channels(channels: ArrayLike | Sequence[str] | None, n: int) -> np.ndarray 
     return arr
 
 
+def _landmark_ids(ids: ArrayLike | None, n: int) -> np.ndarray | None:
+    if ids is None:
+        return None
+    arr = np.asarray(ids)
+    if arr.dtype.kind not in "iu":
+        raise FreshValueError(f"landmark_ids: dtype {arr.dtype}, expected integers")
+    if arr.shape != (n,):
+        raise FreshValueError(
+            f"landmark_ids has shape {arr.shape} but points_2d has {n} rows: they must match"
+        )
+    if n and (arr.min() < 0 or arr.max() >= 2**32):
+        raise FreshValueError("landmark_ids: ids must lie in [0, 2³²)")
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
 @dataclass(frozen=True)
 class PnpResult:
     """Outcome of :func:`solve_pnp` / :func:`ransac_pnp`.
@@ -190,7 +214,8 @@ class PnpResult:
     success : bool
         ``status == "success"``. Never judge success from the pose.
     status : str
-        ``"success"``, ``"too_few_inliers"`` or ``"degenerate"``.
+        ``"success"``, ``"too_few_inliers"``, ``"degenerate"`` or ``"unsupported"`` (the
+        inliers are no more than chance explains, see :func:`ransac_pnp`).
     status_detail : str
         The status with its reason (e.g. ``"too_few_inliers: 3 inliers, 4 needed"``).
     rotation : numpy.ndarray or None
@@ -206,6 +231,9 @@ class PnpResult:
         RANSAC samples drawn.
     rmse_px : float or None
         RMS reprojection error over the inliers, px; ``None`` without a pose.
+    log10_nfa : float or None
+        log₁₀ of the number of false alarms of the final model's inliers (RANSAC only;
+        the a-contrario acceptance needs it ≤ log₁₀ ``max_nfa``).
     """
 
     success: bool
@@ -217,6 +245,7 @@ class PnpResult:
     inliers_per_channel: np.ndarray
     iterations: int
     rmse_px: float | None
+    log10_nfa: float | None = None
 
     @property
     def num_inliers(self) -> int:
@@ -297,6 +326,13 @@ def _ransac_settings(
         kw[key] = int(kw[key])
     for key in ("adaptive", "local_optimisation", "zero_pose_on_failure"):
         kw[key] = bool(kw[key])
+    if kw["acceptance"] not in ("a_contrario", "min_inliers"):
+        raise FreshValueError(
+            f"acceptance: {kw['acceptance']!r}, expected 'a_contrario' or 'min_inliers'"
+        )
+    kw["max_nfa"] = float(kw["max_nfa"])
+    if not (np.isfinite(kw["max_nfa"]) and kw["max_nfa"] > 0):
+        raise FreshValueError(f"max_nfa: {kw['max_nfa']}, must be finite and positive")
     kw.update(
         confidence=float(kw["confidence"]),
         threshold_px=float(threshold_px),
@@ -313,9 +349,10 @@ def ransac_pnp(
     K: ArrayLike,
     *,
     channels: ArrayLike | Sequence[str] | None = None,
+    landmark_ids: ArrayLike | None = None,
     distortion: ArrayLike | None = None,
     threshold_px: float = 20.0,
-    preset: Preset = "paper",
+    preset: Preset = "fast",
     iterations: int | None = None,
     adaptive: bool | None = None,
     confidence: float | None = None,
@@ -325,14 +362,29 @@ def ransac_pnp(
     local_optimisation: bool | None = None,
     final_refit: Literal["none", "epnp", "epnp_lm", "lm"] | None = None,
     min_inliers: int = 4,
+    acceptance: Literal["a_contrario", "min_inliers"] | None = None,
+    max_nfa: float | None = None,
     seed: int = 0,
     point_confidence: ArrayLike | None = None,
     zero_pose_on_failure: bool | None = None,
 ) -> PnpResult:
-    """RANSAC PnP over concatenated correspondences tagged by channel.
+    """RANSAC PnP over concatenated correspondences tagged by channel and landmark.
 
-    Correspondences with identical 3D points are one landmark seen in several channels;
+    Rows with the same ``landmark_ids`` entry (or, without ids, with 3D points equal to
+    within 10⁻⁶ of the largest coordinate) are one landmark seen in several channels;
     samples always hold distinct landmarks.
+
+    A success means a pose the data support. With ``acceptance="a_contrario"`` (the
+    ``fast`` and ``fixed-10k`` presets) the inliers must be more than chance explains:
+    with ``L`` distinct landmarks each seen at most ``c`` times, the 2D points spread
+    over a bounding box of area ``A`` px² and the threshold ``r``, a landmark is a
+    chance inlier with probability ``q = 1 − (1 − min(1, π r² / A))^c``, and inliers
+    holding ``k`` distinct landmarks have ``NFA = (L − 3) · C(L, k) · C(k, 3) ·
+    q^(k − 3)`` false alarms; a success needs ``NFA ≤ max_nfa`` (default 1). On 1,000
+    problems of 36 correspondences with no true match it fails every time, where
+    OpenCV's rule (``acceptance="min_inliers"``: at least ``min_inliers`` inliers, the
+    ``paper`` preset's counting) succeeds on nearly all; it keeps every accurate pose of
+    300 problems with 0–70 % outliers (``crates/fresh-geometry/tests/pnp.rs``).
 
     Parameters
     ----------
@@ -341,9 +393,12 @@ def ransac_pnp(
         (e.g. ``[rgb; event]`` against ``[landmarks; landmarks]``).
     channels : array_like of int or of str, shape (N,), optional
         Channel of each row (``0``/``"rgb"``, ``1``/``"event"``, or any ids ≥ 0).
+    landmark_ids : array_like of int, shape (N,), optional
+        Landmark of each row (e.g. ``[0..Z, 0..Z]`` for two channels). Rows of one id
+        must hold the same 3D point.
     threshold_px : float
         Inlier threshold on the reprojection error, px (paper: 20).
-    preset : {"paper", "fast", "opencv"}
+    preset : {"fast", "paper", "fixed-10k"}
         Starting values of the options below (see :data:`PRESETS`); any option given
         explicitly overrides the preset.
     iterations : int
@@ -359,6 +414,10 @@ def ransac_pnp(
         that and LM from the best hypothesis), or LM from the best hypothesis alone.
     min_inliers : int
         Fewest inliers for a success (≥ 4).
+    acceptance : {"a_contrario", "min_inliers"}
+        What a success must show besides ``min_inliers`` (above).
+    max_nfa : float
+        The largest number of false alarms the a-contrario acceptance takes.
     seed : int
         Seed of the sampler.
     point_confidence : array_like, shape (N,), optional
@@ -374,6 +433,7 @@ def ransac_pnp(
     p2, p3 = _points(points_2d, points_3d)
     k, d = _camera(K, distortion)
     ch = _channels(channels, len(p2))
+    ids = _landmark_ids(landmark_ids, len(p2))
     pc = None
     if point_confidence is not None:
         pc = _array("point_confidence", point_confidence, (len(p2),))
@@ -388,6 +448,8 @@ def ransac_pnp(
             sample_size=sample_size,
             local_optimisation=local_optimisation,
             final_refit=final_refit,
+            acceptance=acceptance,
+            max_nfa=max_nfa,
             zero_pose_on_failure=zero_pose_on_failure,
         ),
         threshold_px=threshold_px,
@@ -395,7 +457,7 @@ def ransac_pnp(
         seed=seed,
         prosac=pc is not None,
     )
-    native = _fresh.geometry_ransac_pnp(p2, p3, k, d, ch, pc, settings)
+    native = _fresh.geometry_ransac_pnp(p2, p3, k, d, ch, ids, pc, settings)
     return PnpResult._from_native(native)
 
 
@@ -405,9 +467,10 @@ def ransac_pnp_batch(
     K: ArrayLike,
     *,
     channels: ArrayLike | Sequence[str] | None = None,
+    landmark_ids: ArrayLike | None = None,
     distortion: ArrayLike | None = None,
     threshold_px: float = 20.0,
-    preset: Preset = "paper",
+    preset: Preset = "fast",
     min_inliers: int = 4,
     seed: int = 0,
     **options: Any,
@@ -435,10 +498,11 @@ def ransac_pnp_batch(
         raise FreshValueError(f"points_2d: {n} points per frame given, at least 4 are needed")
     k, d = _camera(K, distortion)
     ch = _channels(channels, n)
+    ids = _landmark_ids(landmark_ids, n)
     settings = _ransac_settings(
         preset, options, threshold_px=threshold_px, min_inliers=min_inliers, seed=seed
     )
-    out = _fresh.geometry_ransac_pnp_batch(p2, p3, k, d, ch, settings)
+    out = _fresh.geometry_ransac_pnp_batch(p2, p3, k, d, ch, ids, settings)
     return [PnpResult._from_native(r) for r in out]
 
 
@@ -632,7 +696,7 @@ def fuse(
     aggregation: Literal["mean", "median"] = "mean",
     distortion: ArrayLike | None = None,
     threshold_px: float = 20.0,
-    preset: Preset = "paper",
+    preset: Preset = "fast",
     min_inliers: int = 4,
     seed: int = 0,
     **options: Any,

@@ -36,11 +36,20 @@ const PAIRS: [(usize, usize); 6] = [(0, 1), (0, 2), (1, 2), (0, 3), (1, 3), (2, 
 
 /// EPnP on `n ≥ 4` model points and their normalised image coordinates. Returns `None`
 /// when the configuration is degenerate (coincident or collinear points, non-finite
-/// arithmetic). The result is the closed-form estimate, without iterative refinement.
+/// arithmetic). From five points on the result is the closed-form estimate, without
+/// iterative refinement.
+///
+/// Exactly four points leave EPnP a four-dimensional null space that its three β cases
+/// do not span: plain EPnP returned a wrong pose on 457 of 1,000 noise-free four-point
+/// problems. Four points therefore go to [`four_points`] (P3P, disambiguated by the
+/// fourth point, then Levenberg-Marquardt), which is exact on noise-free input.
 pub fn epnp(points_3d: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> Option<CameraFromModel> {
     let n = points_3d.len();
     if n < 4 || normalised.len() != n {
         return None;
+    }
+    if n == 4 {
+        return four_points(points_3d, normalised);
     }
     let nf = n as f64;
     let centroid = points_3d.iter().fold(Vector3::zeros(), |a, p| a + p) / nf;
@@ -82,6 +91,42 @@ pub fn epnp(points_3d: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> Option<C
         solve_with_controls(&input, &controls, 3, &mut consider);
     }
     best.map(|(_, p)| p)
+}
+
+/// The pose of four correspondences: the P3P solutions of each of the four triples
+/// (Lambda Twist, [`crate::p3p`]), the one with the lowest reprojection error over all
+/// four points kept and refined by Levenberg-Marquardt on them. `None` when no triple
+/// gives a solution in front of the camera (collinear or coincident points).
+pub fn four_points(
+    points_3d: &[Vector3<f64>],
+    normalised: &[Vector2<f64>],
+) -> Option<CameraFromModel> {
+    if points_3d.len() != 4 || normalised.len() != 4 {
+        return None;
+    }
+    let mut best: Option<(f64, CameraFromModel)> = None;
+    for skip in 0..4 {
+        let idx: Vec<usize> = (0..4).filter(|&i| i != skip).collect();
+        let x = [points_3d[idx[0]], points_3d[idx[1]], points_3d[idx[2]]];
+        let y = [normalised[idx[0]], normalised[idx[1]], normalised[idx[2]]];
+        let (sols, k) = crate::p3p::p3p_fixed(&x, &y);
+        for pose in &sols[..k] {
+            let err = reprojection_sq_sum(pose, points_3d, normalised);
+            if err.is_finite() && best.as_ref().is_none_or(|(e, _)| err < *e) {
+                best = Some((err, *pose));
+            }
+        }
+    }
+    let (_, pose) = best?;
+    // Unit pixel scale: the cost is the normalised one, which only rescales LM's.
+    let unit = crate::refine::PixelScale {
+        fx: 1.0,
+        skew: 0.0,
+        fy: 1.0,
+    };
+    Some(crate::refine::refine_lm(
+        &pose, &unit, points_3d, normalised, 10,
+    ))
 }
 
 /// Sum of squared reprojection errors in normalised coordinates (points behind the

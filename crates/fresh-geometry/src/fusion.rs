@@ -6,7 +6,7 @@
 use crate::camera::PinholeCamera;
 use crate::error::{GeometryError, Result, check_finite, check_same_len, invalid};
 use crate::gating::{BoxXyxy, check_box, diagonal};
-use crate::ransac::{PnpResult, RansacOptions, ransac_pnp};
+use crate::ransac::{PnpResult, PointTags, RansacOptions, ransac_pnp};
 
 /// Median of a non-empty slice (the mean of the two middle values for even lengths,
 /// as NumPy's `median`).
@@ -316,17 +316,25 @@ pub fn fuse(
     let mut p2: Vec<[f64; 2]> = Vec::with_capacity(2 * z);
     let mut p3: Vec<[f64; 3]> = Vec::with_capacity(2 * z);
     let mut ch: Vec<u32> = Vec::with_capacity(2 * z);
+    let mut ids: Vec<u32> = Vec::with_capacity(2 * z);
     if branch != FusionBranch::EventOnly {
         p2.extend_from_slice(keypoints_rgb);
         p3.extend_from_slice(landmarks_3d);
         ch.extend(std::iter::repeat_n(0, z));
+        ids.extend(0..z as u32);
     }
     if branch != FusionBranch::RgbOnly {
         p2.extend_from_slice(keypoints_event);
         p3.extend_from_slice(landmarks_3d);
         ch.extend(std::iter::repeat_n(1, z));
+        ids.extend(0..z as u32);
     }
-    let mut pnp = ransac_pnp(&p2, &p3, camera, Some(&ch), None, &options.ransac)?;
+    let tags = PointTags {
+        channels: Some(&ch),
+        landmarks: Some(&ids),
+        confidence: None,
+    };
+    let mut pnp = ransac_pnp(&p2, &p3, camera, &tags, &options.ransac)?;
     // Expand to the 2Z layout.
     let mut mask = vec![false; 2 * z];
     let offset = if branch == FusionBranch::EventOnly {

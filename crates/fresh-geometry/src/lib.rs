@@ -35,7 +35,7 @@ pub use fusion::{
 };
 pub use gating::{BoxGate, BoxGateOptions, GateSource, GatedBox, iou};
 pub use ransac::{
-    BatchProblem, FinalRefit, Iterations, MinimalSolver, PnpOptions, PnpResult, PoseStatus,
-    RansacOptions, ransac_pnp, ransac_pnp_batch, solve_pnp,
+    Acceptance, BatchProblem, FinalRefit, Iterations, MinimalSolver, PnpOptions, PnpResult,
+    PointTags, PoseStatus, RansacOptions, ransac_pnp, ransac_pnp_batch, solve_pnp,
 };
 pub use visibility::{Surface, points_in_view};

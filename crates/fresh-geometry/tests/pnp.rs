@@ -3,8 +3,8 @@
 
 use fresh_geometry::camera::rotation_from_vector;
 use fresh_geometry::{
-    CameraFromModel, Iterations, MinimalSolver, PinholeCamera, PnpOptions, PoseStatus,
-    RansacOptions, ransac_pnp, solve_pnp,
+    Acceptance, CameraFromModel, FinalRefit, Iterations, MinimalSolver, PinholeCamera, PnpOptions,
+    PointTags, PoseStatus, RansacOptions, ransac_pnp, solve_pnp,
 };
 use nalgebra::{Matrix3, Vector3};
 use proptest::prelude::*;
@@ -111,7 +111,7 @@ proptest! {
     #[test]
     fn ransac_noise_free_with_p3p(seed in any::<u64>(), n in 6usize..36) {
         let s = synth(seed, n, false, 0.0);
-        let r = ransac_pnp(&s.p2, &s.p3, &s.camera, None, None, &RansacOptions::fast()).expect("valid");
+        let r = ransac_pnp(&s.p2, &s.p3, &s.camera, &PointTags::default(), &RansacOptions::fast()).expect("valid");
         prop_assert!(r.success());
         let (er, et) = rel_err(&r.camera_from_model.expect("pose"), &s.pose);
         prop_assert!(er < 1e-9 && et < 1e-9, "rotation {er:e}, translation {et:e}");
@@ -179,7 +179,7 @@ fn ransac_matches_the_inlier_oracle() {
     for (solver, opts) in [
         ("p3p", RansacOptions::fast()),
         ("epnp5", {
-            let mut o = RansacOptions::default();
+            let mut o = RansacOptions::fixed_10k();
             o.iterations = Iterations::Fixed(2000);
             o
         }),
@@ -200,7 +200,7 @@ fn ransac_matches_the_inlier_oracle() {
             let o = oracle.camera_from_model.expect("pose");
             let mut ro = opts.clone();
             ro.seed = seed;
-            let r = ransac_pnp(&s.p2, &s.p3, &s.camera, None, None, &ro).expect("valid");
+            let r = ransac_pnp(&s.p2, &s.p3, &s.camera, &PointTags::default(), &ro).expect("valid");
             assert!(r.success(), "{solver} seed {seed}: {}", r.status);
             let p = r.camera_from_model.expect("pose");
             let (er, et) = rel_err(&p, &o);
@@ -229,7 +229,7 @@ fn too_few_inliers_is_a_status_not_a_zero_pose() {
     let mut opts = RansacOptions::default();
     opts.threshold_px = 2.0;
     opts.minimal_solver = MinimalSolver::P3p;
-    let r = ransac_pnp(&s.p2, &s.p3, &s.camera, None, None, &opts).expect("valid");
+    let r = ransac_pnp(&s.p2, &s.p3, &s.camera, &PointTags::default(), &opts).expect("valid");
     assert!(
         matches!(r.status, PoseStatus::TooFewInliers { .. }),
         "{}",
@@ -239,7 +239,7 @@ fn too_few_inliers_is_a_status_not_a_zero_pose() {
     assert!(r.rmse_px.is_none());
     let mut parity = opts;
     parity.zero_pose_on_failure = true;
-    let r = ransac_pnp(&s.p2, &s.p3, &s.camera, None, None, &parity).expect("valid");
+    let r = ransac_pnp(&s.p2, &s.p3, &s.camera, &PointTags::default(), &parity).expect("valid");
     assert!(!r.success());
     assert_eq!(r.camera_from_model, Some(CameraFromModel::zero()));
 }
@@ -266,8 +266,188 @@ fn distinct_landmarks_in_two_channels() {
     let p2: Vec<[f64; 2]> = s.p2.iter().chain(&s.p2).copied().collect();
     let p3: Vec<[f64; 3]> = s.p3.iter().chain(&s.p3).copied().collect();
     let ch: Vec<u32> = (0..36).map(|i| u32::from(i >= 18)).collect();
-    let r =
-        ransac_pnp(&p2, &p3, &s.camera, Some(&ch), None, &RansacOptions::fast()).expect("valid");
+    let tags = PointTags {
+        channels: Some(&ch),
+        ..PointTags::default()
+    };
+    let r = ransac_pnp(&p2, &p3, &s.camera, &tags, &RansacOptions::fast()).expect("valid");
     assert!(r.success());
     assert_eq!(r.inliers_per_channel, vec![18, 18]);
+}
+
+fn normalised(s: &Synth) -> (Vec<Vector3<f64>>, Vec<nalgebra::Vector2<f64>>) {
+    let p3 =
+        s.p3.iter()
+            .map(|p| Vector3::new(p[0], p[1], p[2]))
+            .collect();
+    let p2 =
+        s.p2.iter()
+            .map(|p| s.camera.normalise(nalgebra::Vector2::new(p[0], p[1])))
+            .collect();
+    (p3, p2)
+}
+
+#[test]
+fn epnp_on_four_points_is_exact() {
+    // EPnP's β cases alone were wrong on 457 of these 1,000 problems.
+    for seed in 0..1000 {
+        let s = synth(seed, 4, false, 0.0);
+        let (p3, p2) = normalised(&s);
+        let pose = fresh_geometry::epnp::epnp(&p3, &p2).expect("a pose");
+        let (er, et) = rel_err(&pose, &s.pose);
+        assert!(er < 1e-6 && et < 1e-6, "seed {seed}: {er:e} {et:e}");
+        // RANSAC on EPnP samples of 4, one sample, EPnP refit: the same.
+        let mut o = RansacOptions::paper();
+        o.minimal_solver = MinimalSolver::Epnp { sample_size: 4 };
+        o.iterations = Iterations::Fixed(1);
+        let r = ransac_pnp(&s.p2, &s.p3, &s.camera, &PointTags::default(), &o).expect("valid");
+        assert!(r.success(), "seed {seed}: {}", r.status);
+        let (er, et) = rel_err(&r.camera_from_model.expect("pose"), &s.pose);
+        assert!(er < 1e-6 && et < 1e-6, "seed {seed}: {er:e} {et:e}");
+    }
+}
+
+/// MSAC cost (squared pixel errors capped at 20²) of a result's pose.
+fn msac(s: &Synth, r: &fresh_geometry::PnpResult) -> f64 {
+    let pose = r.camera_from_model.expect("pose");
+    s.p3.iter()
+        .zip(&s.p2)
+        .map(|(p, m)| {
+            let c = pose.transform(&Vector3::new(p[0], p[1], p[2]));
+            s.camera.project(c).map_or(400.0, |px| {
+                ((px.x - m[0]).powi(2) + (px.y - m[1]).powi(2)).min(400.0)
+            })
+        })
+        .sum()
+}
+
+#[test]
+fn epnp_refit_never_worsens_the_best_hypothesis() {
+    // Four-point samples and an EPnP refit on the inliers: the refit is scored like a
+    // hypothesis, so the final model is at least as good as the best sample's.
+    for seed in 0..200 {
+        let mut s = synth(seed, 12, false, 1.0);
+        add_outliers(&mut s, 0.25, seed + 5);
+        let mut o = RansacOptions::paper();
+        o.seed = seed;
+        let mut no_refit = o.clone();
+        no_refit.final_refit = FinalRefit::None;
+        let tags = PointTags::default();
+        let a = ransac_pnp(&s.p2, &s.p3, &s.camera, &tags, &o).expect("valid");
+        let b = ransac_pnp(&s.p2, &s.p3, &s.camera, &tags, &no_refit).expect("valid");
+        let (ca, cb) = (msac(&s, &a), msac(&s, &b));
+        assert!(
+            ca <= cb + 1e-9,
+            "seed {seed}: MSAC cost of the refit {ca} > the best hypothesis' {cb}"
+        );
+    }
+}
+
+/// The problem seen by two identical channels (rows `[s; s]`).
+fn two_channels(s: &Synth) -> Synth {
+    Synth {
+        camera: s.camera,
+        pose: s.pose,
+        p3: s.p3.iter().chain(&s.p3).copied().collect(),
+        p2: s.p2.iter().chain(&s.p2).copied().collect(),
+    }
+}
+
+/// Channel tags and landmark ids of 18 landmarks in two channels.
+fn two_channel_tags() -> (Vec<u32>, Vec<u32>) {
+    (
+        (0..36).map(|i| u32::from(i >= 18)).collect(),
+        (0..36).map(|i| i % 18).collect(),
+    )
+}
+
+/// 18 landmarks seen by two channels, with no true match: every 2D point uniform in the
+/// object's image box.
+fn garbage(seed: u64) -> Synth {
+    let mut two = two_channels(&synth(seed, 18, false, 0.0));
+    add_outliers(&mut two, 1.0, seed + 1);
+    two
+}
+
+#[test]
+fn all_outlier_input_fails() {
+    let mut ok_default = 0;
+    let mut ok_opencv_rule = 0;
+    let trials = 1000;
+    for seed in 0..trials {
+        let g = garbage(seed);
+        let (cam, p2, p3) = (g.camera, g.p2, g.p3);
+        let (ch, ids) = two_channel_tags();
+        let tags = PointTags {
+            channels: Some(&ch),
+            landmarks: Some(&ids),
+            confidence: None,
+        };
+        let mut o = RansacOptions::fast();
+        o.seed = seed;
+        let r = ransac_pnp(&p2, &p3, &cam, &tags, &o).expect("valid");
+        if r.success() {
+            ok_default += 1;
+        } else {
+            assert!(r.camera_from_model.is_none());
+        }
+        o.acceptance = Acceptance::MinInliers;
+        ok_opencv_rule += ransac_pnp(&p2, &p3, &cam, &tags, &o)
+            .expect("valid")
+            .success() as usize;
+    }
+    // ≥ 99 % fail with the default acceptance; OpenCV's rule, kept for the paper's
+    // counting, takes the chance inliers for a pose nearly always.
+    assert!(
+        ok_default <= 10,
+        "{ok_default} of {trials} garbage problems succeeded"
+    );
+    assert!(
+        ok_opencv_rule >= 900,
+        "OpenCV's rule: {ok_opencv_rule} of {trials}"
+    );
+}
+
+#[test]
+fn acceptance_keeps_every_accurate_pose_of_the_mixed_benchmark() {
+    // The 300 problems of benches/compare_pnp.py's shape: 36 correspondences (two
+    // channels), 1–3 px noise, 0 / 30 / 50 / 70 % random outliers.
+    let mut accurate = [0usize; 2];
+    for seed in 0..300u64 {
+        let noise = 1.0 + 2.0 * ((seed * 7919) % 100) as f64 / 100.0;
+        let s = synth(seed + 50_000, 18, false, noise);
+        let mut two = two_channels(&s);
+        add_outliers(&mut two, [0.0, 0.3, 0.5, 0.7][seed as usize % 4], seed + 9);
+        let (ch, ids) = two_channel_tags();
+        let tags = PointTags {
+            channels: Some(&ch),
+            landmarks: Some(&ids),
+            confidence: None,
+        };
+        for (k, acceptance) in [
+            Acceptance::AContrario { max_nfa: 1.0 },
+            Acceptance::MinInliers,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let mut o = RansacOptions::fast();
+            o.seed = seed;
+            o.acceptance = acceptance;
+            let r = ransac_pnp(&two.p2, &two.p3, &two.camera, &tags, &o).expect("valid");
+            if r.success() {
+                let p = r.camera_from_model.expect("pose");
+                let dt = (p.translation - s.pose.translation).norm();
+                let dr = (p.rotation.transpose() * s.pose.rotation).trace();
+                let deg = ((dr - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+                accurate[k] += usize::from(dt < 10.0 && deg < 10.0);
+            }
+        }
+    }
+    assert_eq!(
+        accurate[0], accurate[1],
+        "accurate poses: a-contrario {} against OpenCV's rule {}",
+        accurate[0], accurate[1]
+    );
+    assert!(accurate[0] >= 290, "{} of 300 accurate", accurate[0]);
 }

@@ -7,8 +7,8 @@ use fresh_geometry::fusion::{self, Aggregation, FusionOptions, UncertaintyOption
 use fresh_geometry::gating::{BoxGate as CoreGate, BoxGateOptions};
 use fresh_geometry::nalgebra::{Matrix3, Vector3};
 use fresh_geometry::{
-    BatchProblem, BrownConrady, FinalRefit, GeometryError, Iterations, MinimalSolver,
-    PinholeCamera, PnpOptions, PnpResult, RansacOptions, metrics,
+    Acceptance, BatchProblem, BrownConrady, FinalRefit, GeometryError, Iterations, MinimalSolver,
+    PinholeCamera, PnpOptions, PnpResult, PointTags, RansacOptions, metrics,
 };
 use fresh_geometry::{CameraFromModel, Surface, points_in_view};
 use numpy::ndarray::Array2;
@@ -80,6 +80,8 @@ struct RansacArgs {
     local_optimisation: bool,
     final_refit: String,
     min_inliers: usize,
+    acceptance: String,
+    max_nfa: f64,
     seed: u64,
     prosac: bool,
     zero_pose_on_failure: bool,
@@ -126,6 +128,19 @@ impl RansacArgs {
         };
         o.local_optimisation = self.local_optimisation;
         o.min_inliers = self.min_inliers;
+        o.acceptance = match self.acceptance.as_str() {
+            "a_contrario" => Acceptance::AContrario {
+                max_nfa: self.max_nfa,
+            },
+            "min_inliers" => Acceptance::MinInliers,
+            other => {
+                return Err(bad(
+                    "acceptance",
+                    format!("{other:?}"),
+                    "must be 'a_contrario' or 'min_inliers'",
+                ));
+            }
+        };
         o.seed = self.seed;
         o.prosac = self.prosac;
         o.zero_pose_on_failure = self.zero_pose_on_failure;
@@ -156,6 +171,7 @@ fn result_dict<'py>(py: Python<'py>, r: &PnpResult) -> PyResult<Bound<'py, PyDic
     d.set_item("inliers_per_channel", PyArray1::from_vec(py, per))?;
     d.set_item("iterations", r.iterations)?;
     d.set_item("rmse_px", r.rmse_px)?;
+    d.set_item("log10_nfa", r.log10_nfa)?;
     Ok(d)
 }
 
@@ -208,9 +224,39 @@ fn channels_vec(
         .map(Some)
 }
 
-/// RANSAC PnP over correspondences tagged by channel.
+/// Landmark ids as `u32`, one per row.
+fn landmarks_vec(
+    landmarks: Option<&PyReadonlyArray1<'_, i64>>,
+    n: usize,
+) -> Result<Option<Vec<u32>>, GeometryError> {
+    let Some(l) = landmarks else { return Ok(None) };
+    let v = l.as_array();
+    if v.len() != n {
+        return Err(GeometryError::LengthMismatch {
+            left: "landmark_ids",
+            left_len: v.len(),
+            right: "points_2d",
+            right_len: n,
+        });
+    }
+    v.iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            u32::try_from(x).map_err(|_| {
+                bad(
+                    "landmark_ids",
+                    format!("{x} at index {i}"),
+                    "landmark ids must lie in [0, 2³²)",
+                )
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map(Some)
+}
+
+/// RANSAC PnP over correspondences tagged by channel and landmark.
 #[pyfunction]
-#[pyo3(signature = (points_2d, points_3d, k, distortion, channels, point_confidence, ransac))]
+#[pyo3(signature = (points_2d, points_3d, k, distortion, channels, landmarks, point_confidence, ransac))]
 #[allow(clippy::too_many_arguments)]
 fn geometry_ransac_pnp<'py>(
     py: Python<'py>,
@@ -219,6 +265,7 @@ fn geometry_ransac_pnp<'py>(
     k: PyReadonlyArray2<'py, f64>,
     distortion: Option<PyReadonlyArray1<'py, f64>>,
     channels: Option<PyReadonlyArray1<'py, i64>>,
+    landmarks: Option<PyReadonlyArray1<'py, i64>>,
     point_confidence: Option<PyReadonlyArray1<'py, f64>>,
     ransac: RansacArgs,
 ) -> PyFreshResult<Bound<'py, PyDict>> {
@@ -226,16 +273,22 @@ fn geometry_ransac_pnp<'py>(
     let p3 = rows::<3>("points_3d", &points_3d)?;
     let cam = camera(&k, distortion.as_ref())?;
     let ch = channels_vec(channels.as_ref(), p2.len())?;
+    let ids = landmarks_vec(landmarks.as_ref(), p2.len())?;
     let pc: Option<Vec<f64>> = point_confidence.map(|c| c.as_array().to_vec());
     let o = ransac.options()?;
-    let r =
-        py.detach(|| fresh_geometry::ransac_pnp(&p2, &p3, &cam, ch.as_deref(), pc.as_deref(), &o))?;
+    let tags = PointTags {
+        channels: ch.as_deref(),
+        landmarks: ids.as_deref(),
+        confidence: pc.as_deref(),
+    };
+    let r = py.detach(|| fresh_geometry::ransac_pnp(&p2, &p3, &cam, &tags, &o))?;
     Ok(result_dict(py, &r)?)
 }
 
 /// RANSAC PnP on `F` frames (`points_2d` F×N×2, `points_3d` F×N×3) in parallel.
 #[pyfunction]
-#[pyo3(signature = (points_2d, points_3d, k, distortion, channels, ransac))]
+#[pyo3(signature = (points_2d, points_3d, k, distortion, channels, landmarks, ransac))]
+#[allow(clippy::too_many_arguments)]
 fn geometry_ransac_pnp_batch<'py>(
     py: Python<'py>,
     points_2d: PyReadonlyArray3<'py, f64>,
@@ -243,6 +296,7 @@ fn geometry_ransac_pnp_batch<'py>(
     k: PyReadonlyArray2<'py, f64>,
     distortion: Option<PyReadonlyArray1<'py, f64>>,
     channels: Option<PyReadonlyArray1<'py, i64>>,
+    landmarks: Option<PyReadonlyArray1<'py, i64>>,
     ransac: RansacArgs,
 ) -> PyFreshResult<Vec<Bound<'py, PyDict>>> {
     let a2 = points_2d.as_array();
@@ -274,6 +328,7 @@ fn geometry_ransac_pnp_batch<'py>(
     }
     let cam = camera(&k, distortion.as_ref())?;
     let ch = channels_vec(channels.as_ref(), a2.shape()[1])?;
+    let ids = landmarks_vec(landmarks.as_ref(), a2.shape()[1])?;
     let problems: Vec<BatchProblem> = (0..a2.shape()[0])
         .map(|f| BatchProblem {
             points_2d: (0..a2.shape()[1])
@@ -283,6 +338,7 @@ fn geometry_ransac_pnp_batch<'py>(
                 .map(|i| [a3[(f, i, 0)], a3[(f, i, 1)], a3[(f, i, 2)]])
                 .collect(),
             channels: ch.clone(),
+            landmarks: ids.clone(),
         })
         .collect();
     let o = ransac.options()?;
