@@ -52,6 +52,10 @@ def make_fixture(tmp_path: Path) -> Path:
     run.mkdir()
     t_err, r_err = T_ERR, R_ERR
     fail = {6}  # RANSAC failed on frame 6 → zero pose, a failure in both metrics
+    # Frame 0: a weak event box 10 px off (IoU ≈ 0.8 with the label box); the pipeline
+    # took the RGB fallback's box there.
+    ev_boxes = bbox.astype(float).copy()
+    ev_boxes[0] += 10.0
     lines = []
     for method in ("rgb-only", "ransac-fusion"):
         for i in range(N):
@@ -68,7 +72,9 @@ def make_fixture(tmp_path: Path) -> Path:
                     "translation": t.tolist() if ok else None,
                     "bbox": bbox[i].tolist(),
                     "rgb_bbox": (bbox[i] + 200).tolist(),
-                    "event_bbox_raw": bbox[i].tolist(),
+                    "event_bbox_raw": ev_boxes[i].tolist(),
+                    "event_score_raw": 0.5 if i == 0 else 0.99,
+                    "box_source": "fallback" if i == 0 else "accepted",
                     "branch": "rgb",
                     "u_rgb": 1.0,
                     "u_event": 2.0,
@@ -98,13 +104,55 @@ def test_success_rates_match_hand_computation(tmp_path: Path) -> None:
     )
     # The zero pose of a failure is scored as OpenCV leaves it: ω = ‖t‖.
     assert rgb.omega[6] == pytest.approx(600.0)
-    # Detection: the gated box is the label box; the RGB box is off by 200 px.
-    assert result.detection["Event-only w. Alg. 1"] == (pytest.approx(1.0), pytest.approx(1.0))
+    # Detection: the pipeline's box is the label box; the RGB box is off by 200 px.
+    assert result.detection["Alg. 1 + RGB fallback"] == (pytest.approx(1.0), pytest.approx(1.0))
     assert result.detection["RGB-only"][1] == 0.0
+    assert result.fallback_share == pytest.approx(0.1)
+    # Alg. 1 on the event boxes alone: frame 0 initialises with the offset box, frame 1's
+    # strong box overlaps it by more than 0.6 and is accepted, the rest follow.
+    bbox = dataset.read_labels(Path(load_run(run)[0]["sequence"]) / "test.json").bbox
+    first = float(geometry.iou(bbox[0] + 10.0, bbox[0]))
+    assert 0.6 < first < 0.9
+    mean_iou, success = result.detection["Event-only w. Alg. 1"]
+    assert mean_iou == pytest.approx((first + 9) / 10)
+    assert success == 1.0
     # Kelvins: e_q (rad) + e_t per frame; the failed frame scores its zero pose (0 + 1).
     per_frame = np.radians(R_ERR) + np.array(T_ERR) / 600.0
     per_frame[6] = 0.0 + 1.0
     assert rgb.kelvins == pytest.approx(per_frame.mean(), rel=1e-9)
+
+
+def test_runs_of_the_first_frames_and_labels_in_metres(tmp_path: Path) -> None:
+    run = make_fixture(tmp_path)
+    full = evaluate_run(*load_run(run))
+    # A run of the first 8 frames (--max-frames 8) is scored on those.
+    manifest, records = load_run(run)
+    short = evaluate_run(dict(manifest, frames=8), [r for r in records if r["frame"] < 8])
+    assert short.num_frames == 8
+    rgb = short.methods["rgb-only"]
+    np.testing.assert_array_equal(rgb.omega, full.methods["rgb-only"].omega[:8])
+    # ω < 10 mm in frames 0–7: 0, 1, 3, 4, 7 → 5/8
+    assert rgb.Omega == pytest.approx(5 / 8)
+    # The same labels in metres, with a unit field or an explicit unit, score the same.
+    seq = Path(manifest["sequence"])
+    obj = json.loads((seq / "test.json").read_text())
+    obj["landmarks_3d"] = (np.asarray(obj["landmarks_3d"]) / 1000).tolist()
+    obj["wireframe_points"] = (np.asarray(obj["wireframe_points"]) / 1000).tolist()
+    for a in obj["annotations"]:
+        pose = np.asarray(a["pose"], dtype=float)
+        pose[:3, 3] /= 1000
+        a["pose"] = pose.tolist()
+    metres = tmp_path / "labels-m.json"
+    metres.write_text(json.dumps(obj))
+    as_m = evaluate_run(dict(manifest, labels_override=str(metres), labels_unit="m"), records)
+    np.testing.assert_allclose(as_m.methods["rgb-only"].omega, full.methods["rgb-only"].omega)
+    assert as_m.methods["rgb-only"].Omega == full.methods["rgb-only"].Omega
+    metres.write_text(json.dumps(dict(obj, unit="m")))
+    as_field = evaluate_run(dict(manifest, labels_override=str(metres)), records)
+    assert as_field.methods["rgb-only"].Theta == full.methods["rgb-only"].Theta
+    np.testing.assert_allclose(as_field.methods["rgb-only"].omega, full.methods["rgb-only"].omega)
+    with pytest.raises(dataset.DatasetError, match="unit"):
+        dataset.read_labels(metres, unit="mm")
 
 
 def test_report_and_cli_write_tables_and_figures(

@@ -4,6 +4,7 @@ then the evaluation, tables, figures and overlays."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,8 @@ import pytest
 from fresh import synth
 from fresh.cli import main
 from fresh.evaluation import evaluate_run, load_run, write_report
-from fresh.exceptions import FreshValueError
+from fresh.exceptions import DatasetError, FreshValueError
+from fresh.models import Detection
 from fresh.overlays import write_overlays
 from fresh.pipeline import METHODS, FrameInputs, Pipeline, PipelineModels, PipelineOptions
 from fresh.runner import run_sequence
@@ -50,7 +52,7 @@ def test_every_method_gives_a_record_per_frame(
         frames = sorted(r["frame"] for r in records if r["method"] == method)
         assert frames == list(range(FRAMES))
     for r in records:
-        assert r["status"] in ("success", "too_few_inliers", "degenerate")
+        assert r["status"] in ("success", "too_few_inliers", "degenerate", "unsupported")
         assert r["success"] == (r["status"] == "success")
         if r["success"]:
             assert np.isfinite(r["translation"]).all() and len(r["rotation"]) == 9
@@ -173,8 +175,75 @@ def test_pipeline_checks_its_inputs(models: PipelineModels) -> None:
     p = Pipeline(models, synth_landmarks(), K, methods=["event-only"])
     black = FrameInputs(np.zeros((720, 800, 3), np.uint8), np.full((720, 800), 127, np.uint8))
     rec = p.process(black)["event-only"]
-    assert rec.status in ("success", "too_few_inliers", "degenerate")
+    # No target: keypoints of nothing never make a pose (the paper's OpenCV rule took
+    # their chance inliers for one).
+    assert not rec.success and rec.status in ("too_few_inliers", "degenerate", "unsupported")
 
 
 def synth_landmarks() -> np.ndarray:
     return np.asarray(synth.get_target("proc-satty").landmarks_mm)
+
+
+class _FindsNothing:
+    """A detector that never finds the target."""
+
+    def __init__(self, info: object) -> None:
+        self.info = info
+
+    def detect(self, image: np.ndarray, color_order: str = "rgb") -> Detection:
+        return Detection(np.zeros((0, 4)), np.zeros(0))
+
+
+def test_no_detection_is_a_failed_record(models: PipelineModels) -> None:
+    blind = PipelineModels(
+        detector_event=_FindsNothing(models.detector_event.info),
+        landmarks_rgb=models.landmarks_rgb,
+        landmarks_event=models.landmarks_event,
+        detector_rgb=_FindsNothing(models.detector_event.info),
+        landmarks_rgb_mc=models.landmarks_rgb_mc,
+        landmarks_event_mc=models.landmarks_event_mc,
+    )
+    K = np.array([[1000.0, 0, 400], [0, 1000.0, 360], [0, 0, 1]])
+    p = Pipeline(blind, synth_landmarks(), K)
+    frame = FrameInputs(np.zeros((720, 800, 3), np.uint8), np.full((720, 800), 127, np.uint8))
+    for rec in p.process(frame).values():
+        assert not rec.success and rec.status == "no_detection"
+        assert rec.rotation is None and rec.bbox == [] and rec.event_bbox_raw is None
+
+
+def test_missing_frames_leave_no_run_folder(
+    tiny_sequence: Path, models: PipelineModels, tmp_path: Path
+) -> None:
+    seq = tmp_path / "proc-satty-2-close"
+    shutil.copytree(tiny_sequence, seq)
+    (seq / "frames" / "00003_event.png").unlink()
+    out = tmp_path / "run"
+    with pytest.raises(DatasetError, match="1 of the 12 frame files are missing"):
+        run_sequence(seq, out, models=models, progress=False)
+    assert not out.exists()
+
+
+def test_run_exposes_every_choice_and_the_paper_switch(tiny_sequence: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    argv = ["run", str(tiny_sequence), "--out", str(run), "--quiet", "--max-frames", "3"]
+    argv += ["--paper", "--alpha", "0.3", "--mc", "on-disagreement", "--mc-samples", "4"]
+    argv += ["--no-rgb-fallback", "--rgb-only-box", "rgb", "--method", "rgb-only"]
+    assert main(argv) == 0
+    manifest, records = load_run(run)
+    o = manifest["options"]
+    assert o == dict(
+        PipelineOptions.paper().to_dict(),
+        alpha=0.3,
+        mc="on_disagreement",
+        mc_samples=4,
+        rgb_fallback=False,
+        rgb_only_box="rgb",
+    )
+    assert o["preset"] == "paper" and o["k_sigma"] == 3.0
+    assert {r["box_source"] for r in records} <= {"rgb-detector", "initial", "accepted", "reused"}
+    # the defaults: the paper's hyperparameters with the fast preset
+    assert PipelineOptions().preset == "fast" and PipelineOptions.paper().preset == "paper"
+    with pytest.raises(FreshValueError, match="rgb_only_box"):
+        PipelineOptions(rgb_only_box="event")  # type: ignore[arg-type]
+    # fresh eval takes the 3-frame run
+    assert main(["eval", str(run), "--out", str(tmp_path / "r")]) == 0

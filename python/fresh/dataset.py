@@ -37,6 +37,13 @@ Both keys are optional (missing means no period); ``first`` and ``last`` are inc
 real sequences these equal the ``NNNNN`` frame numbers). The Ψ frames of the paper are
 the union of both kinds (:meth:`Periods.psi_mask`).
 
+Units: the authors' files are in millimetres and say nothing of it. A label file may
+carry a top-level ``"unit": "mm"`` or ``"m"``; :func:`read_labels` (``unit=``) and
+:class:`Sequence` (``labels_unit=``) take it as an argument too. Labels in metres are
+converted on reading (translations, ``landmarks_3d``, ``wireframe_points`` × 1000), so
+that everything downstream, the 10 mm threshold of the paper's Ω included, is in
+millimetres.
+
 ``write_labels`` writes ``json.dumps(obj, indent=2)`` without a trailing newline: the
 formatting of the authors' files. Their files use CRLF line endings; ``write_labels``
 writes LF by default and CRLF with ``newline="\\r\\n"``, which reproduces a label
@@ -276,11 +283,14 @@ class Labels:
         }
 
     @classmethod
-    def from_dict(cls, obj: Any, source: PathLike = "<labels>") -> Labels:
-        """Labels from a parsed label JSON object; errors name ``source``, index and key."""
+    def from_dict(cls, obj: Any, source: PathLike = "<labels>", unit: LabelUnit = "auto") -> Labels:
+        """Labels from a parsed label JSON object; errors name ``source``, index and key.
+        ``unit``: the length unit of the object (``"auto"``: its ``"unit"`` field, else
+        millimetres); metres are converted to millimetres."""
         src = str(source)
         if not isinstance(obj, dict):
             raise LabelFormatError(src, None, "<root>", "the top level is not a JSON object")
+        scale = _unit_scale(obj.get("unit"), unit, src)
         for key in (
             "landmarks_3d",
             "wireframe_points",
@@ -375,6 +385,10 @@ class Labels:
             if all_int
             else np.asarray(boxes, dtype=np.float64).reshape(f, 4)
         )
+        if scale != 1.0:
+            landmarks = landmarks * scale
+            wire = wire * scale
+            poses[:, :3, 3] *= scale
         return cls(
             landmarks_3d=landmarks,
             wireframe_points=wire,
@@ -389,13 +403,35 @@ class Labels:
         )
 
 
-def read_labels(path: PathLike) -> Labels:
+LabelUnit = Literal["auto", "mm", "m"]
+_UNITS = {"mm": 1.0, "m": 1000.0}
+
+
+def _unit_scale(field: Any, unit: str, src: str) -> float:
+    """The factor to millimetres of a label file with ``"unit": field`` read as ``unit``."""
+    if field is not None and field not in _UNITS:
+        raise LabelFormatError(src, None, "unit", f"{field!r}, expected 'mm' or 'm'")
+    if unit == "auto":
+        return _UNITS[field or "mm"]
+    if unit not in _UNITS:
+        raise FreshValueError(f"unit: {unit!r}, expected 'auto', 'mm' or 'm'")
+    if field is not None and field != unit:
+        raise LabelFormatError(
+            src, None, "unit", f"the file says {field!r} but {unit!r} was asked for"
+        )
+    return _UNITS[unit]
+
+
+def read_labels(path: PathLike, unit: LabelUnit = "auto") -> Labels:
     """Reads a label file (``test.json`` / ``train.json``).
 
     Parameters
     ----------
     path : str or path-like
         The label file.
+    unit : {"auto", "mm", "m"}
+        Length unit of the file (``"auto"``: its ``"unit"`` field, else millimetres, the
+        authors' unit). Labels in metres are converted to millimetres.
 
     Returns
     -------
@@ -418,7 +454,7 @@ def read_labels(path: PathLike) -> Labels:
         obj = json.loads(text)
     except json.JSONDecodeError as e:
         raise DatasetError(f"{p}: not JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
-    return Labels.from_dict(obj, p)
+    return Labels.from_dict(obj, p, unit)
 
 
 def write_labels(labels: Labels, path: PathLike, newline: Literal["\n", "\r\n"] = "\n") -> None:
@@ -789,6 +825,8 @@ class Sequence:
         corrected ``test.json`` for satty-4-far).
     split : str
         Which label file: ``"test"`` (``test.json``, the real sequences) or ``"train"``.
+    labels_unit : {"auto", "mm", "m"}
+        Length unit of the label file (:func:`read_labels`).
 
     Notes
     -----
@@ -801,11 +839,13 @@ class Sequence:
         path: PathLike,
         labels_override: PathLike | Labels | None = None,
         split: str = "test",
+        labels_unit: LabelUnit = "auto",
     ) -> None:
         self.path = Path(path)
         if not self.path.is_dir():
             raise DatasetError(f"{self.path}: not a sequence folder")
         self.split = split
+        self.labels_unit = labels_unit
         self._override = labels_override
         self._labels: Labels | None = None
         self._periods: Periods | None = None
@@ -832,7 +872,7 @@ class Sequence:
             self._labels = (
                 self._override
                 if isinstance(self._override, Labels)
-                else read_labels(self.labels_path)
+                else read_labels(self.labels_path, self.labels_unit)
             )
         return self._labels
 
@@ -884,6 +924,8 @@ class Sequence:
         import cv2
 
         p = self.frame_paths(i).rgb
+        if not p.is_file():  # before OpenCV, which would print a warning of its own
+            raise DatasetError(f"{p}: the RGB frame {i} is missing")
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if img is None:
             raise DatasetError(f"{p}: cannot read the RGB frame {i}")
@@ -895,6 +937,8 @@ class Sequence:
         import cv2
 
         p = self.frame_paths(i).event
+        if not p.is_file():  # before OpenCV, which would print a warning of its own
+            raise DatasetError(f"{p}: the event frame {i} is missing")
         img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise DatasetError(f"{p}: cannot read the event frame {i}")

@@ -5,9 +5,16 @@ A run directory (written by ``fresh run``) holds ``predictions.jsonl`` (one
 :class:`fresh.pipeline.FrameRecord` per line) and ``manifest.json`` (the sequence path,
 methods, options, models, versions). Ground truth comes from the sequence's labels.
 
-Failures follow the paper: a frame whose RANSAC failed (fewer than 4 inliers) never
-counts as a success; its plotted errors are those of OpenCV's default zero pose
-(identity rotation, zero translation), marked with a red cross.
+Failures follow the paper: a frame whose RANSAC failed never counts as a success; its
+plotted errors are those of OpenCV's default zero pose (identity rotation, zero
+translation), marked with a red cross. What counts as a failure is the run's RANSAC
+preset's (``paper``: OpenCV's fewer than 4 inliers; ``fast``: also inliers no more than
+chance explains).
+
+A run made with ``--max-frames`` is scored on the frames it covers. Table 1's
+"Event-only w. Alg. 1" replays Alg. 1 on the event detector's boxes alone; the boxes the
+pipeline used (Alg. 1 with the RGB detector as fallback at the start) are their own
+column, with the share of frames that took the RGB box.
 """
 
 from __future__ import annotations
@@ -78,6 +85,8 @@ class SequenceResult:
     low_motion: npt.NDArray[np.bool_]
     detection: dict[str, tuple[float, float]] = field(default_factory=dict)
     """Table 1 entries: name → (mean IoU, IoU success)."""
+    fallback_share: float | None = None
+    """Share of frames whose pipeline box was the RGB fallback's."""
 
 
 def load_run(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -122,11 +131,18 @@ def evaluate_run(
     from fresh.dataset import Sequence as FreshSequence
 
     path = Path(sequence_path or manifest["sequence"])
-    seq = FreshSequence(path, labels_override=manifest.get("labels_override"))
+    seq = FreshSequence(
+        path,
+        labels_override=manifest.get("labels_override"),
+        labels_unit=manifest.get("labels_unit", "auto"),
+    )
     labels = seq.labels
     n = labels.num_frames
-    t_true = labels.translation
-    r_true = labels.rotation
+    run_frames = manifest.get("frames")
+    if isinstance(run_frames, int) and 0 < run_frames < n:
+        n = run_frames  # a run of the first frames only (--max-frames)
+    t_true = labels.translation[:n]
+    r_true = labels.rotation[:n]
     periods = seq.periods
     harsh = periods.mask("harsh_lighting", n)
     low = periods.mask("low_motion", n)
@@ -137,6 +153,7 @@ def evaluate_run(
         by_method.setdefault(r["method"], {})[int(r["frame"])] = r
     methods: dict[str, MethodResult] = {}
     detection: dict[str, tuple[float, float]] = {}
+    fallback_share: float | None = None
     for method, frames in by_method.items():
         missing = sorted(set(range(n)) - set(frames))
         if missing:
@@ -175,25 +192,43 @@ def evaluate_run(
             u_event=np.array([np.nan if r.get("u_event") is None else r["u_event"] for r in recs]),
             branches=[str(r.get("branch", "")) for r in recs],
         )
-        if not detection:
-            gt = labels.bbox.astype(np.float64)
+        if not detection and method != "rgb-only":  # rgb-only may crop its own box
+            gt = labels.bbox[:n].astype(np.float64)
 
             def boxes(
                 key: str, recs: list[dict[str, Any]] = recs
             ) -> npt.NDArray[np.float64] | None:
                 vals = [r.get(key) for r in recs]
+                if key == "event_bbox_raw":  # None: the event detector found nothing
+                    vals = [[] if v is None else v for v in vals]
                 if any(v is None for v in vals):
                     return None
+                # a frame without a box (no detection yet) scores IoU 0
+                vals = [v if len(v) == 4 else [0.0, 0.0, 0.0, 0.0] for v in vals]
                 return np.asarray(vals, dtype=np.float64).reshape(n, 4)
 
             for title, key in (
                 ("RGB-only", "rgb_bbox"),
                 ("Event-only", "event_bbox_raw"),
-                ("Event-only w. Alg. 1", "bbox"),
+                ("Alg. 1 + RGB fallback", "bbox"),
             ):
                 b = boxes(key)
                 if b is not None:
                     detection[title] = geometry.iou_metrics(gt, b)
+            ev = boxes("event_bbox_raw")
+            raw = [r.get("event_score_raw") for r in recs]
+            scores = [float(v) for v in raw if v is not None]
+            if ev is not None and len(scores) == n:
+                opts = manifest.get("options", {})
+                gate = geometry.BoxGate(
+                    float(opts.get("score_threshold", 0.98)),
+                    float(opts.get("iou_threshold", 0.6)),
+                )
+                gated = np.array(
+                    [gate.update(b, sc).bbox for b, sc in zip(ev, scores, strict=True)]
+                )
+                detection["Event-only w. Alg. 1"] = geometry.iou_metrics(gt, gated)
+            fallback_share = float(np.mean([r.get("box_source") == "fallback" for r in recs]))
     return SequenceResult(
         name=path.name,
         num_frames=n,
@@ -201,11 +236,12 @@ def evaluate_run(
         harsh=harsh,
         low_motion=low,
         detection=detection,
+        fallback_share=fallback_share,
     )
 
 
-def _fmt(v: float | None) -> str:
-    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
+def _fmt(v: float | None, digits: int = 2) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
 def _table(header: list[str], rows: list[list[str]], kind: str) -> str:
@@ -277,16 +313,23 @@ def table2_rows(
 
 
 def table1_rows(results: Sequence[SequenceResult]) -> tuple[list[str], list[list[str]]]:
-    """Table 1: mean IoU ξ̄ and IoU success Ξ averaged over sequences."""
-    names = ["RGB-only", "Event-only", "Event-only w. Alg. 1"]
+    """Table 1: mean IoU ξ̄ and IoU success Ξ averaged over sequences, for the RGB and
+    event detectors, Alg. 1 on the event boxes alone, and the pipeline's boxes (Alg. 1
+    with the RGB fallback), whose row "RGB fallback frames" says how often the RGB box
+    was taken. Three decimals: the columns differ in the second."""
+    names = ["RGB-only", "Event-only", "Event-only w. Alg. 1", "Alg. 1 + RGB fallback"]
     header = ["", *names]
     rows = []
     for i, sym in enumerate(("mean IoU", "IoU success (>0.5)")):
         row = [sym]
         for nme in names:
             vals = [r.detection[nme][i] for r in results if nme in r.detection]
-            row.append(_fmt(float(np.mean(vals)) if vals else None))
+            row.append(_fmt(float(np.mean(vals)) if vals else None, 3))
         rows.append(row)
+    shares = [r.fallback_share for r in results if r.fallback_share is not None]
+    row = ["RGB fallback frames", "–", "–", "–"]
+    row.append(_fmt(float(np.mean(shares)) if shares else None, 3))
+    rows.append(row)
     return header, rows
 
 

@@ -13,9 +13,10 @@ dropout samples from its MC twin); then
 - ``ransac-fusion``: the CMKD check, and the channel of lower uncertainty when the
   channels disagree (:func:`fresh.geometry.fuse`).
 
-One inference pass serves every method. Every paper and authors'-code variant is an
-option of :class:`PipelineOptions` with the paper's value as default
-(:meth:`PipelineOptions.authors_code` gives the code's).
+One inference pass serves every method. Every choice of the method is an option of
+:class:`PipelineOptions`: the defaults are the paper's hyperparameters with the fast
+RANSAC preset; :meth:`PipelineOptions.paper` is exactly what the paper ran (OpenCV's
+RANSAC included) and :meth:`PipelineOptions.authors_code` the authors' code's values.
 """
 
 from __future__ import annotations
@@ -61,7 +62,8 @@ class Detection:
 
 @dataclass(frozen=True)
 class PipelineOptions:
-    """Hyperparameters, paper values by default.
+    """Every choice of the method: the paper's hyperparameters by default, with the fast
+    RANSAC preset (:meth:`paper` sets the paper's RANSAC too).
 
     Attributes
     ----------
@@ -81,11 +83,15 @@ class PipelineOptions:
         Alg. 1 (0.98, 0.6).
     rgb_fallback : bool
         Use the RGB detector while the event detector has had no strong detection.
+    rgb_only_box : {"gated", "rgb"}
+        The box ``rgb-only`` crops with: the event-gated one, as in the paper (one box
+        serves both channels), or the RGB detector's own (an RGB-only system).
     threshold_px : float
         RANSAC reprojection threshold (20 px).
-    preset : str
-        RANSAC preset of :func:`fresh.geometry.ransac_pnp` (``"paper"``: EPnP minimal
-        solver, 10,000 iterations).
+    preset : {"fast", "paper", "fixed-10k"}
+        RANSAC preset of :func:`fresh.geometry.ransac_pnp` (``"paper"``: OpenCV's
+        ``solvePnPRansac`` with EPnP and its success rule, as the paper ran it;
+        ``"fast"``: P3P + LO, adaptive, successes only beyond chance).
     seed : int
         RANSAC seed.
     """
@@ -98,9 +104,34 @@ class PipelineOptions:
     score_threshold: float = 0.98
     iou_threshold: float = 0.6
     rgb_fallback: bool = True
+    rgb_only_box: Literal["gated", "rgb"] = "gated"
     threshold_px: float = 20.0
-    preset: str = "paper"
+    preset: str = "fast"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        checks: list[tuple[str, Any, tuple[Any, ...]]] = [
+            ("aggregation", self.aggregation, ("mean", "median")),
+            ("mc", self.mc, ("always", "on_disagreement")),
+            ("rgb_only_box", self.rgb_only_box, ("gated", "rgb")),
+            ("preset", self.preset, tuple(geometry.PRESETS)),
+        ]
+        for name, value, allowed in checks:
+            if value not in allowed:
+                raise FreshValueError(f"{name}: {value!r}, expected one of {list(allowed)}")
+        if self.mc_samples < 2:
+            raise FreshValueError(f"mc_samples: {self.mc_samples}, must be ≥ 2")
+        for name in ("alpha", "k_sigma", "threshold_px"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise FreshValueError(f"{name}: {v}, must be finite and positive")
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> PipelineOptions:
+        """Exactly what the paper ran: its hyperparameters (α 0.2, k 3, mean, Q 32,
+        Alg. 1 at 0.98 / 0.6 with the RGB fallback, one event-gated box for both
+        channels) and OpenCV's RANSAC with its success rule (preset ``paper``)."""
+        return replace(cls(preset="paper"), **overrides)
 
     @classmethod
     def authors_code(cls, **overrides: Any) -> PipelineOptions:
@@ -260,6 +291,11 @@ def _f(v: Any) -> float | None:
     return None if v is None else float(v)
 
 
+def _has_area(box: Any) -> bool:
+    b = np.asarray(box, dtype=np.float64).reshape(-1)
+    return bool(len(b) == 4 and b[2] > b[0] and b[3] > b[1])
+
+
 def _l(v: Any) -> list[float] | None:
     return None if v is None else [float(x) for x in np.asarray(v).reshape(-1)]
 
@@ -395,14 +431,17 @@ class Pipeline:
 
     def _ransac(self, points_2d: npt.NDArray[np.float64], channels: Any = None) -> Any:
         l3 = self.landmarks_3d
+        ids = np.arange(len(l3))
         if channels is not None:
             l3 = np.concatenate([l3, l3])
+            ids = np.concatenate([ids, ids])
         o = self.options
         return geometry.ransac_pnp(
             points_2d,
             l3,
             self.K,
             channels=channels,
+            landmark_ids=ids,
             threshold_px=o.threshold_px,
             preset=o.preset,  # type: ignore[arg-type]
             seed=o.seed,
@@ -446,12 +485,25 @@ class Pipeline:
         det_e, det_r, gated = detection.event, detection.rgb, detection.gated
         times = dict(detection.times_s)
         box = gated.bbox
+        if not _has_area(box):
+            return self._no_detection(frame, detection)
 
         t0 = time.perf_counter()
         lm_r = m.landmarks_rgb.predict(frame.rgb, box)
         lm_e = m.landmarks_event.predict(frame.event, box)
-        times["landmarks"] = time.perf_counter() - t0
         kp_r, kp_e = lm_r.keypoints, lm_e.keypoints
+        # rgb-only on the RGB detector's own box (an RGB-only system), when asked for
+        kp_r_only, rgb_only_box = kp_r, box
+        if (
+            o.rgb_only_box == "rgb"
+            and "rgb-only" in self.methods
+            and det_r is not None
+            and det_r.box is not None
+            and _has_area(det_r.box)
+        ):
+            rgb_only_box = det_r.box
+            kp_r_only = m.landmarks_rgb.predict(frame.rgb, rgb_only_box).keypoints
+        times["landmarks"] = time.perf_counter() - t0
 
         cmkd = geometry.cmkd(kp_r, kp_e)
         thr = geometry.cmkd_threshold(box, o.alpha)
@@ -487,7 +539,7 @@ class Pipeline:
             t0 = time.perf_counter()
             reason = ""
             if method == "rgb-only":
-                r, branch = self._ransac(kp_r), "rgb"
+                r, branch = self._ransac(kp_r_only), "rgb"
             elif method == "event-only":
                 r, branch = self._ransac(kp_e), "event"
             elif method == "ransac-fusion-prime":
@@ -516,6 +568,9 @@ class Pipeline:
             if method == "event-only":  # one channel: id 0 is the event channel here
                 n_rgb, n_event = 0, n_rgb
             rec_times = dict(times, fusion=time.perf_counter() - t0)
+            own = common
+            if method == "rgb-only" and rgb_only_box is not box:
+                own = dict(common, bbox=_l(rgb_only_box), box_source="rgb-detector")
             out[method] = FrameRecord(
                 method=method,
                 success=bool(r.success),
@@ -528,9 +583,39 @@ class Pipeline:
                 branch=branch,
                 reason=reason,
                 times_s=rec_times,
-                **common,  # type: ignore[arg-type]
+                **own,  # type: ignore[arg-type]
             )
         return out
+
+    def _no_detection(self, frame: FrameInputs, detection: Detection) -> dict[str, FrameRecord]:
+        """Failed records for a frame without a box to crop (no detector has found the
+        target yet): status ``no_detection``, no pose, no keypoints."""
+        det_e, det_r = detection.event, detection.rgb
+        return {
+            method: FrameRecord(
+                frame=frame.index,
+                method=method,
+                success=False,
+                status="no_detection",
+                rotation=None,
+                translation=None,
+                inliers_rgb=0,
+                inliers_event=0,
+                rmse_px=None,
+                bbox=[],
+                score=float(detection.gated.score),
+                box_source=detection.gated.source,
+                branch="",
+                reason="no detector has found the target yet: no box to crop",
+                event_bbox_raw=_l(det_e.box),
+                event_score_raw=float(det_e.score),
+                rgb_bbox=None if det_r is None else _l(det_r.box),
+                rgb_score=None if det_r is None else float(det_r.score),
+                t_us=frame.t_us,
+                times_s=dict(detection.times_s),
+            )
+            for method in self.methods
+        }
 
     def run_live(
         self, session: Iterable[Any], *, workers: int = 1, skip_without_rgb: bool = True

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fresh.exceptions import FreshValueError
+from fresh.exceptions import DatasetError, FreshValueError
 from fresh.pipeline import METHODS, FrameInputs, Pipeline, PipelineModels, PipelineOptions
 from fresh.targets import BUILTIN as TARGETS
 
@@ -84,16 +84,22 @@ def run_sequence(
     max_frames: int | None = None,
     workers: int = 1,
     check_landmarks: bool = True,
+    labels_unit: str = "auto",
 ) -> Path:
     """Runs ``methods`` on every frame pair of ``sequence``; returns the run directory.
 
     ``workers`` > 1 runs the per-frame work after detection on that many threads
     (:meth:`Pipeline.run`); give the models one ONNX Runtime thread each then.
     ``check_landmarks=False`` runs models whose ``landmarks_3d`` differ from the
-    labels' (:func:`fresh.pipeline.check_landmark_agreement`; refused by default)."""
+    labels' (:func:`fresh.pipeline.check_landmark_agreement`; refused by default).
+    ``labels_unit`` is the label file's length unit (:func:`fresh.dataset.read_labels`)."""
     from fresh.dataset import Sequence as FreshSequence
 
-    seq = FreshSequence(sequence, labels_override=labels_override)
+    seq = FreshSequence(
+        sequence,
+        labels_override=labels_override,
+        labels_unit=labels_unit,  # type: ignore[arg-type]
+    )
     labels = seq.labels
     target = target or guess_target(Path(sequence))
     models = models or PipelineModels.default(target)
@@ -107,6 +113,15 @@ def run_sequence(
         check_landmarks=check_landmarks,
     )
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
+    if n == 0:
+        raise DatasetError(f"{sequence}: the labels list no frames")
+    missing = [p for i in range(n) for p in seq.frame_paths(i) if not p.is_file()]
+    if missing:
+        raise DatasetError(
+            f"{sequence}: {len(missing)} of the {2 * n} frame files are missing "
+            f"(the first: {missing[0]})"
+        )
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
     frames = (FrameInputs(seq.rgb(i), seq.event(i), index=i) for i in range(n))
@@ -114,15 +129,25 @@ def run_sequence(
     if progress:
         from tqdm import tqdm
 
-        results = tqdm(results, total=n, desc=f"{Path(sequence).name}", unit="frame")
+        results = tqdm(results, total=n, desc=f"running {Path(sequence).name}", unit="frame")
     preds = out / "predictions.jsonl"
-    with preds.open("w") as f:
-        for records in results:
-            for rec in records.values():
-                f.write(json.dumps(rec.to_json()) + "\n")
+    partial = out / "predictions.jsonl.partial"
+    try:
+        with partial.open("w") as f:
+            for records in results:
+                for rec in records.values():
+                    f.write(json.dumps(rec.to_json()) + "\n")
+    except BaseException:
+        # Nothing half-written stays: the partial file goes, and the folder if it is ours.
+        partial.unlink(missing_ok=True)
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+    partial.replace(preds)
     manifest = {
         "sequence": str(Path(sequence).resolve()),
         "labels_override": None if labels_override is None else str(labels_override),
+        "labels_unit": labels_unit,
         "target": target,
         "frames": n,
         "methods": list(methods),

@@ -13,7 +13,7 @@ HELP = "time each pipeline stage and method on the demo data (frames per second)
 
 def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=48, help="frames of the demo sequence")
-    parser.add_argument("--preset", default="fast", choices=["fast", "paper", "opencv"])
+    parser.add_argument("--preset", default="fast", choices=["fast", "paper", "fixed-10k"])
     parser.add_argument("--models", type=Path, help="models folder instead of the shipped ones")
     parser.add_argument("--max-frames", type=int, default=24, help="frames to time")
     parser.add_argument(

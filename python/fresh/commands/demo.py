@@ -16,8 +16,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--preset",
         default="fast",
-        choices=["fast", "paper", "opencv"],
-        help="RANSAC preset (paper: 10,000 EPnP iterations, slow; fast: P3P + LO, adaptive)",
+        choices=["fast", "paper", "fixed-10k"],
+        help="RANSAC preset (default fast: P3P + LO, adaptive, a success only beyond chance; "
+        "paper: OpenCV's solvePnPRansac with EPnP; fixed-10k: 10,000 EPnP samples, slow)",
     )
     parser.add_argument("--models", type=Path, help="models folder instead of the shipped ones")
     parser.add_argument("--no-video", action="store_true", help="skip the overlay video")

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from fresh.pipeline import PipelineOptions
 
 NAME = "run"
 HELP = "run the pose pipeline (all four methods by default) on a FRESH-layout sequence"
@@ -20,14 +24,66 @@ def register(parser: argparse.ArgumentParser) -> None:
         choices=["rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion", "all"],
         help="method to run (repeatable; default all)",
     )
-    parser.add_argument(
+    method = parser.add_argument_group(
+        "the method's choices",
+        "defaults: the paper's hyperparameters with the fast RANSAC preset; --paper sets "
+        "exactly what the paper ran; an option given explicitly overrides either",
+    )
+    method.add_argument(
+        "--paper",
+        action="store_true",
+        help="the paper's setup: --preset paper --variant paper --mc always --rgb-fallback "
+        "--rgb-only-box gated",
+    )
+    method.add_argument(
         "--variant",
         choices=["paper", "code"],
-        default="paper",
-        help="hyperparameters of the paper (k=3, mean) or of the authors' code (k=2, median)",
+        help="hyperparameters of the paper (k=3, mean; default) or of the authors' code "
+        "(k=2, median)",
     )
-    parser.add_argument("--alpha", type=float, help="CMKD factor (default 0.2)")
-    parser.add_argument("--seed", type=int, default=0, help="RANSAC seed")
+    method.add_argument(
+        "--preset",
+        choices=["fast", "paper", "fixed-10k"],
+        help="RANSAC preset (default fast: P3P + LO, adaptive, a success only beyond chance; "
+        "paper: OpenCV's solvePnPRansac with EPnP and its 4-inlier rule; fixed-10k: "
+        "10,000 EPnP samples)",
+    )
+    method.add_argument("--alpha", type=float, help="CMKD factor (default 0.2)")
+    method.add_argument("--k-sigma", type=float, help="uncertainty = k × std (default 3)")
+    method.add_argument(
+        "--aggregation", choices=["mean", "median"], help="pooling of U (default mean)"
+    )
+    method.add_argument("--mc-samples", type=int, help="Q, MC-dropout samples (default 32)")
+    method.add_argument(
+        "--mc",
+        choices=["always", "on-disagreement"],
+        help="MC sampling every frame (default) or only when CMKD says the channels disagree",
+    )
+    method.add_argument(
+        "--rgb-fallback",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the RGB detector's box until the event detector is strong (default on)",
+    )
+    method.add_argument(
+        "--rgb-only-box",
+        choices=["gated", "rgb"],
+        help="box of rgb-only: the event-gated one as in the paper (default) or the RGB detector's",
+    )
+    method.add_argument(
+        "--score-threshold", type=float, help="Alg. 1's score threshold (default 0.98)"
+    )
+    method.add_argument("--iou-threshold", type=float, help="Alg. 1's IoU threshold (default 0.6)")
+    method.add_argument(
+        "--threshold-px", type=float, help="RANSAC reprojection threshold (default 20 px)"
+    )
+    method.add_argument("--seed", type=int, help="RANSAC seed (default 0)")
+    parser.add_argument(
+        "--labels-unit",
+        choices=["auto", "mm", "m"],
+        default="auto",
+        help="length unit of the label file (default auto: its 'unit' field, else mm)",
+    )
     parser.add_argument(
         "--threads", type=int, help="ONNX Runtime threads per model (default 1 with --workers > 1)"
     )
@@ -48,19 +104,40 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(func=run)
 
 
+def options_from_args(args: argparse.Namespace) -> PipelineOptions:
+    """The pipeline options of the command line: the base (``--paper``, ``--variant``),
+    then every option given explicitly."""
+    from fresh.pipeline import PipelineOptions
+
+    variant = args.variant or "paper"
+    if args.paper and variant == "code":
+        raise SystemExit("fresh run: --paper and --variant code contradict each other")
+    base = PipelineOptions.authors_code if variant == "code" else PipelineOptions
+    if args.paper:
+        base = PipelineOptions.paper
+    overrides = {
+        "preset": args.preset,
+        "alpha": args.alpha,
+        "k_sigma": args.k_sigma,
+        "aggregation": args.aggregation,
+        "mc_samples": args.mc_samples,
+        "mc": None if args.mc is None else args.mc.replace("-", "_"),
+        "rgb_fallback": args.rgb_fallback,
+        "rgb_only_box": args.rgb_only_box,
+        "score_threshold": args.score_threshold,
+        "iou_threshold": args.iou_threshold,
+        "threshold_px": args.threshold_px,
+        "seed": args.seed,
+    }
+    return base(**{k: v for k, v in overrides.items() if v is not None})
+
+
 def run(args: argparse.Namespace) -> int:
-    from fresh.pipeline import METHODS, PipelineModels, PipelineOptions
+    from fresh.pipeline import METHODS, PipelineModels
     from fresh.runner import default_workers, guess_target, model_threads, run_sequence
 
     methods = list(METHODS) if not args.method or "all" in args.method else args.method
-    overrides = {"seed": args.seed}
-    if args.alpha is not None:
-        overrides["alpha"] = args.alpha
-    options = (
-        PipelineOptions.authors_code(**overrides)
-        if args.variant == "code"
-        else PipelineOptions(**overrides)
-    )
+    options = options_from_args(args)
     target = args.target or guess_target(args.sequence)
     workers = args.workers or default_workers()
     threads = model_threads(workers, args.threads)
@@ -81,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
         max_frames=args.max_frames,
         workers=workers,
         check_landmarks=not args.allow_landmark_mismatch,
+        labels_unit=args.labels_unit,
     )
     print(f"fresh run: wrote {out / 'predictions.jsonl'} and {out / 'manifest.json'}")
     return 0
