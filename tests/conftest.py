@@ -2,20 +2,37 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
+#: The team's real files (labels, meshes, calibration, recordings): ``$FRESH_SHARED_DATA``,
+#: else ``../shared/data`` beside the checkout. The tests that need them are skipped
+#: without them, unless ``FRESH_REQUIRE_SHARED_DATA=1`` (CI) makes that a failure.
+SHARED_DATA = Path(os.environ.get("FRESH_SHARED_DATA") or REPO.parent / "shared" / "data")
+REQUIRE_SHARED_DATA = bool(os.environ.get("FRESH_REQUIRE_SHARED_DATA"))
+
+
+def needs_shared(path: Path) -> pytest.MarkDecorator:
+    """Skips a test when ``path`` (under :data:`SHARED_DATA`) is missing, with the reason;
+    with ``FRESH_REQUIRE_SHARED_DATA`` set the test runs and fails instead."""
+    return pytest.mark.skipif(
+        not path.exists() and not REQUIRE_SHARED_DATA,
+        reason=f"needs the shared data: {path} is missing (set FRESH_SHARED_DATA)",
+    )
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """``../shared/data`` beside the repository (CI lays it there)."""
+    """:data:`SHARED_DATA`; skips the test when it is missing (fails in CI)."""
     if not SHARED_DATA.is_dir():
-        pytest.fail(f"the shared test data is missing: expected it at {SHARED_DATA}")
+        msg = f"the shared test data is missing: expected it at {SHARED_DATA} (FRESH_SHARED_DATA)"
+        if REQUIRE_SHARED_DATA:
+            pytest.fail(msg)
+        pytest.skip(msg)
     return SHARED_DATA
 
 

@@ -11,18 +11,15 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import SHARED_DATA, needs_shared
 from fresh import dataset as ds
 from fresh.cli import main
 from fresh.exceptions import DatasetError
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
 REAL_LABELS = SHARED_DATA / "fresh-labels" / "satty-4-far" / "test.json"
 GOLDEN = Path(__file__).resolve().parent / "golden" / "labels_tiny.json"
 
-needs_real = pytest.mark.skipif(
-    not REAL_LABELS.is_file(), reason=f"real FRESH labels not found at {REAL_LABELS}"
-)
+needs_real = needs_shared(REAL_LABELS)
 
 SIZE = (80, 72)  # small synthetic frames (width, height)
 

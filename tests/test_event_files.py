@@ -218,3 +218,16 @@ def test_cli_info_convert_transcode(shared_data: Path, tmp_path: Path) -> None:
     bad = run_cli("convert", str(tmp_path / "missing.raw"), "--out", str(tmp_path / "x"))
     assert bad.returncode == 1 and "missing.raw" in bad.stderr
     assert run_cli("convert").returncode == 2
+
+
+def test_iter_chunks_start_at_the_first_events_window(tmp_path):
+    t0 = 1_605_537_493_718_345
+    n = 50
+    ev = fe.make_events(
+        t0 + np.arange(n) * 1000, np.arange(n) % 64, np.arange(n) % 48, np.arange(n) % 2
+    )
+    path = tmp_path / "epoch.csv"
+    fe.write(path, ev, width=64, height=48)
+    chunks = list(fe.iter_chunks(path, window_us=10_000, width=64, height=48))
+    assert chunks[0].t_start_us == t0 // 10_000 * 10_000
+    assert len(chunks) <= 6 and sum(len(c.events) for c in chunks) == n

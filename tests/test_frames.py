@@ -155,3 +155,19 @@ def test_png_refuses_two_channel_frames(tmp_path: Path, rng: np.random.Generator
     fr = fe.frames(ev, width=W, height=H, mode="polarity")
     with pytest.raises(FreshValueError, match="one channel"):
         fe.save_frames(tmp_path / "x", fr)
+
+
+def test_epoch_times_start_at_the_first_events_window_and_big_requests_are_refused():
+    t0 = 1_605_537_493_718_345  # the AEDAT4 sample's first event, Unix epoch µs
+    n = 100
+    t = t0 + np.arange(n) * 1000
+    ev = fe.make_events(t, np.arange(n) % W, np.arange(n) % H, np.arange(n) % 2)
+    fr = fe.frames(ev, width=W, height=H, window_us=33_333)
+    assert len(fr.frames) == 4
+    assert fr.windows_us[0][0] == t0 // 33_333 * 33_333
+    assert fr.events_per_frame.sum() == n
+    # anchored at 0 explicitly: 48 million empty frames, refused before any memory is taken
+    with pytest.raises(FreshValueError, match="more than max_output_bytes"):
+        fe.frames(ev, width=W, height=H, window_us=33_333, t0_us=0)
+    with pytest.raises(FreshValueError, match="raise the limit"):
+        fe.frames(ev, width=W, height=H, window_us=1, max_output_bytes=1e3)

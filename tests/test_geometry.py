@@ -493,3 +493,42 @@ def test_points_in_view_agrees_with_the_renderers_depth_buffer() -> None:
             hidden += not seen[i]
     assert 0.2 * n < hidden < 0.8 * n  # both kinds occur
     assert agree / n >= 0.95, (agree, n)
+
+
+def _yaml_list(text: str, key: str) -> list[float]:
+    """The ``data: [...]`` list under ``key`` of a ROS camera_info YAML file."""
+    import re
+
+    block = text.split(key + ":", 1)[1]
+    return [float(v) for v in re.search(r"data:\s*\[([^\]]*)\]", block).group(1).split(",")]  # type: ignore[union-attr]
+
+
+def test_the_rigs_eight_coefficient_distortion(shared_data):
+    """The raw FRESH calibration's rational model (8 coefficients): points projected by
+    OpenCV through it give back the pose."""
+    text = (shared_data / "fresh-calibration" / "calibration-event.yml").read_text()
+    K = np.reshape(_yaml_list(text, "camera_matrix"), (3, 3))
+    dist = np.asarray(_yaml_list(text, "distortion_coefficients"))
+    assert len(dist) == 8
+    # the rational terms too, so that all eight count
+    dist8 = dist + np.r_[0, 0, 0, 0, 0, 0.05, -0.02, 0.01]
+    rng = np.random.default_rng(8)
+    P = rng.uniform(-50, 50, (18, 3))
+    rvec, t = np.array([0.3, -0.4, 0.2]), np.array([10.0, -5.0, 600.0])
+    for d in (dist, dist8):
+        uv, _ = cv2.projectPoints(P, rvec, t, K, d)
+        r = g.solve_pnp(uv.reshape(-1, 2), P, K, distortion=d)
+        assert r.success
+        np.testing.assert_allclose(r.translation, t, atol=1e-6)
+        np.testing.assert_allclose(r.rotation, cv2.Rodrigues(rvec)[0], atol=1e-9)
+    with pytest.raises(FreshValueError, match="at most 8"):
+        g.solve_pnp(uv.reshape(-1, 2), P, K, distortion=np.zeros(12))
+
+
+def test_a_native_panic_is_a_fresh_error():
+    import fresh
+    from fresh import _fresh
+
+    with pytest.raises(fresh.FreshInternalError, match=r"internal error.*boom 42"):
+        _fresh._debug_panic("boom 42")
+    assert issubclass(fresh.FreshInternalError, fresh.FreshError)

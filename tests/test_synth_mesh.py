@@ -14,11 +14,11 @@ _fresh = pytest.importorskip("fresh._fresh")
 if not hasattr(_fresh.SynthTarget, "from_mesh"):  # bindings not rebuilt yet
     pytest.skip("fresh._fresh.SynthTarget has no from_mesh", allow_module_level=True)
 
+from conftest import SHARED_DATA, needs_shared  # noqa: E402
 from fresh import dataset, synth  # noqa: E402
 from fresh.cli import main  # noqa: E402
 from fresh.exceptions import FreshValueError  # noqa: E402
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SATTY_LABELS = SHARED_DATA / "fresh-labels" / "satty-4-far" / "test.json"
 
 HALF = 50.0
@@ -174,7 +174,7 @@ def test_cube_sequence_passes_the_checker_and_landmarks_fall_on_the_mask(
     assert spec2.camera_from_model[0, 2, 3] == pytest.approx(d["close"])
 
 
-@pytest.mark.skipif(not SATTY_LABELS.exists(), reason="shared FRESH labels not present")
+@needs_shared(SATTY_LABELS)
 def test_label_file_wireframe_becomes_the_targets(cube_obj: Path) -> None:
     labels = dataset.read_labels(SATTY_LABELS)
     t = synth.load_target(cube_obj, labels=SATTY_LABELS, name="labelled", register=False)

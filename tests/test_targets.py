@@ -12,17 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import SHARED_DATA, needs_shared
 from fresh import synth, targets
 from fresh.exceptions import FreshValueError
 from fresh.models import ModelInfo
 from fresh.pipeline import check_landmark_agreement
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
+DATA = SHARED_DATA
 SATTY_LABELS = DATA / "fresh-labels" / "satty-4-far" / "test.json"
-needs_data = pytest.mark.skipif(
-    not SATTY_LABELS.is_file(), reason="needs the shared data folder (../shared/data)"
-)
+needs_data = needs_shared(SATTY_LABELS)
 
 
 def polygon_area(points: np.ndarray) -> float:

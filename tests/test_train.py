@@ -254,7 +254,7 @@ def test_train_without_torch_says_how_to_install(
 ) -> None:
     monkeypatch.setitem(sys.modules, "torch", None)
     code = main(["train", "export", str(tmp_path / "a.pt"), str(tmp_path / "b.onnx")])
-    assert code == 1 and "fresh[train]" in capsys.readouterr().err
+    assert code == 1 and "pip install '.[train]'" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------- torch

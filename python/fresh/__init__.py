@@ -17,11 +17,24 @@ from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
-from fresh.exceptions import DatasetError, EventFileError, FreshError, FreshValueError
+from fresh.exceptions import (
+    DatasetError,
+    EventFileError,
+    FreshError,
+    FreshInternalError,
+    FreshValueError,
+)
 
 try:
     __version__ = version("fresh")
 except PackageNotFoundError:  # running from a source tree
     __version__ = "0+unknown"
 
-__all__ = ["DatasetError", "EventFileError", "FreshError", "FreshValueError", "__version__"]
+__all__ = [
+    "DatasetError",
+    "EventFileError",
+    "FreshError",
+    "FreshInternalError",
+    "FreshValueError",
+    "__version__",
+]

@@ -16,6 +16,7 @@ __all__ = [
     "EventSimulator",
     "SynthTarget",
     "__version__",
+    "_debug_panic",
     "detect_format",
     "event_frames",
     "file_info",
@@ -134,6 +135,7 @@ class _RansacSettings(TypedDict):
     prosac: bool
     zero_pose_on_failure: bool
 
+def _debug_panic(message: str) -> None: ...
 def geometry_solve_pnp(
     points_2d: _F64, points_3d: _F64, k: _F64, distortion: _F64 | None = None, refine: bool = True
 ) -> _PnpDict: ...

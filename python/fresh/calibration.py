@@ -67,7 +67,7 @@ class CameraCalibration:
     K: F64
     """(3, 3) camera matrix, pixels."""
     dist: F64
-    """OpenCV distortion coefficients ``(k1, k2, p1, p2, k3)``."""
+    """OpenCV distortion coefficients ``(k1, k2, p1, p2, k3[, k4, k5, k6])``."""
     size: tuple[int, int]
     """Image size ``(width, height)`` in pixels."""
     rms_px: float

@@ -204,7 +204,7 @@ def evaluate_run(
                 if any(v is None for v in vals):
                     return None
                 # a frame without a box (no detection yet) scores IoU 0
-                vals = [v if len(v) == 4 else [0.0, 0.0, 0.0, 0.0] for v in vals]
+                vals = [v if v is not None and len(v) == 4 else [0.0] * 4 for v in vals]
                 return np.asarray(vals, dtype=np.float64).reshape(n, 4)
 
             for title, key in (

@@ -67,6 +67,17 @@ DEFAULT_WINDOW_US = 33_333
 
 MODES = ("count", "count32", "fresh", "folded", "normalized", "polarity")
 
+#: The largest frame stack :func:`frames` makes unless told otherwise, bytes.
+MAX_OUTPUT_BYTES = 4e9
+_BYTES_PER_PIXEL = {
+    "fresh": 1,
+    "folded": 1,
+    "count": 2,
+    "count32": 4,
+    "normalized": 4,
+    "polarity": 4,
+}
+
 PathLike = str | os.PathLike[str]
 _EXT_FORMATS = {".raw": "evt3", ".csv": "csv", ".txt": "csv", ".npy": "npy"}
 
@@ -155,7 +166,7 @@ def iter_chunks(
     *,
     chunk_size: int | None = None,
     window_us: int | None = None,
-    t0_us: int = 0,
+    t0_us: int | None = None,
     width: int | None = None,
     height: int | None = None,
 ) -> Iterator[Chunk]:
@@ -164,13 +175,30 @@ def iter_chunks(
     Give ``chunk_size`` for chunks of at most that many events, or ``window_us`` for one
     chunk per window ``[t0_us + n*window_us, t0_us + (n+1)*window_us)`` (empty windows
     give empty chunks; events before ``t0_us`` come first in a chunk of their own).
-    The default is chunks of 2**20 events.
+    Without ``t0_us`` the windows start at the clock window (a multiple of
+    ``window_us`` from time 0) of the file's first event, so that a file with Unix-epoch
+    times does not begin with millions of empty chunks. The default is chunks of 2**20
+    events.
     """
+    if window_us is not None and t0_us is None:
+        t0_us = 0
+        if window_us > 0:
+            first = _fresh.ChunkReader(
+                os.fspath(path),
+                chunk_size=1,
+                window_us=None,
+                t0_us=0,
+                **_size(width, height),
+            )
+            for events, _triggers, _t0, _t1 in first:
+                if len(events):
+                    t0_us = int(events["t"][0]) // window_us * window_us
+                    break
     reader = _fresh.ChunkReader(
         os.fspath(path),
         chunk_size=chunk_size,
         window_us=window_us,
-        t0_us=t0_us,
+        t0_us=0 if t0_us is None else t0_us,
         **_size(width, height),
     )
     for events, triggers, t_start, t_end in reader:
@@ -296,13 +324,14 @@ def frames(
     width: int,
     height: int,
     mode: str = "fresh",
-    t0_us: int = 0,
+    t0_us: int | None = None,
     window_us: int = DEFAULT_WINDOW_US,
     count: int | None = None,
     timestamps_us: npt.ArrayLike | None = None,
     contrast: int = 127,
     percentile: float | None = None,
     warp: npt.ArrayLike | None = None,
+    max_output_bytes: float = MAX_OUTPUT_BYTES,
 ) -> EventFrames:
     """Turns events (sorted by ``t``) into one frame per window.
 
@@ -317,7 +346,9 @@ def frames(
         One of :data:`MODES` (see the module documentation).
     t0_us, window_us, count:
         Regular windows ``[t0_us + n*window_us, t0_us + (n+1)*window_us)``, ``count`` of
-        them (default: up to the last event).
+        them (default: up to the last event). Without ``t0_us``: the clock window (a
+        multiple of ``window_us`` from time 0) of the first event, so that Unix-epoch
+        times do not give millions of empty leading frames.
     timestamps_us:
         Frame times instead: window ``n`` is ``[timestamps_us[n] - window_us,
         timestamps_us[n])``.
@@ -327,6 +358,9 @@ def frames(
         ``normalized`` mode: clip at this percentile of the non-zero counts.
     warp:
         2×3 affine event → frame map (the event → RGB alignment), applied before binning.
+    max_output_bytes:
+        Largest frame stack made (default 4 GB: frames × width × height × bytes per
+        pixel); a larger request is refused with the numbers before any memory is taken.
     """
     if mode not in MODES:
         raise FreshValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -338,6 +372,24 @@ def frames(
         ends = np.ascontiguousarray(timestamps_us, dtype=np.int64)
         if ends.ndim != 1:
             raise FreshValueError(f"timestamps_us must be 1-D, got shape {ends.shape}")
+    if window_us <= 0:
+        raise FreshValueError(f"window_us must be positive, got {window_us}")
+    if t0_us is None:
+        t0_us = int(ev["t"][0]) // window_us * window_us if len(ev) and ends is None else 0
+    if ends is not None:
+        n_frames = len(ends)
+    elif count is not None:
+        n_frames = int(count)
+    else:
+        n_frames = (int(ev["t"][-1]) - t0_us) // window_us + 1 if len(ev) else 0
+    bpp = _BYTES_PER_PIXEL.get(mode, 4)
+    total = max(n_frames, 0) * int(width) * int(height) * bpp
+    if total > max_output_bytes:
+        raise FreshValueError(
+            f"the frames would hold {n_frames} windows, {total / 1e9:.2f} GB, more than "
+            f"max_output_bytes = {max_output_bytes / 1e9:.2f} GB: check window_us and t0_us "
+            "(or timestamps_us), or raise the limit"
+        )
     warp6 = None
     if warp is not None:
         w = np.asarray(warp, dtype=np.float64)

@@ -14,7 +14,13 @@ The native module raises these same classes (it imports them from here).
 
 from __future__ import annotations
 
-__all__ = ["DatasetError", "EventFileError", "FreshError", "FreshValueError"]
+__all__ = [
+    "DatasetError",
+    "EventFileError",
+    "FreshError",
+    "FreshInternalError",
+    "FreshValueError",
+]
 
 
 class FreshError(Exception):
@@ -27,6 +33,11 @@ class EventFileError(FreshError):
 
 class FreshValueError(FreshError, ValueError):
     """An argument has the wrong shape, type or value."""
+
+
+class FreshInternalError(FreshError):
+    """A bug in fresh's native code (a Rust panic, with its message). Please report it
+    with the message and the call that raised it."""
 
 
 class DatasetError(FreshError):

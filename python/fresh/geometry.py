@@ -10,7 +10,7 @@ Conventions
   ``solvePnP`` and PoseLib return. ``t`` is in the unit of the 3D points (FRESH labels
   are millimetres).
 - Quaternions are scalar-first ``[w, x, y, z]``.
-- 2D points are pixels; with ``distortion`` (OpenCV order ``k1, k2, p1, p2, k3``) they
+- 2D points are pixels; with ``distortion`` (OpenCV order ``k1, k2, p1, p2[, k3[, k4, k5, k6]]``) they
   are undistorted first and the reprojection errors are measured in undistorted pixels.
 
 Every bad argument (wrong shape, NaN or infinite values, fewer than 4 points,
@@ -153,9 +153,10 @@ def _camera(K: ArrayLike, distortion: ArrayLike | None) -> tuple[np.ndarray, np.
     d = None
     if distortion is not None:
         d = _array("distortion", distortion, (None,))
-        if len(d) > 5:
+        if len(d) > 8:
             raise FreshValueError(
-                f"distortion: {len(d)} coefficients, at most 5 (k1, k2, p1, p2, k3)"
+                f"distortion: {len(d)} coefficients, at most 8 (OpenCV's k1, k2, p1, p2, "
+                "k3, k4, k5, k6; its thin-prism and tilt terms are not supported)"
             )
     return k, d
 
@@ -283,7 +284,8 @@ def solve_pnp(
     K : array_like, shape (3, 3)
         Intrinsics ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``.
     distortion : array_like, optional
-        Brown-Conrady coefficients ``k1, k2, p1, p2, k3`` (OpenCV order).
+        OpenCV's distortion coefficients ``k1, k2, p1, p2[, k3[, k4, k5, k6]]`` (its
+        rational model included, as in the raw FRESH calibration).
     refine : bool
         Run Levenberg-Marquardt after EPnP (default ``True``).
 

@@ -393,7 +393,8 @@ def write_metadata(path: PathLike, values: Mapping[str, Any]) -> ModelInfo:
         from onnx import helper
     except ImportError:
         raise FreshValueError(
-            "write_metadata needs the onnx package: pip install onnx (or fresh[test])"
+            "write_metadata needs the onnx package: pip install onnx (or, from a checkout, "
+            "pip install '.[test]')"
         ) from None
     p = Path(path)
     if not p.is_file():

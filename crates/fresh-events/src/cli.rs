@@ -15,6 +15,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::event::SensorSize;
 use crate::frames::{self, Affine2, FrameMode, FrameSpec, Windows};
 use crate::io::{self, ChunkBy, ChunkIter, Format, ReadOptions, WriteOptions};
+use std::fmt::Write as _;
+
 use crate::output::{self, McapFrameWriter, NpyStackWriter, OutputKind};
 
 /// Event-camera files and event frames, fast.
@@ -48,9 +50,12 @@ enum Command {
     ///
     /// Windows are anchored to a clock, never to the first event: either
     /// [t0 + n·window, t0 + (n+1)·window) or, with --timestamps, [τ_n − window, τ_n) for
-    /// the frame times τ_n of the RGB camera. The output kind follows --out: a folder
-    /// gets FRESH-layout PNGs (frames/NNNNN_event.png), FILE.npy one array, FILE.mcap
-    /// one foxglove.RawImage per frame.
+    /// the frame times τ_n of the RGB camera. Without --t0-us, t0 is the start of the
+    /// clock window (a multiple of the window from time 0) that holds the first event,
+    /// so a file with Unix-epoch times does not begin with millions of empty frames. The
+    /// output kind follows --out: a folder gets FRESH-layout PNGs
+    /// (frames/NNNNN_event.png), FILE.npy one array, FILE.mcap one foxglove.RawImage per
+    /// frame. An output larger than --max-output-gb (uncompressed) is refused.
     ///
     /// Example: fresh-events convert events.txt --size 800x720 --out seq/ --mode fresh
     Convert {
@@ -62,9 +67,14 @@ enum Command {
         /// Window length in microseconds (default 1/30 s).
         #[arg(long, default_value_t = frames::DEFAULT_WINDOW_US)]
         window_us: i64,
-        /// Start of window 0 in microseconds on the sensor clock.
-        #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
-        t0_us: i64,
+        /// Start of window 0 in microseconds on the sensor clock (default: the clock
+        /// window of the first event).
+        #[arg(long, allow_hyphen_values = true)]
+        t0_us: Option<i64>,
+        /// Largest output accepted, in GB of uncompressed frames (frames × width ×
+        /// height × bytes per pixel); a larger one is refused before it is written.
+        #[arg(long, default_value_t = 4.0)]
+        max_output_gb: f64,
         /// Frame times file: one time per line, or "name, time" (the FRESH
         /// timestamps.txt); each frame's window ends at its time.
         #[arg(long, conflicts_with = "t0_us")]
@@ -218,12 +228,12 @@ enum Sink {
 }
 
 impl Sink {
-    fn new(out: &Path) -> Self {
-        match OutputKind::from_path(out) {
+    fn new(out: &Path) -> anyhow::Result<Self> {
+        Ok(match OutputKind::from_path(out)? {
             OutputKind::PngDir => Sink::Png(out.to_path_buf(), None),
             OutputKind::Npy => Sink::Npy(None, out.to_path_buf()),
             OutputKind::Mcap => Sink::Mcap(None, out.to_path_buf()),
-        }
+        })
     }
 
     fn push(&mut self, f: &frames::Frames, first_index: usize) -> anyhow::Result<()> {
@@ -314,22 +324,82 @@ pub fn read_calibration(path: &Path) -> anyhow::Result<(Affine2, SensorSize)> {
     Ok((warp, SensorSize::new(size.0 as u16, size.1 as u16)))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn convert(
-    file: &Path,
-    out: &Path,
+/// What `convert` writes besides the frames' source.
+struct ConvertOptions {
     window_us: i64,
-    t0_us: i64,
+    t0_us: Option<i64>,
     timestamps: Option<(PathBuf, f64)>,
     mode: FrameMode,
     size: Option<SensorSize>,
     warp: Option<Affine2>,
+    max_output_bytes: f64,
     quiet: bool,
-) -> anyhow::Result<()> {
+}
+
+/// The start of the clock window that holds the file's first event (0 for a file
+/// without events): `floor(t_first / window) · window`.
+fn first_window_start_us(
+    file: &Path,
+    options: &ReadOptions,
+    window_us: i64,
+) -> anyhow::Result<i64> {
+    let mut decoder = io::open(file, options)?;
+    let mut chunk = io::Chunk::default();
+    while chunk.events.is_empty() && decoder.decode(1024, &mut chunk)? {}
+    Ok(chunk
+        .events
+        .first()
+        .map_or(0, |e| e.t_us.div_euclid(window_us) * window_us))
+}
+
+/// Refuses `frames` frames of `bytes_per_frame` beyond `limit` bytes, with the numbers.
+fn check_output_size(frames: usize, bytes_per_frame: f64, limit: f64) -> anyhow::Result<()> {
+    let total = frames as f64 * bytes_per_frame;
+    if total > limit {
+        bail!(
+            "the output would hold {frames} frames, {:.2} GB uncompressed, more than \
+             --max-output-gb {:.2}: check --window-us and --t0-us (or --timestamps), or \
+             raise the limit",
+            total / 1e9,
+            limit / 1e9
+        );
+    }
+    Ok(())
+}
+
+fn convert(file: &Path, out: &Path, o: ConvertOptions) -> anyhow::Result<()> {
+    let ConvertOptions {
+        window_us,
+        t0_us,
+        timestamps,
+        mode,
+        size,
+        warp,
+        max_output_bytes,
+        quiet,
+    } = o;
     if window_us <= 0 {
         bail!("--window-us must be positive, got {window_us}");
     }
+    if !(max_output_bytes.is_finite() && max_output_bytes > 0.0) {
+        bail!("--max-output-gb must be positive");
+    }
     let options = ReadOptions::with_sensor(size);
+    let mut sink = Sink::new(out)?;
+    let t0_us = match t0_us {
+        Some(t) => t,
+        None if timestamps.is_some() => 0,
+        None => {
+            let t = first_window_start_us(file, &options, window_us)?;
+            if t != 0 {
+                eprintln!(
+                    "fresh-events: windows start at t0 = {t} us, the clock window of the \
+                     first event (--t0-us sets another start)"
+                );
+            }
+            t
+        }
+    };
     let decoder = io::open(file, &options)?;
     let sensor = size.or(decoder.sensor()).with_context(|| {
         format!(
@@ -338,7 +408,8 @@ fn convert(
         )
     })?;
     let pb = progress(quiet, "converting");
-    let mut sink = Sink::new(out);
+    let bytes_per_frame =
+        f64::from(sensor.width) * f64::from(sensor.height) * mode.bytes_per_pixel() as f64;
     let mut written = 0usize;
     let mut events_total = 0u64;
     let mut dropped = 0u64;
@@ -352,6 +423,7 @@ fn convert(
     if let Some((ts_path, unit)) = timestamps {
         // Frame times may overlap or leave gaps: read the stream, then cut.
         let ends_us = read_timestamps(&ts_path, unit)?;
+        check_output_size(ends_us.len(), bytes_per_frame, max_output_bytes)?;
         let mut chunk = io::Chunk::default();
         let mut decoder = decoder;
         while decoder.decode(1 << 20, &mut chunk)? {
@@ -390,19 +462,6 @@ fn convert(
                         count: Option<usize>,
                         next_index: &mut usize|
          -> anyhow::Result<()> {
-            while *next_index < first {
-                let gap = (first - *next_index).min(WINDOWS_PER_BATCH as usize);
-                let f = frames::build(
-                    &[],
-                    &spec_for(Windows::Regular {
-                        t0_us: t0_us + *next_index as i64 * window_us,
-                        window_us,
-                        count: Some(gap),
-                    }),
-                )?;
-                sink.push(&f, *next_index)?;
-                *next_index += gap;
-            }
             let f = frames::build(
                 events,
                 &spec_for(Windows::Regular {
@@ -411,6 +470,21 @@ fn convert(
                     count,
                 }),
             )?;
+            // The frames up to this batch's end, counted before any of them is written.
+            check_output_size(first + f.count, bytes_per_frame, max_output_bytes)?;
+            while *next_index < first {
+                let gap = (first - *next_index).min(WINDOWS_PER_BATCH as usize);
+                let g = frames::build(
+                    &[],
+                    &spec_for(Windows::Regular {
+                        t0_us: t0_us + *next_index as i64 * window_us,
+                        window_us,
+                        count: Some(gap),
+                    }),
+                )?;
+                sink.push(&g, *next_index)?;
+                *next_index += gap;
+            }
             events_total += f.events_per_frame.iter().sum::<u64>();
             dropped += f.dropped_outside;
             sink.push(&f, first)?;
@@ -527,9 +601,9 @@ fn info_cmd(file: &Path, size: Option<SensorSize>, json: bool) -> anyhow::Result
     } else {
         0.0
     };
-    if json {
+    let text = if json {
         let opt = |v: Option<i64>| v.map_or("null".to_string(), |v| v.to_string());
-        println!(
+        let mut text = format!(
             "{{\"path\": {:?}, \"format\": \"{}\", \"width\": {}, \"height\": {}, \"event_count\": {}, \"trigger_count\": {}, \"positive_fraction\": {}, \"t_first_us\": {}, \"t_last_us\": {}, \"duration_us\": {}, \"rate_per_s\": {}, \"file_bytes\": {}}}",
             file.display().to_string(),
             info.format,
@@ -544,23 +618,44 @@ fn info_cmd(file: &Path, size: Option<SensorSize>, json: bool) -> anyhow::Result
             info.rate_per_s(),
             info.file_bytes
         );
+        text.push('\n');
+        text
     } else {
-        println!("file:      {}", file.display());
-        println!("format:    {}", info.format);
-        println!("sensor:    {sensor}");
-        println!("events:    {} ({positive:.2} % positive)", info.event_count);
-        println!("triggers:  {}", info.trigger_count);
+        let mut t = String::new();
+        let _ = writeln!(t, "file:      {}", file.display());
+        let _ = writeln!(t, "format:    {}", info.format);
+        let _ = writeln!(t, "sensor:    {sensor}");
+        let _ = writeln!(
+            t,
+            "events:    {} ({positive:.2} % positive)",
+            info.event_count
+        );
+        let _ = writeln!(t, "triggers:  {}", info.trigger_count);
         match (info.t_first_us, info.t_last_us) {
             (Some(a), Some(b)) => {
-                println!("time:      {a} .. {b} us");
-                println!("duration:  {:.6} s", info.duration_us() as f64 * 1e-6);
-                println!("rate:      {:.3} M events/s", info.rate_per_s() * 1e-6);
+                let _ = writeln!(t, "time:      {a} .. {b} us");
+                let _ = writeln!(t, "duration:  {:.6} s", info.duration_us() as f64 * 1e-6);
+                let _ = writeln!(t, "rate:      {:.3} M events/s", info.rate_per_s() * 1e-6);
             }
-            _ => println!("time:      no events"),
+            _ => {
+                let _ = writeln!(t, "time:      no events");
+            }
         }
-        println!("size:      {} bytes", info.file_bytes);
+        let _ = writeln!(t, "size:      {} bytes", info.file_bytes);
+        t
+    };
+    write_stdout(&text)
+}
+
+/// Writes `text` to standard output; a closed pipe (`fresh-events info F | head -1`)
+/// ends the command quietly, as Unix tools do, instead of panicking in `println!`.
+fn write_stdout(text: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
     }
-    Ok(())
 }
 
 /// Runs the command line on `args` (the first one is the program name); returns the
@@ -593,6 +688,7 @@ where
             size,
             warp,
             calibration,
+            max_output_gb,
             quiet,
         } => {
             let calibrated = calibration.as_deref().map(read_calibration).transpose();
@@ -626,13 +722,16 @@ where
                     convert(
                         &file,
                         &out,
-                        window_us,
-                        t0_us,
-                        timestamps.map(|p| (p, unit)),
-                        mode,
-                        size,
-                        warp,
-                        quiet,
+                        ConvertOptions {
+                            window_us,
+                            t0_us,
+                            timestamps: timestamps.map(|p| (p, unit)),
+                            mode,
+                            size,
+                            warp,
+                            max_output_bytes: max_output_gb * 1e9,
+                            quiet,
+                        },
                     )
                 })
         }

@@ -155,6 +155,17 @@ pub enum FrameMode {
 }
 
 impl FrameMode {
+    /// Bytes of one pixel of a frame of this mode (all channels).
+    pub fn bytes_per_pixel(&self) -> usize {
+        match self {
+            FrameMode::Count { wide: false } => 2,
+            FrameMode::Count { wide: true } => 4,
+            FrameMode::Fresh { .. } | FrameMode::Folded { .. } => 1,
+            FrameMode::Normalized(_) => 4,
+            FrameMode::Polarity => 4,
+        }
+    }
+
     /// Parses a mode name (`count`, `count32`, `fresh`, `folded`, `normalized`, `polarity`).
     pub fn from_name(name: &str, contrast: u8, percentile: Option<f64>) -> Result<Self> {
         Ok(match name {

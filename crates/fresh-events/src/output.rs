@@ -32,16 +32,27 @@ pub enum OutputKind {
 }
 
 impl OutputKind {
-    /// Chooses the kind from a destination path: `.npy`, `.mcap`, else a folder.
-    pub fn from_path(path: &Path) -> Self {
+    /// Chooses the kind from a destination path: `.npy`, `.mcap`, a folder (no
+    /// extension, or an existing directory); any other extension is an error that lists
+    /// the supported ones (it is not silently a folder of PNGs).
+    pub fn from_path(path: &Path) -> Result<Self> {
         match path
             .extension()
             .and_then(|e| e.to_str())
             .map(str::to_ascii_lowercase)
         {
-            Some(e) if e == "npy" => OutputKind::Npy,
-            Some(e) if e == "mcap" => OutputKind::Mcap,
-            _ => OutputKind::PngDir,
+            Some(e) if e == "npy" => Ok(OutputKind::Npy),
+            Some(e) if e == "mcap" => Ok(OutputKind::Mcap),
+            None => Ok(OutputKind::PngDir),
+            Some(_) if path.is_dir() => Ok(OutputKind::PngDir),
+            Some(e) => Err(EventError::invalid(
+                "out",
+                format!(
+                    "{}: unsupported output extension .{e}; write a folder (PNG frames in \
+                     the FRESH layout), FILE.npy or FILE.mcap",
+                    path.display()
+                ),
+            )),
         }
     }
 }

@@ -13,19 +13,29 @@ use std::path::{Path, PathBuf};
 
 use fresh_events::io::{self, Chunk, Format, ReadOptions};
 
-fn data_dir() -> PathBuf {
+/// The real event files: `$FRESH_SHARED_DATA/events`, else `shared/data/events` in an
+/// ancestor of the crate. Without them the tests are skipped with a message, unless
+/// `FRESH_REQUIRE_SHARED_DATA=1` (CI) makes that a failure.
+fn data_dir() -> Option<PathBuf> {
     let start = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for dir in start.ancestors() {
-        let candidate = dir.join("shared/data/events");
-        if candidate.is_dir() {
-            return candidate;
-        }
+    let from_env = std::env::var_os("FRESH_SHARED_DATA").map(|d| PathBuf::from(d).join("events"));
+    let found = from_env
+        .into_iter()
+        .chain(start.ancestors().map(|dir| dir.join("shared/data/events")))
+        .find(|c| c.is_dir());
+    if found.is_none() {
+        let msg = format!(
+            "no real event files: neither $FRESH_SHARED_DATA/events nor shared/data/events in \
+             an ancestor of {} (the shared data lies beside the checkout, <repo>/../shared/data)",
+            start.display()
+        );
+        assert!(
+            std::env::var_os("FRESH_REQUIRE_SHARED_DATA").is_none(),
+            "{msg}; FRESH_REQUIRE_SHARED_DATA is set"
+        );
+        eprintln!("skipped: {msg}");
     }
-    panic!(
-        "no `shared/data/events` folder in any ancestor of {}: the real event files must lie \
-         beside the repository checkout (<repo>/../shared/data/events)",
-        start.display()
-    );
+    found
 }
 
 /// FNV-1a 64 over (t i64 LE, x u16 LE, y u16 LE, p u8) of each event.
@@ -73,7 +83,8 @@ struct Expect {
 }
 
 fn check(x: Expect) {
-    let path = data_dir().join(x.name);
+    let Some(dir) = data_dir() else { return };
+    let path = dir.join(x.name);
     assert_eq!(io::detect_format(&path).unwrap(), x.format, "{}", x.name);
     // Small chunks exercise the resumable decoding.
     let mut d = io::open(&path, &ReadOptions::default()).unwrap();
@@ -205,15 +216,17 @@ fn aedat4_dvxplorer() {
         positive_pct: None,
         monotonic: false,
     });
-    let path = data_dir().join("dvxplorer_320x240.aedat4");
+    let Some(dir) = data_dir() else { return };
+    let path = dir.join("dvxplorer_320x240.aedat4");
     let d = io::open(&path, &ReadOptions::default()).unwrap();
     assert_eq!(d.sensor(), Some(fresh_events::SensorSize::new(320, 240)));
 }
 
 #[test]
 fn sensors_from_headers() {
+    let Some(dir) = data_dir() else { return };
     let s = |n: &str| {
-        io::open(&data_dir().join(n), &ReadOptions::default())
+        io::open(&dir.join(n), &ReadOptions::default())
             .unwrap()
             .sensor()
     };

@@ -9,12 +9,13 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::error::{GeometryError, Result, check_finite};
 
-/// Brown-Conrady lens distortion (the OpenCV "plumb bob" model with five coefficients),
-/// applied to normalised points, never to images.
+/// Brown-Conrady lens distortion with OpenCV's rational radial term (its models of 4, 5
+/// and 8 coefficients), applied to normalised points, never to images.
 ///
-/// `x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2 x²)`,
-/// `y_d = y (1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2 y²) + 2 p2 x y`
-/// (Brown 1966, "Decentering distortion of lenses").
+/// `x_d = x · ρ + 2 p1 x y + p2 (r² + 2 x²)`, `y_d = y · ρ + p1 (r² + 2 y²) + 2 p2 x y`
+/// with `ρ = (1 + k1 r² + k2 r⁴ + k3 r⁶) / (1 + k4 r² + k5 r⁴ + k6 r⁶)` (Brown 1966,
+/// "Decentering distortion of lenses"; the denominator is OpenCV's
+/// `CALIB_RATIONAL_MODEL`, which the raw FRESH calibration uses).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct BrownConrady {
     /// Radial coefficient of r².
@@ -27,17 +28,26 @@ pub struct BrownConrady {
     pub p2: f64,
     /// Radial coefficient of r⁶.
     pub k3: f64,
+    /// Rational denominator's coefficient of r².
+    pub k4: f64,
+    /// Rational denominator's coefficient of r⁴.
+    pub k5: f64,
+    /// Rational denominator's coefficient of r⁶.
+    pub k6: f64,
 }
 
 impl BrownConrady {
-    /// From OpenCV's coefficient order `[k1, k2, p1, p2, k3]` (missing ones are zero).
+    /// From OpenCV's coefficient order `[k1, k2, p1, p2, k3, k4, k5, k6]` (4, 5 or 8
+    /// of them; missing ones are zero). The thin-prism and tilt terms of OpenCV's 12-
+    /// and 14-coefficient models are refused.
     pub fn from_opencv(coefficients: &[f64]) -> Result<Self> {
         check_finite("distortion", coefficients)?;
-        if coefficients.len() > 5 {
+        if coefficients.len() > 8 {
             return Err(crate::error::invalid(
                 "distortion",
                 format!("{} coefficients", coefficients.len()),
-                "at most 5 (k1, k2, p1, p2, k3) are supported",
+                "at most 8 (k1, k2, p1, p2, k3, k4, k5, k6) are supported: OpenCV's \
+                 thin-prism and tilt terms are not",
             ));
         }
         let c = |i: usize| coefficients.get(i).copied().unwrap_or(0.0);
@@ -47,7 +57,18 @@ impl BrownConrady {
             p1: c(2),
             p2: c(3),
             k3: c(4),
+            k4: c(5),
+            k5: c(6),
+            k6: c(7),
         })
+    }
+
+    /// The radial factor `ρ(r²)`.
+    #[inline]
+    fn radial(&self, r2: f64) -> f64 {
+        let num = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let den = 1.0 + r2 * (self.k4 + r2 * (self.k5 + r2 * self.k6));
+        num / den
     }
 
     /// True when every coefficient is zero.
@@ -59,7 +80,7 @@ impl BrownConrady {
     pub fn distort(&self, p: Vector2<f64>) -> Vector2<f64> {
         let (x, y) = (p.x, p.y);
         let r2 = x * x + y * y;
-        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let radial = self.radial(r2);
         Vector2::new(
             x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x),
             y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y,
@@ -73,7 +94,7 @@ impl BrownConrady {
         for _ in 0..20 {
             let (x, y) = (p.x, p.y);
             let r2 = x * x + y * y;
-            let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+            let radial = self.radial(r2);
             let dx = 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x);
             let dy = self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y;
             p = Vector2::new((distorted.x - dx) / radial, (distorted.y - dy) / radial);
@@ -367,11 +388,26 @@ mod tests {
             k2: 0.05,
             p1: 1e-3,
             p2: -2e-3,
-            k3: 0.0,
+            ..BrownConrady::default()
         };
         let p = Vector2::new(0.2, -0.15);
         let back = d.undistort(d.distort(p));
         assert!((back - p).norm() < 1e-10);
+    }
+
+    #[test]
+    fn rational_distortion() {
+        // OpenCV's order k1, k2, p1, p2, k3, k4, k5, k6.
+        let d = BrownConrady::from_opencv(&[-0.3, 0.6, 1e-3, -2e-3, -5.0, 0.1, -0.2, 0.3])
+            .expect("8 coefficients");
+        let p = Vector2::new(0.2, -0.15);
+        let r2: f64 = 0.2 * 0.2 + 0.15 * 0.15;
+        let rho = (1.0 - 0.3 * r2 + 0.6 * r2 * r2 - 5.0 * r2.powi(3))
+            / (1.0 + 0.1 * r2 - 0.2 * r2 * r2 + 0.3 * r2.powi(3));
+        let want_x = 0.2 * rho + 2.0 * 1e-3 * 0.2 * -0.15 + -2e-3 * (r2 + 2.0 * 0.04);
+        assert!((d.distort(p).x - want_x).abs() < 1e-15);
+        assert!((d.undistort(d.distort(p)) - p).norm() < 1e-10);
+        assert!(BrownConrady::from_opencv(&[0.0; 12]).is_err());
     }
 
     #[test]

@@ -22,7 +22,7 @@ use pyo3::exceptions::PyTimeoutError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
-use crate::errors::{FreshError, FreshValueError, PyFreshError, PyFreshResult};
+use crate::errors::{FreshError, FreshValueError, PyFreshError, PyFreshResult, detach};
 use crate::events::{as_events, borrow_events, events_to_py, frames_to_py};
 
 /// How long one wait without the GIL lasts before Ctrl-C is checked.
@@ -230,7 +230,7 @@ impl PyCaptureSession {
             .map(|(f, &t)| rgb_frame(f, t))
             .collect::<PyFreshResult<Vec<_>>>()?;
         let config = settings.config.clone();
-        let inner = py.detach(|| Session::replay(config, events, rgb, pace(speed)))?;
+        let inner = detach(py, || Session::replay(config, events, rgb, pace(speed)))??;
         Ok(Self { inner })
     }
 
@@ -275,7 +275,7 @@ impl PyCaptureSession {
     ) -> PyFreshResult<(usize, usize)> {
         let arr = borrow_events(events)?;
         let ev = as_events(arr.as_slice()?);
-        let out = py.detach(|| self.inner.push_events(ev))?;
+        let out = detach(py, || self.inner.push_events(ev))??;
         Ok((out.accepted, out.dropped))
     }
 
@@ -290,8 +290,8 @@ impl PyCaptureSession {
     }
 
     /// Stops at once and joins the threads.
-    fn stop(&self, py: Python<'_>) {
-        py.detach(|| self.inner.stop());
+    fn stop(&self, py: Python<'_>) -> PyFreshResult<()> {
+        detach(py, || self.inner.stop())
     }
 
     /// The next pair as a tuple, or None when the session has ended. Waits without the
@@ -316,12 +316,12 @@ impl PyCaptureSession {
                 Some(d) => d.saturating_duration_since(Instant::now()).min(WAIT_SLICE),
                 None => WAIT_SLICE,
             };
-            match py.detach(|| self.inner.next_pair(slice)) {
+            match detach(py, || self.inner.next_pair(slice))? {
                 Ok(Some(p)) => return Ok(Some(pair_to_py(py, p)?)),
                 Ok(None) => return Ok(None),
                 Err(e) if e.is_timeout() => {
                     if let Err(err) = py.check_signals() {
-                        py.detach(|| self.inner.stop());
+                        detach(py, || self.inner.stop())?;
                         return Err(err.into());
                     }
                     if deadline.is_some_and(|d| Instant::now() >= d) {
@@ -353,7 +353,7 @@ impl PyCaptureSession {
 /// `next_pair` tuples.
 #[pyfunction]
 fn read_capture_recording(py: Python<'_>, path: PathBuf) -> PyFreshResult<Py<PyTuple>> {
-    let rec = py.detach(|| read_recording(&path))?;
+    let rec = detach(py, || read_recording(&path))??;
     let pairs = rec
         .pairs
         .into_iter()

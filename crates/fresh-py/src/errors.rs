@@ -1,9 +1,11 @@
 //! Mapping of the cores' errors onto the Python exception hierarchy of `fresh.exceptions`.
 
-use pyo3::PyErr;
 use pyo3::exceptions::{PyFileNotFoundError, PyIsADirectoryError, PyOSError, PyPermissionError};
+use pyo3::marker::Ungil;
+use pyo3::{PyErr, Python};
 
 pyo3::import_exception!(fresh.exceptions, EventFileError);
+pyo3::import_exception!(fresh.exceptions, FreshInternalError);
 pyo3::import_exception!(fresh.exceptions, FreshValueError);
 pyo3::import_exception!(fresh.exceptions, FreshError);
 
@@ -66,4 +68,26 @@ impl From<fresh_geometry::GeometryError> for PyFreshError {
         // Every geometry error is a bad argument: a `ValueError` naming it.
         Self(FreshValueError::new_err(e.to_string()))
     }
+}
+
+/// `py.detach(f)` (the core call without the GIL) that turns a panic of `f`, a bug in
+/// the cores, into `fresh.FreshInternalError` (a `fresh.FreshError`) carrying the panic
+/// message, instead of pyo3's `PanicException`, which derives from `BaseException`
+/// and escapes `except Exception` and `except fresh.FreshError` alike.
+pub fn detach<T, F>(py: Python<'_>, f: F) -> PyFreshResult<T>
+where
+    F: Ungil + Send + FnOnce() -> T,
+    T: Ungil + Send,
+{
+    py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)))
+        .map_err(|payload| {
+            let what = payload
+                .downcast_ref::<&str>()
+                .map(|s| (*s).to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "a panic without a message".to_string());
+            PyFreshError(FreshInternalError::new_err(format!(
+                "internal error in fresh's native code (please report it): {what}"
+            )))
+        })
 }

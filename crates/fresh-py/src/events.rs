@@ -19,7 +19,7 @@ use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyTuple};
 
-use crate::errors::{FreshValueError, PyFreshResult};
+use crate::errors::{FreshValueError, PyFreshResult, detach};
 
 /// An [`Event`] as a NumPy element (a local type: the orphan rule forbids implementing
 /// numpy's trait on the core's type).
@@ -197,7 +197,7 @@ fn read_events(
     height: Option<u16>,
 ) -> PyFreshResult<Py<PyTuple>> {
     let options = ReadOptions::with_sensor(sensor_of(width, height)?);
-    let (sensor, format, chunk) = py.detach(|| io::read(&path, &options))?;
+    let (sensor, format, chunk) = detach(py, || io::read(&path, &options))??;
     let events = events_to_py(py, chunk.events);
     let triggers = triggers_to_py(py, chunk.triggers);
     let t = PyTuple::new(
@@ -250,10 +250,10 @@ impl ChunkReader {
             (Some(n), None) => ChunkBy::Count(n),
             (None, None) => ChunkBy::Count(1 << 20),
         };
-        let iter = py.detach(|| -> fresh_events::Result<ChunkIter> {
+        let iter = detach(py, || -> fresh_events::Result<ChunkIter> {
             let decoder = io::open(&path, &options)?;
             ChunkIter::new(decoder, by)
-        })?;
+        })??;
         Ok(Self {
             sensor: iter.sensor(),
             format: iter.format(),
@@ -284,14 +284,14 @@ impl ChunkReader {
     }
 
     fn __next__(&self, py: Python<'_>) -> PyFreshResult<Option<Py<PyTuple>>> {
-        let next = py.detach(|| {
+        let next = detach(py, || {
             let mut guard = self.inner.lock().map_err(|_| "poisoned")?;
             let item = guard.as_mut().and_then(|it| it.next());
             if item.is_none() {
                 *guard = None;
             }
             Ok::<_, &str>(item)
-        });
+        })?;
         let item = next.map_err(|e| FreshValueError::new_err(format!("chunk reader {e}")))?;
         match item {
             None => Ok(None),
@@ -323,7 +323,7 @@ fn file_info(
     height: Option<u16>,
 ) -> PyFreshResult<Py<PyDict>> {
     let options = ReadOptions::with_sensor(sensor_of(width, height)?);
-    let info = py.detach(|| io::info(&path, &options))?;
+    let info = detach(py, || io::info(&path, &options))??;
     let d = PyDict::new(py);
     d.set_item("format", info.format.name())?;
     d.set_item("width", info.sensor.map(|s| s.width))?;
@@ -361,7 +361,7 @@ fn write_events(
         None => Vec::new(),
     };
     let options = WriteOptions::with_sensor(sensor_of(width, height)?).with_csv_header(header);
-    py.detach(|| io::write(&path, format, events, &triggers, &options))?;
+    detach(py, || io::write(&path, format, events, &triggers, &options))??;
     Ok(())
 }
 
@@ -418,7 +418,7 @@ fn event_frames<'py>(
         mode: FrameMode::from_name(mode, contrast, percentile)?,
         warp: warp.map(Affine2::new).transpose()?,
     };
-    let f = py.detach(|| frames::build(events, &spec))?;
+    let f = detach(py, || frames::build(events, &spec))??;
     let windows: Vec<i64> = f.windows_us.iter().flat_map(|&(a, b)| [a, b]).collect();
     let n = f.count;
     let windows = windows.into_pyarray(py).reshape([n, 2])?;
@@ -499,9 +499,9 @@ fn save_frames(
         events_per_frame,
         dropped_outside: 0,
     };
-    py.detach(|| -> fresh_events::Result<()> {
+    detach(py, || -> fresh_events::Result<()> {
         use fresh_events::output::{self, OutputKind};
-        match OutputKind::from_path(&out) {
+        match OutputKind::from_path(&out)? {
             OutputKind::PngDir => output::write_png_dir(&out, &f, first_index).map(|_| ()),
             OutputKind::Npy => output::write_npy(&out, &f),
             OutputKind::Mcap => {
@@ -510,20 +510,20 @@ fn save_frames(
                 w.finish()
             }
         }
-    })?;
+    })??;
     Ok(())
 }
 
 /// Detects the format of a file from its first bytes.
 #[pyfunction]
 fn detect_format(py: Python<'_>, path: PathBuf) -> PyFreshResult<&'static str> {
-    Ok(py.detach(|| io::detect_format(&path))?.name())
+    Ok(detach(py, || io::detect_format(&path))??.name())
 }
 
 /// Runs the `fresh-events` command line with `argv` (argv[0] is the program name).
 #[pyfunction]
-fn fresh_events_cli(py: Python<'_>, argv: Vec<String>) -> i32 {
-    py.detach(|| fresh_events::cli::run(argv))
+fn fresh_events_cli(py: Python<'_>, argv: Vec<String>) -> PyFreshResult<i32> {
+    detach(py, || fresh_events::cli::run(argv))
 }
 
 /// Adds the event functions to the module.

@@ -16,7 +16,7 @@ use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyReadonl
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::errors::PyFreshResult;
+use crate::errors::{PyFreshResult, detach};
 
 fn bad(argument: &'static str, value: String, reason: &str) -> GeometryError {
     GeometryError::InvalidArgument {
@@ -191,7 +191,7 @@ fn geometry_solve_pnp<'py>(
     let cam = camera(&k, distortion.as_ref())?;
     let mut o = PnpOptions::default();
     o.refine = refine;
-    let r = py.detach(|| fresh_geometry::solve_pnp(&p2, &p3, &cam, &o))?;
+    let r = detach(py, || fresh_geometry::solve_pnp(&p2, &p3, &cam, &o))??;
     Ok(result_dict(py, &r)?)
 }
 
@@ -281,7 +281,7 @@ fn geometry_ransac_pnp<'py>(
         landmarks: ids.as_deref(),
         confidence: pc.as_deref(),
     };
-    let r = py.detach(|| fresh_geometry::ransac_pnp(&p2, &p3, &cam, &tags, &o))?;
+    let r = detach(py, || fresh_geometry::ransac_pnp(&p2, &p3, &cam, &tags, &o))??;
     Ok(result_dict(py, &r)?)
 }
 
@@ -342,7 +342,7 @@ fn geometry_ransac_pnp_batch<'py>(
         })
         .collect();
     let o = ransac.options()?;
-    let results = py.detach(|| fresh_geometry::ransac_pnp_batch(&problems, &cam, &o));
+    let results = detach(py, || fresh_geometry::ransac_pnp_batch(&problems, &cam, &o))?;
     let mut out = Vec::with_capacity(results.len());
     for r in results {
         out.push(result_dict(py, &r?)?);
@@ -381,12 +381,12 @@ fn geometry_points_in_view<'py>(
         })
         .collect();
     let surface = Surface::new(&v, &faces)?;
-    let seen = py.detach(|| {
+    let seen = detach(py, || {
         poses
             .iter()
             .map(|pose| points_in_view(&p, &surface, pose, tolerance))
             .collect::<Result<Vec<_>, _>>()
-    })?;
+    })??;
     let flat: Vec<bool> = seen.concat();
     let out = Array2::from_shape_vec((poses.len(), p.len()), flat)
         .map_err(|e| bad("points_in_view", e.to_string(), "internal shape error"))?;
@@ -523,7 +523,7 @@ fn geometry_fuse<'py>(
     let mut o = FusionOptions::default();
     o.alpha = alpha;
     o.ransac = ransac.options()?;
-    let r = py.detach(|| {
+    let r = detach(py, || {
         fusion::fuse(
             &l3,
             &kr,
@@ -534,7 +534,7 @@ fn geometry_fuse<'py>(
             &cam,
             &o,
         )
-    })?;
+    })??;
     let d = PyDict::new(py);
     d.set_item("branch", r.branch.name())?;
     d.set_item("reason", &r.reason)?;

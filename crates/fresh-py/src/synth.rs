@@ -17,7 +17,7 @@ use numpy::{
 };
 use pyo3::prelude::*;
 
-use crate::errors::{FreshValueError, PyFreshError, PyFreshResult};
+use crate::errors::{FreshValueError, PyFreshError, PyFreshResult, detach};
 
 impl From<RenderError> for PyFreshError {
     fn from(e: RenderError) -> Self {
@@ -284,7 +284,7 @@ impl PySynthTarget {
             ambient_irradiance,
         };
         let mesh = &self.target.mesh;
-        let frame = py.detach(|| fresh_render::render(mesh, &k, &pose, &light))?;
+        let frame = detach(py, || fresh_render::render(mesh, &k, &pose, &light))??;
         let flat: Vec<f32> = frame.radiance.iter().flatten().copied().collect();
         let radiance = Array3::from_shape_vec((height, width, 3), flat)
             .map_err(|e| value_error(e.to_string()))?;
@@ -435,7 +435,7 @@ fn synth_expose<'py>(
         flare_streaks,
         gamma,
     };
-    let rgb = py.detach(|| cam.expose(&pixels, &k, sun))?;
+    let rgb = detach(py, || cam.expose(&pixels, &k, sun))??;
     Ok(Array3::from_shape_vec((height, width, 3), rgb)
         .map_err(|e| value_error(e.to_string()))?
         .into_pyarray(py))
@@ -512,7 +512,7 @@ impl PyEventSimulator {
         let data = intensity.as_slice()?;
         let sim = &mut self.sim;
         let mut out = Vec::new();
-        py.detach(|| sim.step(data, t_us, &mut out))?;
+        detach(py, || sim.step(data, t_us, &mut out))??;
         let t: Vec<i64> = out.iter().map(|e| e.t_us).collect();
         let x: Vec<u16> = out.iter().map(|e| e.x).collect();
         let y: Vec<u16> = out.iter().map(|e| e.y).collect();

@@ -28,7 +28,8 @@ def _need_torch() -> None:
         import torch  # noqa: F401
     except ImportError:
         raise FreshError(
-            "fresh train needs PyTorch: install the training extra, pip install 'fresh[train]'"
+            "fresh train needs PyTorch: from a checkout, install the training extra with "
+            "pip install '.[train]' (it brings torch and onnx)"
         ) from None
 
 
