@@ -3,7 +3,7 @@
 
 PYTHON ?= python3
 
-.PHONY: install test test-rust test-python lint fuzz bench
+.PHONY: install test test-rust test-python lint fuzz bench loom
 
 install:
 	$(PYTHON) -m pip install ".[test]"
@@ -24,6 +24,13 @@ lint:
 
 fuzz:
 	bash .ci/fuzz.sh
+
+# Model checks of the capture ring and RGB slot under every interleaving with at most two
+# preemptions (loom's bound, which keeps the checks to seconds). Its own target folder:
+# the loom cfg rebuilds the crate and its dependencies (about 4 minutes on 2 cores).
+loom:
+	CARGO_TARGET_DIR=target/loom RUSTFLAGS="--cfg loom" LOOM_MAX_PREEMPTIONS=2 \
+		timeout 900 cargo test --release -p fresh-events --lib capture::
 
 bench:
 	cargo bench -p fresh-benches

@@ -273,7 +273,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 "file": mc_i.path.name,
                 "q": int(s.samples.shape[0]),
                 "batch_latency_s": round(float(np.median(times)), 3),
-                "uncertainty_px_factor3_frame0": round(s.uncertainty(3.0), 3),
+                "uncertainty_px_factor3_frame0": round(s.uncertainty(3.0, "mean"), 3),
             }
         res["channels"][channel] = r
     return res

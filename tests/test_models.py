@@ -14,6 +14,7 @@ import pytest
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
+import fresh.geometry as g  # noqa: E402
 import fresh.models as fm  # noqa: E402
 
 SIZE = 32
@@ -395,8 +396,17 @@ def test_decode_gaussian_subpixel() -> None:
 def test_uncertainty() -> None:
     s = np.zeros((4, 3, 2))
     s[:, :, 0] = np.array([0.0, 2.0, 0.0, 2.0])[:, None]  # std 1 in x, 0 in y
-    assert fm.mc_uncertainty(s, factor=3.0) == pytest.approx(1.5)
-    assert fm.mc_uncertainty(s, factor=2.0) == pytest.approx(1.0)
+    assert fm.mc_uncertainty(s, k_sigma=3.0) == pytest.approx(1.5)
+    assert fm.mc_uncertainty(s, k_sigma=2.0, aggregation="median") == pytest.approx(1.0)
+    # one definition: fresh.models and fresh.geometry agree, variant by variant
+    s[:, 0, 1] = [0.0, 4.0, 0.0, 4.0]  # landmark 0: std 1 in x, 2 in y
+    for k, agg in ((3.0, "mean"), (2.0, "median")):
+        assert fm.mc_uncertainty(s, k, agg) == g.channel_uncertainty(  # type: ignore[arg-type]
+            s,
+            k_sigma=k,
+            aggregation=agg,  # type: ignore[arg-type]
+        )
+    assert fm.mc_uncertainty(s) == pytest.approx(3.0 * (1.5 + 0.5 + 0.5) / 3)
 
 
 # --------------------------------------------------------------------------- inference

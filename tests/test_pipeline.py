@@ -247,3 +247,46 @@ def test_run_exposes_every_choice_and_the_paper_switch(tiny_sequence: Path, tmp_
         PipelineOptions(rgb_only_box="event")  # type: ignore[arg-type]
     # fresh eval takes the 3-frame run
     assert main(["eval", str(run), "--out", str(tmp_path / "r")]) == 0
+
+
+@pytest.fixture(scope="module")
+def clean_sequence(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("synth-clean")
+    spec = synth.plan_test("proc-satty", 1, "close", frames=48, seed=7)
+    synth.make_sequence(root, spec, progress=False)
+    return root / "proc-satty-1-close"
+
+
+def test_the_method_takes_the_channel_that_glare_spares(
+    clean_sequence: Path, models: PipelineModels
+) -> None:
+    """The paper's decision, end to end with the shipped models: on a clean pair the
+    channels agree and both are fused; over-exposure ruins the RGB frame, U_rgb rises
+    far above U_event and the event branch gives the pose; a blank event frame (no
+    motion) sends it to RGB."""
+    from fresh.dataset import Sequence
+
+    seq = Sequence(clean_sequence)
+    n = seq.labels.num_frames
+    calm = ~seq.periods.mask("harsh_lighting", n) & ~seq.periods.mask("low_motion", n)
+    i = int(np.flatnonzero(calm)[1])
+    rgb, ev = seq.rgb(i), seq.event(i)
+    cases = {
+        "clean": (rgb, ev),
+        "glare": (np.clip(rgb.astype(np.float64) * 8 + 150, 0, 255).astype(np.uint8), ev),
+        "no motion": (rgb, np.full_like(ev, 127)),
+    }
+    got = {}
+    for name, (r, e) in cases.items():
+        p = Pipeline(models, seq.labels.landmarks_3d, seq.labels.K, methods=["ransac-fusion"])
+        p.process(FrameInputs(rgb, ev, index=i))  # the gate's first, clean box
+        got[name] = p.process(FrameInputs(r, e, index=i))["ransac-fusion"]
+    for name, rec in got.items():
+        assert rec.success, (name, rec.status)
+        err = np.linalg.norm(np.asarray(rec.translation) - seq.labels.translation[i])
+        assert err < 10.0, (name, err)
+    assert got["clean"].branch == "both"
+    assert got["clean"].cmkd_px < got["clean"].cmkd_threshold_px
+    g, m = got["glare"], got["no motion"]
+    assert g.branch == "event" and g.u_rgb > 5 * g.u_event, (g.u_rgb, g.u_event)
+    assert m.branch == "rgb" and m.u_event > 5 * m.u_rgb, (m.u_rgb, m.u_event)

@@ -891,14 +891,17 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
     return xy.reshape(*lead, 2), conf.reshape(lead)
 
 
-def mc_uncertainty(samples_xy: npt.ArrayLike, factor: float = 3.0) -> float:
-    """U of the paper from (Q, Z, 2) MC keypoints: factor·std over Q, averaged over x and
-    y, median over landmarks (the paper: factor 3; the authors' code: 2)."""
-    s = np.asarray(samples_xy, dtype=np.float64)
-    if s.ndim != 3 or s.shape[-1] != 2:
-        raise FreshValueError(f"samples: expected (Q, Z, 2), got shape {s.shape}")
-    u = factor * s.std(axis=0).mean(axis=-1)
-    return float(np.median(u))
+def mc_uncertainty(
+    samples_xy: npt.ArrayLike,
+    k_sigma: float = 3.0,
+    aggregation: Literal["mean", "median"] = "mean",
+) -> float:
+    """The uncertainty U of (Q, Z, 2) MC keypoints: :func:`fresh.geometry.channel_uncertainty`,
+    the one definition (the paper: ``k_sigma=3``, ``"mean"``; the authors' code: 2,
+    ``"median"``)."""
+    from fresh.geometry import channel_uncertainty
+
+    return channel_uncertainty(samples_xy, k_sigma=k_sigma, aggregation=aggregation)
 
 
 # --------------------------------------------------------------------------- models
@@ -960,9 +963,11 @@ class MCLandmarks:
         out: F64 = self.samples.std(axis=0)
         return out
 
-    def uncertainty(self, factor: float = 3.0) -> float:
-        """See :func:`mc_uncertainty`."""
-        return mc_uncertainty(self.samples, factor)
+    def uncertainty(
+        self, k_sigma: float = 3.0, aggregation: Literal["mean", "median"] = "mean"
+    ) -> float:
+        """U of these samples (:func:`fresh.geometry.channel_uncertainty`)."""
+        return mc_uncertainty(self.samples, k_sigma, aggregation)
 
 
 class _Model:

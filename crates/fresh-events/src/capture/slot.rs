@@ -154,7 +154,8 @@ mod tests {
     }
 }
 
-/// Model checks: `RUSTFLAGS="--cfg loom" cargo test -p fresh-events --release --lib capture::`.
+/// Model checks: `make loom` (`RUSTFLAGS="--cfg loom" LOOM_MAX_PREEMPTIONS=2 cargo test
+/// -p fresh-events --release --lib capture::`, run by CI).
 #[cfg(all(test, loom))]
 #[allow(clippy::unwrap_used)]
 mod loom_tests {
