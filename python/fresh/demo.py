@@ -100,10 +100,9 @@ def run_demo(
         runs.append((seq, records))
     t_run = time.perf_counter() - t0 - t_data
     paths = write_report(results, out / "report")
-    if video:
-        for seq, records in runs:
-            p = write_overlays(seq, records, out / "report" / "overlays" / seq.name)
-            paths.update({f"overlay:{seq.name}:{k}": v for k, v in p.items()})
+    for seq, records in runs:  # the overlay frames always; the video unless asked not to
+        p = write_overlays(seq, records, out / "report" / "overlays" / seq.name, video=video)
+        paths.update({f"overlay:{seq.name}:{k}": v for k, v in p.items()})
     return {
         "paths": paths,
         "results": results,

@@ -87,6 +87,10 @@ class SequenceResult:
     """Table 1 entries: name → (mean IoU, IoU success)."""
     fallback_share: float | None = None
     """Share of frames whose pipeline box was the RGB fallback's."""
+    rho: float = 10.0
+    """The translation threshold the rates were scored at, mm."""
+    sigma_deg: float = 10.0
+    """The rotation threshold, degrees."""
 
 
 def load_run(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -237,6 +241,8 @@ def evaluate_run(
         low_motion=low,
         detection=detection,
         fallback_share=fallback_share,
+        rho=rho,
+        sigma_deg=sigma_deg,
     )
 
 
@@ -349,9 +355,20 @@ def _spans(mask: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
     return spans
 
 
-def plot_sequence(result: SequenceResult, out: Path, methods: Sequence[str]) -> Path:
+def plot_sequence(
+    result: SequenceResult,
+    out: Path,
+    methods: Sequence[str],
+    *,
+    rho: float | None = None,
+    sigma_deg: float | None = None,
+) -> Path:
     """The paper's error figure: ω and θ over frames per method, harsh-lighting periods
-    pink, low-motion purple, failures as red crosses, U_rgb / U_event on a second axis."""
+    pink, low-motion purple, failures as red crosses, the success thresholds (``rho`` mm,
+    ``sigma_deg`` °; default: those the result was scored at) dashed, U_rgb / U_event on a
+    second axis; integer frame ticks."""
+    rho = result.rho if rho is None else rho
+    sigma_deg = result.sigma_deg if sigma_deg is None else sigma_deg
     import matplotlib
 
     matplotlib.use("Agg")
@@ -365,7 +382,12 @@ def plot_sequence(result: SequenceResult, out: Path, methods: Sequence[str]) -> 
         "ransac-fusion-prime": "tab:olive",
         "ransac-fusion": "tab:green",
     }
-    for ax, key, label in ((axes[0], "omega", "ω (mm)"), (axes[1], "theta_deg", "θ (°)")):
+    from matplotlib.ticker import MaxNLocator
+
+    for ax, key, label, thr in (
+        (axes[0], "omega", "ω (mm)", rho),
+        (axes[1], "theta_deg", "θ (°)", sigma_deg),
+    ):
         for a, b in _spans(result.harsh):
             ax.axvspan(a - 0.5, b + 0.5, color="pink", alpha=0.5, lw=0)
         for a, b in _spans(result.low_motion):
@@ -377,8 +399,12 @@ def plot_sequence(result: SequenceResult, out: Path, methods: Sequence[str]) -> 
             y = getattr(mr, key)
             ax.plot(frames, y, lw=1.0, color=colors.get(m), label=METHOD_TITLES.get(m, m))
             ax.plot(frames[mr.failed], y[mr.failed], "x", color="red", ms=4)
+        ax.axhline(thr, color="black", ls="--", lw=0.8, label=f"threshold {thr:g}")
         ax.set_ylabel(label)
         ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(bottom=0.0)  # errors are ≥ 0: no negative symlog ticks
+        ax.set_xlim(-0.5, result.num_frames - 0.5)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
         fused = result.methods.get("ransac-fusion")
         if fused is not None and np.isfinite(fused.u_rgb).any():
@@ -386,9 +412,10 @@ def plot_sequence(result: SequenceResult, out: Path, methods: Sequence[str]) -> 
             ax2.plot(frames, fused.u_rgb, ":", color="tab:red", lw=0.8, label="U_rgb")
             ax2.plot(frames, fused.u_event, ":", color="tab:purple", lw=0.8, label="U_event")
             ax2.set_ylabel("uncertainty (px)")
+            ax2.xaxis.set_major_locator(MaxNLocator(integer=True))
             if ax is axes[0]:
                 ax2.legend(loc="upper right", fontsize=7)
-    axes[0].legend(loc="upper left", fontsize=7, ncol=4)
+    axes[0].legend(loc="upper left", fontsize=7, ncol=5)
     axes[1].set_xlabel("frame")
     axes[0].set_title(f"{result.name}: pink = harsh lighting, purple = low motion, × = PnP failure")
     fig.tight_layout()

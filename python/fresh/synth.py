@@ -902,7 +902,7 @@ def run_sequence(
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, desc=spec.name, unit="step", leave=False)
+        it = tqdm(it, desc=f"making {spec.name}", unit="step", leave=False)
     restart_set = set(spec.restart_steps)
     for j in it:
         pose = spec.camera_from_model[j]

@@ -11,7 +11,14 @@ HELP = "make a small synthetic test set, run the four methods with the shipped m
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, default=Path("fresh-demo"), help="report folder")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("fresh-demo"),
+        help="the demo's folder (default ./fresh-demo): the report in OUT/report (tables, "
+        "figures, overlays, video), the runs in OUT/runs; the data is cached in "
+        "~/.cache/fresh ($FRESH_CACHE)",
+    )
     parser.add_argument("--frames", type=int, default=48, help="frames per sequence")
     parser.add_argument(
         "--preset",
@@ -21,7 +28,9 @@ def register(parser: argparse.ArgumentParser) -> None:
         "paper: OpenCV's solvePnPRansac with EPnP; fixed-10k: 10,000 EPnP samples, slow)",
     )
     parser.add_argument("--models", type=Path, help="models folder instead of the shipped ones")
-    parser.add_argument("--no-video", action="store_true", help="skip the overlay video")
+    parser.add_argument(
+        "--no-video", action="store_true", help="skip the overlay video (the frames stay)"
+    )
     parser.add_argument(
         "--workers", type=int, help="frames in parallel after detection (default: the cores)"
     )
