@@ -488,3 +488,15 @@ def test_detector_needs_boxes_and_scores(tmp_path: Path) -> None:
 def test_load_default_unknown_names_what_ships() -> None:
     with pytest.raises(fm.FreshValueError, match="no shipped"):
         fm.load_default("no-such-target", "rgb", "landmarks")
+
+
+def test_mc_samples_take_a_seed() -> None:
+    m = fm.load_default("proc-satty", "event", "landmarks", True, threads=1)
+    img = np.full((720, 800), 127, np.uint8)
+    img[300:420, 330:470] = 255
+    box = np.array([300.0, 280.0, 500.0, 440.0])
+    a = m.predict_mc(img, box, 4, seed=11).samples
+    b = m.predict_mc(img, box, 4, seed=11).samples
+    c = m.predict_mc(img, box, 4, seed=12).samples
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)

@@ -82,26 +82,28 @@ def test_every_method_gives_a_record_per_frame(
 def test_parallel_frames_give_the_sequential_records(
     tiny_sequence: Path, models: PipelineModels, tmp_path: Path
 ) -> None:
-    """Detection and gating stay sequential; the rest runs on two threads, in order. The
-    deterministic methods give the same records (ransac-fusion's MC masks are random)."""
-    methods = ["rgb-only", "event-only", "ransac-fusion-prime"]
+    """Detection and gating stay sequential; the rest runs on two threads, in order. Every
+    method gives the same records bit for bit, ransac-fusion included: its MC masks are
+    drawn from (mc_seed, frame, channel). Another mc_seed gives other uncertainties."""
     runs = [
         run_sequence(
             tiny_sequence,
-            tmp_path / f"w{w}",
+            tmp_path / f"w{w}-s{seed}",
             models=models,
-            methods=methods,
-            options=PipelineOptions(preset="fast"),
+            options=PipelineOptions(mc_samples=8, mc_seed=seed),
             progress=False,
             workers=w,
         )
-        for w in (1, 2)
+        for w, seed in ((1, 0), (2, 0), (1, 1))
     ]
-    (_, r1), (m2, r2) = (load_run(r) for r in runs)
-    assert m2["workers"] == 2 and len(r1) == len(r2) == FRAMES * len(methods)
+    (_, r1), (m2, r2), (_, r3) = (load_run(r) for r in runs)
+    assert m2["workers"] == 2 and len(r1) == len(r2) == FRAMES * len(METHODS)
     for a, b in zip(r1, r2, strict=True):
-        for key in ("frame", "method", "status", "rotation", "translation", "bbox", "cmkd_px"):
-            assert a[key] == b[key], key
+        assert {k: v for k, v in a.items() if k != "times_s"} == {
+            k: v for k, v in b.items() if k != "times_s"
+        }
+    u = [[r["u_rgb"] for r in rs if r["method"] == "ransac-fusion"] for rs in (r1, r3)]
+    assert u[0] != u[1]
     with pytest.raises(FreshValueError, match="workers"):
         K = np.array([[1289.07, 0, 400], [0, 1289.07, 360], [0, 0, 1]])
         next(Pipeline(models, synth_landmarks(), K).run([], workers=0))

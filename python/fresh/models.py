@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -906,6 +907,9 @@ def mc_uncertainty(
 
 # --------------------------------------------------------------------------- models
 
+# ONNX Runtime's global seed and the session built from it (LandmarkRegressor MC masks).
+_SEED_LOCK = threading.Lock()
+
 
 @dataclass(frozen=True)
 class Detection:
@@ -984,6 +988,7 @@ class _Model:
         self.path = Path(path)
         if not self.path.is_file():
             raise FreshValueError(f"{self.path}: no such model file")
+        self._threads, self._providers = threads, providers
         self.session = make_session(self.path, threads=threads, providers=providers)
         info = read_info(self.path, metadata=metadata, session=self.session)
         if info.kind != self.kind:
@@ -1002,17 +1007,29 @@ class _Model:
             f"{type(self).__name__}({str(self.path)!r}, target={i.target!r}, channel={i.channel!r})"
         )
 
-    def _run(self, x: F32) -> list[Any]:
-        """Runs the graph, splitting ``x`` into the static batch size if the graph has one."""
+    def _seeded_session(self, seed: int) -> Any:
+        """A new session whose random ops (the MC-dropout masks) draw from ``seed``: ONNX
+        Runtime seeds a random op when its kernel is built, from the global seed, so the
+        global seed is set and the session built under one lock."""
+        import onnxruntime as ort
+
+        with _SEED_LOCK:
+            ort.set_seed(int(seed) & 0x7FFF_FFFF)
+            return make_session(self.path, threads=self._threads, providers=self._providers)
+
+    def _run(self, x: F32, session: Any = None) -> list[Any]:
+        """Runs the graph (``session``, default :attr:`session`), splitting ``x`` into the
+        static batch size if the graph has one."""
+        sess = self.session if session is None else session
         b = self.static_batch
         if b is None or b == x.shape[0]:
-            return list(self.session.run(self.output_names, {self.input_name: x}))
+            return list(sess.run(self.output_names, {self.input_name: x}))
         if x.shape[0] % b:
             raise FreshValueError(
                 f"{self.path}: batch {x.shape[0]} is not a multiple of the model's {b}"
             )
         parts = [
-            self.session.run(self.output_names, {self.input_name: x[i : i + b]})
+            sess.run(self.output_names, {self.input_name: x[i : i + b]})
             for i in range(0, x.shape[0], b)
         ]
         return [np.concatenate([p[j] for p in parts]) for j in range(len(self.output_names))]
@@ -1196,9 +1213,11 @@ class LandmarkRegressor(_Model):
             antialias=i.antialias,
         )
 
-    def heatmaps(self, crops: U8) -> F32:
-        """Raw heatmaps (N, Z, h, w) of N×S×S×3 uint8 crops."""
-        out = self._run(_to_input(crops, self.info))[0]
+    def heatmaps(self, crops: U8, *, seed: int | None = None) -> F32:
+        """Raw heatmaps (N, Z, h, w) of N×S×S×3 uint8 crops; ``seed`` seeds the MC masks
+        of an MC model (a session of its own: the same seed, the same masks)."""
+        session = None if seed is None else self._seeded_session(seed)
+        out = self._run(_to_input(crops, self.info), session)[0]
         return np.asarray(out, dtype=np.float32)
 
     def decode(
@@ -1226,9 +1245,14 @@ class LandmarkRegressor(_Model):
         box: npt.ArrayLike,
         samples: int | None = None,
         color_order: str = "rgb",
+        *,
+        seed: int | None = None,
     ) -> MCLandmarks:
         """Q MC-dropout samples (Q = ``samples`` or the metadata's ``mc_samples``), run as
-        one batch. Raises :class:`ModelContractError` for a model without MC dropout."""
+        one batch. ``seed``: the dropout masks drawn from it, so that the same image, box
+        and seed give the same samples bit for bit (at the cost of building a session,
+        tens of ms); ``None``: the shared session's stream. Raises
+        :class:`ModelContractError` for a model without MC dropout."""
         if not self.info.mc_dropout:
             raise ModelContractError(
                 f"{self.path}: the metadata says this model carries no MC dropout "
@@ -1239,7 +1263,7 @@ class LandmarkRegressor(_Model):
             raise FreshValueError(f"samples must be >= 2, got {q}")
         crop, A = self.preprocess(image, box, color_order)
         batch = np.repeat(crop[None], q, axis=0)
-        kp, conf = self.decode(self.heatmaps(batch), A)
+        kp, conf = self.decode(self.heatmaps(batch, seed=seed), A)
         return MCLandmarks(kp, conf, A)
 
 

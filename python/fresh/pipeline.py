@@ -94,6 +94,11 @@ class PipelineOptions:
         ``"fast"``: P3P + LO, adaptive, successes only beyond chance).
     seed : int
         RANSAC seed.
+    mc_seed : int or None
+        Seed of the MC-dropout masks: frame ``i``'s masks of each channel are drawn from
+        ``(mc_seed, i, channel)``, so the same inputs, models and seed give the same
+        records whatever the worker count; ``None``: unseeded masks (no session per
+        frame, a few tens of ms faster per MC frame).
     """
 
     alpha: float = 0.2
@@ -108,6 +113,7 @@ class PipelineOptions:
     threshold_px: float = 20.0
     preset: str = "fast"
     seed: int = 0
+    mc_seed: int | None = 0
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, Any, tuple[Any, ...]]] = [
@@ -511,8 +517,12 @@ class Pipeline:
         t0 = time.perf_counter()
         if "ransac-fusion" in self.methods and (o.mc == "always" or cmkd > thr):
             assert m.landmarks_rgb_mc is not None and m.landmarks_event_mc is not None
-            s_r = m.landmarks_rgb_mc.predict_mc(frame.rgb, box, o.mc_samples).samples
-            s_e = m.landmarks_event_mc.predict_mc(frame.event, box, o.mc_samples).samples
+            s_r = m.landmarks_rgb_mc.predict_mc(
+                frame.rgb, box, o.mc_samples, seed=self._mc_seed(frame.index, 0)
+            ).samples
+            s_e = m.landmarks_event_mc.predict_mc(
+                frame.event, box, o.mc_samples, seed=self._mc_seed(frame.index, 1)
+            ).samples
             u_r = geometry.channel_uncertainty(s_r, k_sigma=o.k_sigma, aggregation=o.aggregation)
             u_e = geometry.channel_uncertainty(s_e, k_sigma=o.k_sigma, aggregation=o.aggregation)
         times["mc_sampling"] = time.perf_counter() - t0
@@ -586,6 +596,13 @@ class Pipeline:
                 **own,  # type: ignore[arg-type]
             )
         return out
+
+    def _mc_seed(self, frame_index: int, channel: int) -> int | None:
+        """The MC-mask seed of one frame and channel (0 RGB, 1 event), or ``None``."""
+        if self.options.mc_seed is None:
+            return None
+        seq = np.random.SeedSequence([int(self.options.mc_seed), int(frame_index), channel])
+        return int(seq.generate_state(1)[0])
 
     def _no_detection(self, frame: FrameInputs, detection: Detection) -> dict[str, FrameRecord]:
         """Failed records for a frame without a box to crop (no detector has found the
