@@ -152,7 +152,8 @@ def main() -> None:
     methods = [
         ("fresh fast (P3P, adaptive, LO)", run_fresh("fast"), False),
         ("fresh fixed 10k (P3P)", run_fresh("fast", adaptive=False), True),
-        ("fresh paper (EPnP-5, fixed 10k)", run_fresh("paper"), True),
+        ("fresh fixed-10k (EPnP-5, fixed 10k)", run_fresh("fixed-10k"), True),
+        ("fresh paper (OpenCV's EPnP RANSAC)", run_fresh("paper"), False),
         ("OpenCV EPnP 10k/20px/0.99", run_opencv, False),
     ]
     if poselib is not None:
@@ -186,7 +187,8 @@ def main() -> None:
         line = (
             f"{cond:>9}  OpenCV/fast {cv['median_ms'] / fast['median_ms']:7.1f}x  "
             f"OpenCV/fixed-10k-P3P {cv['median_ms'] / fixed['median_ms']:6.2f}x  "
-            f"OpenCV/paper-EPnP {cv['median_ms'] / paper['median_ms']:6.2f}x"
+            f"OpenCV/fixed-10k-EPnP {cv['median_ms'] / paper['median_ms']:6.2f}x  "
+            f"OpenCV/paper {cv['median_ms'] / by[(cond, methods[3][0])]['median_ms']:6.2f}x"
         )
         if poselib is not None:
             pl = by[(cond, "PoseLib 2 estimate_absolute_pose")]

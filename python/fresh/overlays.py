@@ -89,7 +89,33 @@ def draw_overlay(
     text = f"{frame:05d} {record.get('method', '')} branch={record.get('branch', '')} {'ok' if record.get('success') else 'FAIL'}"
     out: npt.NDArray[np.uint8] = np.concatenate(views, axis=1).astype(np.uint8, copy=False)
     cv2.putText(out, text, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+    _draw_legend(out)
     return out
+
+
+#: What each overlay colour shows (BGR), drawn on every overlay image.
+LEGEND: tuple[tuple[str, tuple[int, int, int]], ...] = (
+    ("ground truth", RED),
+    ("estimate", CYAN),
+    ("box", GREEN),
+    ("RGB keypoints", YELLOW),
+    ("event keypoints", MAGENTA),
+)
+
+
+def _draw_legend(img: npt.NDArray[np.uint8]) -> None:
+    """The colour key in the image's bottom-left corner, on a dark band."""
+    import cv2
+
+    h = img.shape[0]
+    y0 = h - 14 * len(LEGEND) - 8
+    cv2.rectangle(img, (4, y0 - 4), (150, h - 4), (0, 0, 0), -1)
+    for k, (name, color) in enumerate(LEGEND):
+        y = y0 + 14 * k + 8
+        cv2.rectangle(img, (10, y - 7), (22, y + 3), color, -1)
+        cv2.putText(
+            img, name, (28, y + 2), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA
+        )
 
 
 def write_overlays(
