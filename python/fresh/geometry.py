@@ -383,10 +383,12 @@ def ransac_pnp(
     chance inlier with probability ``q = 1 − (1 − min(1, π r² / A))^c``, and inliers
     holding ``k`` distinct landmarks have ``NFA = (L − 3) · C(L, k) · C(k, 3) ·
     q^(k − 3)`` false alarms; a success needs ``NFA ≤ max_nfa`` (default 1). On 1,000
-    problems of 36 correspondences with no true match it fails every time, where
+    problems of 36 correspondences with no true match it fails 999 times, where
     OpenCV's rule (``acceptance="min_inliers"``: at least ``min_inliers`` inliers, the
-    ``paper`` preset's counting) succeeds on nearly all; it keeps every accurate pose of
-    300 problems with 0–70 % outliers (``crates/fresh-geometry/tests/pnp.rs``).
+    ``paper`` preset's counting) succeeds on all of them; it keeps every accurate pose of
+    300 problems with 0–70 % outliers (``crates/fresh-geometry/tests/pnp.rs``). Its price:
+    a true pose whose inliers hold very few distinct landmarks is rejected too (at 70 %
+    outliers, 1 of 195 accurate poses, with 7 distinct landmarks; ``benches/README.md``).
 
     Parameters
     ----------

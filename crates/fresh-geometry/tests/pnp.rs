@@ -396,6 +396,9 @@ fn all_outlier_input_fails() {
             .expect("valid")
             .success() as usize;
     }
+    eprintln!(
+        "all-outlier input: {ok_default} of {trials} succeed (a-contrario), {ok_opencv_rule} with OpenCV's rule"
+    );
     // ≥ 99 % fail with the default acceptance; OpenCV's rule, kept for the paper's
     // counting, takes the chance inliers for a pose nearly always.
     assert!(
