@@ -19,6 +19,14 @@ fn run(args: &[&str]) -> Output {
     bin().args(args).output().unwrap()
 }
 
+/// `convert CSV --size 64x48 --out OUT --quiet` with `extra` arguments.
+fn convert(csv: &Path, out: &Path, extra: &[&str]) -> Output {
+    let (csv, out) = (csv.to_str().unwrap(), out.to_str().unwrap());
+    let mut args = vec!["convert", csv, "--size", "64x48", "--out", out, "--quiet"];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -51,15 +59,7 @@ fn epoch_times_convert_to_the_windows_that_hold_events() {
     let dir = tempfile::tempdir().unwrap();
     let csv = epoch_csv(dir.path());
     let out = dir.path().join("frames.npy");
-    let o = run(&[
-        "convert",
-        csv.to_str().unwrap(),
-        "--size",
-        "64x48",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let o = convert(&csv, &out, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     // 100 ms from inside a 33,333 µs clock window: 4 windows, not 48 million.
     assert_eq!(npy_frames(&out), 4);
@@ -77,17 +77,7 @@ fn an_oversized_output_is_refused_before_it_is_written() {
     let csv = epoch_csv(dir.path());
     for out in ["frames.npy", "pngs"] {
         let out = dir.path().join(out);
-        let o = run(&[
-            "convert",
-            csv.to_str().unwrap(),
-            "--size",
-            "64x48",
-            "--t0-us",
-            "0",
-            "--out",
-            out.to_str().unwrap(),
-            "--quiet",
-        ]);
+        let o = convert(&csv, &out, &["--t0-us", "0"]);
         assert_eq!(o.status.code(), Some(1));
         let e = stderr(&o);
         assert!(e.contains("more than --max-output-gb 4.00"), "{e}");
@@ -96,17 +86,7 @@ fn an_oversized_output_is_refused_before_it_is_written() {
     }
     // Raising the limit is the user's call; a small one refuses even a short file.
     let out = dir.path().join("small.npy");
-    let o = run(&[
-        "convert",
-        csv.to_str().unwrap(),
-        "--size",
-        "64x48",
-        "--max-output-gb",
-        "0.00001",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let o = convert(&csv, &out, &["--max-output-gb", "0.00001"]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
 }
 
@@ -116,14 +96,7 @@ fn an_unknown_output_extension_is_an_error() {
     let csv = epoch_csv(dir.path());
     for ext in ["x.mp4", "x.npz"] {
         let out = dir.path().join(ext);
-        let o = run(&[
-            "convert",
-            csv.to_str().unwrap(),
-            "--size",
-            "64x48",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let o = convert(&csv, &out, &[]);
         assert_eq!(o.status.code(), Some(1));
         let e = stderr(&o);
         assert!(e.contains("unsupported output extension"), "{e}");

@@ -195,45 +195,18 @@ fn geometry_solve_pnp<'py>(
     Ok(result_dict(py, &r)?)
 }
 
-fn channels_vec(
-    channels: Option<&PyReadonlyArray1<'_, i64>>,
+/// Per-row ids (channels, landmark ids) as `u32`: `name`'s length must be `n`; the core
+/// checks what the ids mean (e.g. channel ids below 1024).
+fn ids_vec(
+    name: &'static str,
+    ids: Option<&PyReadonlyArray1<'_, i64>>,
     n: usize,
 ) -> Result<Option<Vec<u32>>, GeometryError> {
-    let Some(c) = channels else { return Ok(None) };
-    let v = c.as_array();
+    let Some(a) = ids else { return Ok(None) };
+    let v = a.as_array();
     if v.len() != n {
         return Err(GeometryError::LengthMismatch {
-            left: "channels",
-            left_len: v.len(),
-            right: "points_2d",
-            right_len: n,
-        });
-    }
-    v.iter()
-        .enumerate()
-        .map(|(i, &x)| {
-            u32::try_from(x).ok().filter(|&x| x < 1024).ok_or_else(|| {
-                bad(
-                    "channels",
-                    format!("{x} at index {i}"),
-                    "channel ids must lie in [0, 1024)",
-                )
-            })
-        })
-        .collect::<Result<Vec<_>, _>>()
-        .map(Some)
-}
-
-/// Landmark ids as `u32`, one per row.
-fn landmarks_vec(
-    landmarks: Option<&PyReadonlyArray1<'_, i64>>,
-    n: usize,
-) -> Result<Option<Vec<u32>>, GeometryError> {
-    let Some(l) = landmarks else { return Ok(None) };
-    let v = l.as_array();
-    if v.len() != n {
-        return Err(GeometryError::LengthMismatch {
-            left: "landmark_ids",
+            left: name,
             left_len: v.len(),
             right: "points_2d",
             right_len: n,
@@ -244,9 +217,9 @@ fn landmarks_vec(
         .map(|(i, &x)| {
             u32::try_from(x).map_err(|_| {
                 bad(
-                    "landmark_ids",
+                    name,
                     format!("{x} at index {i}"),
-                    "landmark ids must lie in [0, 2³²)",
+                    "ids must lie in [0, 2³²)",
                 )
             })
         })
@@ -272,8 +245,8 @@ fn geometry_ransac_pnp<'py>(
     let p2 = rows::<2>("points_2d", &points_2d)?;
     let p3 = rows::<3>("points_3d", &points_3d)?;
     let cam = camera(&k, distortion.as_ref())?;
-    let ch = channels_vec(channels.as_ref(), p2.len())?;
-    let ids = landmarks_vec(landmarks.as_ref(), p2.len())?;
+    let ch = ids_vec("channels", channels.as_ref(), p2.len())?;
+    let ids = ids_vec("landmark_ids", landmarks.as_ref(), p2.len())?;
     let pc: Option<Vec<f64>> = point_confidence.map(|c| c.as_array().to_vec());
     let o = ransac.options()?;
     let tags = PointTags {
@@ -327,8 +300,8 @@ fn geometry_ransac_pnp_batch<'py>(
         .into());
     }
     let cam = camera(&k, distortion.as_ref())?;
-    let ch = channels_vec(channels.as_ref(), a2.shape()[1])?;
-    let ids = landmarks_vec(landmarks.as_ref(), a2.shape()[1])?;
+    let ch = ids_vec("channels", channels.as_ref(), a2.shape()[1])?;
+    let ids = ids_vec("landmark_ids", landmarks.as_ref(), a2.shape()[1])?;
     let problems: Vec<BatchProblem> = (0..a2.shape()[0])
         .map(|f| BatchProblem {
             points_2d: (0..a2.shape()[1])
