@@ -75,7 +75,8 @@ def test_every_method_gives_a_record_per_frame(
     assert paths["figure:proc-satty-2-close"].is_file()
     ov = write_overlays(tiny_sequence, records, tmp_path / "overlays")
     assert len(list((tmp_path / "overlays").glob("*.png"))) == FRAMES
-    assert "video" not in ov or ov["video"].stat().st_size > 0
+    assert ov["video"].suffix in (".mp4", ".webm") and ov["video"].stat().st_size > 0
+    assert ov["mcap"] == tmp_path / "overlays" / "overlay.mcap" and ov["mcap"].is_file()
     assert main(["eval", str(run), "--out", str(tmp_path / "r")]) == 0
 
 
