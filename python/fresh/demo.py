@@ -6,7 +6,10 @@
    frames.
 2. Runs the four synthetic-only methods with the shipped models.
 3. Prints Table 2 and the PnP failure counts, and writes the tables, one error figure
-   per sequence and an overlay video of RANSAC-fusion.
+   per sequence and RANSAC-fusion's overlays: PNG frames, a video (H.264 MP4, or VP9
+   WebM where PyAV has no H.264 encoder) and an MCAP file for Foxglove with the
+   images, boxes, keypoints, poses and per-frame status as topics
+   (:mod:`fresh.overlays`).
 
 The cache lives in ``$FRESH_CACHE`` (default ``~/.cache/fresh``); the data are seeded and
 stamped with :func:`fresh.synth.spec_fingerprint`, so a cached set is used only while it
@@ -64,12 +67,16 @@ def run_demo(
     workers: int | None = None,
 ) -> dict[str, Any]:
     """Runs the demo; returns the report paths and timings. ``workers``: frames in
-    parallel after detection (default: the usable cores; models get one thread each)."""
+    parallel after detection (default: the usable cores; models get one thread each).
+    ``video=False`` leaves out only the overlay video (the frames and the MCAP stay);
+    with ``video`` and no encoder for it, the error comes before any work."""
     from fresh.evaluation import evaluate_run, load_run, write_report
-    from fresh.overlays import write_overlays
+    from fresh.overlays import video_encoder, write_overlays
     from fresh.pipeline import PipelineModels, PipelineOptions
     from fresh.runner import default_workers, model_threads, run_sequence
 
+    if video:
+        video_encoder()  # raises, naming the encoders looked for, when there is none
     t0 = time.perf_counter()
     data_root = cache_dir() / "demo" / f"{DEMO_TARGET}-{frames}"
     sequences = make_demo_data(data_root, frames=frames, progress=progress)
@@ -100,7 +107,7 @@ def run_demo(
         runs.append((seq, records))
     t_run = time.perf_counter() - t0 - t_data
     paths = write_report(results, out / "report")
-    for seq, records in runs:  # the overlay frames always; the video unless asked not to
+    for seq, records in runs:  # frames and MCAP always; the video unless asked not to
         p = write_overlays(seq, records, out / "report" / "overlays" / seq.name, video=video)
         paths.update({f"overlay:{seq.name}:{k}": v for k, v in p.items()})
     return {

@@ -1,5 +1,5 @@
 """``fresh demo``: synthetic data, the four methods with the shipped models, Table 2,
-figures and an overlay video, offline."""
+figures and the overlays (frames, video, MCAP), offline."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ def register(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=Path("fresh-demo"),
         help="the demo's folder (default ./fresh-demo): the report in OUT/report (tables, "
-        "figures, overlays, video), the runs in OUT/runs; the data is cached in "
+        "figures; overlays in OUT/report/overlays/SEQUENCE: PNG frames, overlay.mp4 or "
+        ".webm, overlay.mcap for Foxglove), the runs in OUT/runs; the data is cached in "
         "~/.cache/fresh ($FRESH_CACHE)",
     )
     parser.add_argument("--frames", type=int, default=48, help="frames per sequence")
@@ -29,7 +30,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--models", type=Path, help="models folder instead of the shipped ones")
     parser.add_argument(
-        "--no-video", action="store_true", help="skip the overlay video (the frames stay)"
+        "--no-video",
+        action="store_true",
+        help="skip the overlay video (the overlay frames and the MCAP stay)",
     )
     parser.add_argument(
         "--workers", type=int, help="frames in parallel after detection (default: the cores)"
@@ -58,6 +61,12 @@ def run(args: argparse.Namespace) -> int:
     for m in methods:
         n = sum(r.methods[m].failures for r in res["results"] if m in r.methods)
         print(f"  {m:22s} {n}")
+    print("\nOverlays of ransac-fusion:")
+    for key, path in paths.items():
+        if key.startswith("overlay:"):
+            _, seq, kind = key.split(":", 2)
+            what = {"frames": "PNG frames", "video": "video", "mcap": "MCAP (Foxglove)"}
+            print(f"  {seq:22s} {what.get(kind, kind):16s} {path}")
     s = res["seconds"]
     print(
         f"\nfresh demo: data {s['data']:.0f} s, pipeline {s['pipeline']:.0f} s, total {s['total']:.0f} s;"
