@@ -285,6 +285,7 @@ def test_the_mcap_has_a_topic_per_kind_and_the_records_values(
         "/rgb/image": image,
         "/event/image": image,
         "/overlay/image": image,
+        "/camera/calibration": "foxglove.CameraCalibration",
         "/boxes": ann,
         "/keypoints/rgb": ann,
         "/keypoints/event": ann,
@@ -327,6 +328,15 @@ def test_the_mcap_has_a_topic_per_kind_and_the_records_values(
             base64.b64decode(msgs["/overlay/image"][i][2]["data"])
             == (out / f"{i:05d}.png").read_bytes()
         )
+
+        cal = msgs["/camera/calibration"][i][2]
+        assert cal["frame_id"] == "camera" and cal["distortion_model"] == "plumb_bob"
+        assert (cal["width"], cal["height"]) == (W, H)
+        np.testing.assert_array_equal(np.reshape(cal["K"], (3, 3)), K)
+        np.testing.assert_array_equal(
+            np.reshape(cal["P"], (3, 4)), np.concatenate([K, np.zeros((3, 1))], axis=1)
+        )
+        assert cal["D"] == [0.0] * 5 and cal["R"] == np.eye(3).reshape(9).tolist()
 
         rec = fusion[i]
         boxes = msgs["/boxes"][i][2]

@@ -5,7 +5,7 @@ Foxglove's JSON encoding (message encoding ``json``, schema encoding ``jsonschem
 times are objects ``{"sec", "nsec"}`` (non-negative integers, ``nsec`` < 10⁹), byte
 fields are base64 strings, enums are their integer values, lengths are in metres. The
 field names are those of Foxglove's published schemas (``foxglove.CompressedImage``,
-``foxglove.ImageAnnotations``, ``foxglove.FrameTransform``; the JSON Schema files of
+``foxglove.ImageAnnotations``, ``foxglove.FrameTransform``, ``foxglove.CameraCalibration``; the JSON Schema files of
 github.com/foxglove/schemas, ``schemas/jsonschema``). The schemas written here carry the
 fields and types, not Foxglove's descriptions. The native MCAP writers of
 ``fresh.events`` and ``fresh.capture`` (``foxglove.RawImage``) keep their own schema in
@@ -34,6 +34,7 @@ __all__ = [
     "POINTS",
     "SCHEMAS",
     "McapJsonWriter",
+    "camera_calibration",
     "color",
     "compressed_image",
     "frame_transform",
@@ -146,6 +147,20 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             ),
         },
     ),
+    "foxglove.CameraCalibration": _object(
+        "foxglove.CameraCalibration",
+        {
+            "timestamp": _TIME,
+            "frame_id": _STRING,
+            "width": {"type": "integer", "minimum": 0},
+            "height": {"type": "integer", "minimum": 0},
+            "distortion_model": _STRING,
+            "D": _array(_NUMBER),
+            "K": {**_array(_NUMBER), "minItems": 9, "maxItems": 9},
+            "R": {**_array(_NUMBER), "minItems": 9, "maxItems": 9},
+            "P": {**_array(_NUMBER), "minItems": 12, "maxItems": 12},
+        },
+    ),
     "foxglove.FrameTransform": _object(
         "foxglove.FrameTransform",
         {
@@ -210,6 +225,37 @@ def image_annotations(
 ) -> dict[str, Any]:
     """A ``foxglove.ImageAnnotations``."""
     return {"circles": list(circles), "points": list(points), "texts": list(texts)}
+
+
+def camera_calibration(
+    t_ns: int,
+    frame_id: str,
+    width_px: int,
+    height_px: int,
+    K: npt.ArrayLike,
+    distortion: npt.ArrayLike = (0.0, 0.0, 0.0, 0.0, 0.0),
+) -> dict[str, Any]:
+    """A ``foxglove.CameraCalibration`` of a pinhole camera: ``K`` the 3×3 intrinsics
+    (pixels), ``distortion`` OpenCV's coefficients (k1, k2, p1, p2, k3: ``plumb_bob``; 8
+    of them: ``rational_polynomial``); R the identity and P = [K | 0] (a monocular
+    camera). With it, Foxglove's 3D panel draws the image and the frame transforms in one
+    view."""
+    k = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    d = [float(v) for v in np.asarray(distortion, dtype=np.float64).reshape(-1)]
+    if len(d) not in (5, 8):
+        raise FreshValueError(f"distortion needs 5 or 8 coefficients, got {len(d)}")
+    p = np.concatenate([k, np.zeros((3, 1))], axis=1)
+    return {
+        "timestamp": time_json(t_ns),
+        "frame_id": frame_id,
+        "width": int(width_px),
+        "height": int(height_px),
+        "distortion_model": "plumb_bob" if len(d) == 5 else "rational_polynomial",
+        "D": d,
+        "K": [float(v) for v in k.reshape(9)],
+        "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        "P": [float(v) for v in p.reshape(12)],
+    }
 
 
 def frame_transform(

@@ -15,25 +15,31 @@ image sizes are padded by one pixel (the edge repeated), as yuv420p needs even s
 ``overlay.mcap`` (JSON messages, Foxglove's schemas, :mod:`fresh.foxglove`), one message
 per recorded frame on each topic but ``/pose/estimate`` (frames with a pose only):
 
-===================== ============================== =====================================
-topic                 schema                         content
-===================== ============================== =====================================
-``/rgb/image``        ``foxglove.CompressedImage``   the RGB frame (its PNG file), frame
-                                                     ``camera``
-``/event/image``      ``foxglove.CompressedImage``   the event frame (its PNG file),
-                                                     frame ``camera`` (the frames are
-                                                     aligned, one K)
-``/overlay/image``    ``foxglove.CompressedImage``   the overlay image (the PNG written)
-``/boxes``            ``foxglove.ImageAnnotations``  the pipeline's box, a LINE_LOOP
-                                                     (none without a box)
-``/keypoints/rgb``    ``foxglove.ImageAnnotations``  the RGB keypoints, POINTS
-``/keypoints/event``  ``foxglove.ImageAnnotations``  the event keypoints, POINTS
-``/pose/estimate``    ``foxglove.FrameTransform``    camera → ``target_estimate``
-``/pose/truth``       ``foxglove.FrameTransform``    camera → ``target_truth`` (labels)
-``/status``           ``fresh.overlays.Status``      the record's scalars (success,
-                                                     status, branch, method, reason, ...)
-                                                     and the pose errors
-===================== ============================== =====================================
+======================== =============================== ===============================
+topic                    schema                          content
+======================== =============================== ===============================
+``/rgb/image``           ``foxglove.CompressedImage``    the RGB frame (its PNG file),
+                                                         frame ``camera``
+``/event/image``         ``foxglove.CompressedImage``    the event frame (its PNG file),
+                                                         frame ``camera`` (the frames
+                                                         are aligned, one K)
+``/overlay/image``       ``foxglove.CompressedImage``    the overlay image (the PNG
+                                                         written)
+``/camera/calibration``  ``foxglove.CameraCalibration``  K of the aligned frames (zero
+                                                         distortion), frame ``camera``:
+                                                         the 3D panel shows the image
+                                                         with the poses
+``/boxes``               ``foxglove.ImageAnnotations``   the pipeline's box, a LINE_LOOP
+                                                         (none without a box)
+``/keypoints/rgb``       ``foxglove.ImageAnnotations``   the RGB keypoints, POINTS
+``/keypoints/event``     ``foxglove.ImageAnnotations``   the event keypoints, POINTS
+``/pose/estimate``       ``foxglove.FrameTransform``     camera → ``target_estimate``
+``/pose/truth``          ``foxglove.FrameTransform``     camera → ``target_truth``
+                                                         (labels)
+``/status``              ``fresh.overlays.Status``       the record's scalars (success,
+                                                         status, branch, method, reason,
+                                                         ...) and the pose errors
+======================== =============================== ===============================
 
 Poses are camera_from_model (p_camera = R·p_model + t), the target frame the child of
 the camera frame; translations are in metres, as Foxglove expects: the labels' and the
@@ -460,6 +466,13 @@ def _write_frame_messages(
     images: tuple[tuple[str, Path, Callable[[], Any]], ...] = (
         ("/rgb/image", paths.rgb, lambda: cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)),
         ("/event/image", paths.event, lambda: event),
+    )
+    h, w = rgb.shape[:2]
+    mw.write(
+        "/camera/calibration",
+        "foxglove.CameraCalibration",
+        t_ns,
+        fg.camera_calibration(t_ns, CAMERA_FRAME, w, h, labels.K),
     )
     for topic, path, img in images:
         data, fmt = _image_file(path, img)
