@@ -1,12 +1,19 @@
 # One entry point for developers and CI. `make install` builds and installs the package
-# (Rust extension + `fresh`, `fresh-events` scripts); `make test` runs the whole suite.
+# (Rust extension + `fresh`, `fresh-events` scripts); `make wheel` builds the release
+# wheel; `make test` runs the whole suite.
 
 PYTHON ?= python3
 
-.PHONY: install test test-rust test-python lint fuzz bench loom
+.PHONY: install wheel test test-rust test-python lint fuzz bench loom
 
 install:
 	$(PYTHON) -m pip install ".[test]"
+
+# The release wheel in dist/ (abi3, manylinux2014, checked by auditwheel): installs with
+# `pip install dist/fresh-*.whl`, no Rust toolchain needed. Needs maturin, ziglang and
+# auditwheel (pip install maturin ziglang auditwheel).
+wheel:
+	PYTHON=$(PYTHON) bash scripts/build_wheel.sh dist
 
 test: test-rust test-python
 
