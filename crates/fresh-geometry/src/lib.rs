@@ -11,6 +11,9 @@
 //! - [`gating`]: IoU and the paper's Alg. 1 box gate;
 //! - [`fusion`]: CMKD, α calibration, channel uncertainty and the fusion decision;
 //! - [`metrics`]: ω, θ, Ω, Θ, IoU success and the Kelvins score;
+//! - [`track`]: a pose tracker over the per-frame measurements (error-state Kalman
+//!   filter on SO(3) × R³, constant velocity, Mahalanobis gating) and the covariance of
+//!   a PnP pose from its inliers;
 //! - [`visibility`]: which model points a camera sees past the target's own surface.
 //!
 //! Pure Rust, no Python: the bindings live in `fresh-py`.
@@ -26,6 +29,7 @@ pub mod metrics;
 pub mod p3p;
 pub mod ransac;
 pub mod refine;
+pub mod track;
 pub mod visibility;
 
 pub use camera::{BrownConrady, CameraFromModel, PinholeCamera};
@@ -37,5 +41,9 @@ pub use gating::{BoxGate, BoxGateOptions, GateSource, GatedBox, iou};
 pub use ransac::{
     Acceptance, BatchProblem, FinalRefit, Iterations, MinimalSolver, PnpOptions, PnpResult,
     PointTags, PoseStatus, RansacOptions, ransac_pnp, ransac_pnp_batch, solve_pnp,
+};
+pub use track::{
+    PoseMeasurement, PoseTracker, TrackEvent, TrackState, TrackStep, TrackerOptions,
+    pose_covariance, project_with_covariance,
 };
 pub use visibility::{Surface, points_in_view};
