@@ -14,6 +14,7 @@ __all__ = [
     "CaptureSettings",
     "ChunkReader",
     "EventSimulator",
+    "PoseTracker",
     "SynthTarget",
     "__version__",
     "_debug_panic",
@@ -29,6 +30,8 @@ __all__ = [
     "geometry_iou",
     "geometry_kelvins_scores",
     "geometry_points_in_view",
+    "geometry_pose_covariance",
+    "geometry_project_with_covariance",
     "geometry_quaternions_from_rotations",
     "geometry_ransac_pnp",
     "geometry_ransac_pnp_batch",
@@ -210,6 +213,49 @@ class BoxGate:
     def reset(self) -> None: ...
     @property
     def last_good(self) -> tuple[_F64, float] | None: ...
+
+# --- pose tracking (fresh.track wraps these) ---
+_TrackState = tuple[int, _F64, _F64, _F64, _F64, _F64]
+
+@final
+class PoseTracker:
+    def __new__(
+        cls,
+        angular_noise_rad2_s3: float,
+        linear_noise_mm2_s3: float,
+        initial_angular_speed_sigma_rad_s: float,
+        initial_linear_speed_sigma_mm_s: float,
+        gate_chi2: float,
+        max_coast_s: float,
+        reinit_after_rejections: int,
+    ) -> PoseTracker: ...
+    def step(
+        self, t_us: int, rotations: _F64, translations: _F64, covariances: _F64
+    ) -> tuple[
+        Literal["uninitialised", "initialised", "updated", "rejected", "coasted", "reinitialised"],
+        _TrackState | None,
+        float | None,
+        int | None,
+    ]: ...
+    def predict(self, t_us: int) -> _TrackState | None: ...
+    def reset(self) -> None: ...
+
+def geometry_pose_covariance(
+    rotation: _F64,
+    translation: _F64,
+    k: _F64,
+    points_3d: _F64,
+    sigma_px: float,
+    distortion: _F64 | None = None,
+) -> _F64: ...
+def geometry_project_with_covariance(
+    rotation: _F64,
+    translation: _F64,
+    pose_covariance: _F64,
+    k: _F64,
+    points_3d: _F64,
+    distortion: _F64 | None = None,
+) -> tuple[_F64, _F64]: ...
 
 # --- synthetic data (fresh.synth wraps these) ---
 @final

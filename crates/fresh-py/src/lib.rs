@@ -10,6 +10,7 @@ mod errors;
 mod events;
 mod geometry;
 mod synth;
+mod track;
 
 use pyo3::prelude::*;
 
@@ -29,5 +30,6 @@ fn _fresh(m: &Bound<'_, PyModule>) -> PyResult<()> {
     events::register(m)?;
     geometry::register(m)?;
     synth::register(m)?;
+    track::register(m)?;
     Ok(())
 }
