@@ -16,7 +16,13 @@ from fresh.evaluation import evaluate_run, load_run, write_report
 from fresh.exceptions import DatasetError, FreshValueError
 from fresh.models import Detection
 from fresh.overlays import write_overlays
-from fresh.pipeline import METHODS, FrameInputs, Pipeline, PipelineModels, PipelineOptions
+from fresh.pipeline import (
+    ALL_METHODS,
+    FrameInputs,
+    Pipeline,
+    PipelineModels,
+    PipelineOptions,
+)
 from fresh.runner import run_sequence
 
 FRAMES = 6
@@ -48,12 +54,18 @@ def test_every_method_gives_a_record_per_frame(
     manifest, records = load_run(run)
     assert manifest["target"] == "proc-satty" and manifest["frames"] == FRAMES
     assert manifest["options"]["alpha"] == 0.2 and manifest["options"]["k_sigma"] == 3.0
-    for method in METHODS:
+    for method in ALL_METHODS:
         frames = sorted(r["frame"] for r in records if r["method"] == method)
         assert frames == list(range(FRAMES))
     for r in records:
-        assert r["status"] in ("success", "too_few_inliers", "degenerate", "unsupported")
-        assert r["success"] == (r["status"] == "success")
+        if r["method"] == "ransac-fusion-track":  # the tracker's state: a pose once started
+            assert r["status"] == r["track_event"]
+            assert r["status"] in ("initialised", "updated", "rejected", "coasted", "reinitialised")
+            assert r["success"] and len(r["track_covariance"]) == 36
+            assert (r["frame"] == 0) == (r["status"] == "initialised")
+        else:
+            assert r["status"] in ("success", "too_few_inliers", "degenerate", "unsupported")
+            assert r["success"] == (r["status"] == "success")
         if r["success"]:
             assert np.isfinite(r["translation"]).all() and len(r["rotation"]) == 9
         else:
@@ -69,7 +81,8 @@ def test_every_method_gives_a_record_per_frame(
             assert r["branch"] in ("both", "rgb", "event") and r["reason"]
             assert r["u_rgb"] is not None and r["u_event"] is not None
     result = evaluate_run(manifest, records)
-    assert set(result.methods) == set(METHODS)
+    assert set(result.methods) == set(ALL_METHODS)
+    assert result.methods["ransac-fusion-track"].omega_3sigma is not None
     paths = write_report([result], tmp_path / "report")
     assert paths["table2.md"].read_text().count("proc-satty-2-close") >= 2
     assert paths["figure:proc-satty-2-close"].is_file()
@@ -98,7 +111,7 @@ def test_parallel_frames_give_the_sequential_records(
         for w, seed in ((1, 0), (2, 0), (1, 1))
     ]
     (_, r1), (m2, r2), (_, r3) = (load_run(r) for r in runs)
-    assert m2["workers"] == 2 and len(r1) == len(r2) == FRAMES * len(METHODS)
+    assert m2["workers"] == 2 and len(r1) == len(r2) == FRAMES * len(ALL_METHODS)
     for a, b in zip(r1, r2, strict=True):
         assert {k: v for k, v in a.items() if k != "times_s"} == {
             k: v for k, v in b.items() if k != "times_s"

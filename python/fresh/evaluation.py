@@ -46,6 +46,7 @@ METHOD_TITLES = {
     "event-only": "Event-only",
     "ransac-fusion-prime": "RANSAC-fusion'",
     "ransac-fusion": "RANSAC-fusion",
+    "ransac-fusion-track": "RANSAC-fusion + tracker",
 }
 
 
@@ -68,6 +69,10 @@ class MethodResult:
     u_rgb: npt.NDArray[np.float64]
     u_event: npt.NDArray[np.float64]
     branches: list[str]
+    omega_3sigma: npt.NDArray[np.float64] | None = None
+    """A tracker's 3σ bound on ω per frame, mm (``3 √trace Σ_t``; NaN without a state)."""
+    theta_3sigma_deg: npt.NDArray[np.float64] | None = None
+    """A tracker's 3σ bound on θ per frame, degrees (``3 √trace Σ_θ``)."""
 
     @property
     def failures(self) -> int:
@@ -121,6 +126,21 @@ def _zero_pose_errors(
     eye = np.broadcast_to(np.eye(3), r_true.shape)
     theta = geometry.rotation_errors_deg(r_true, eye)
     return omega, np.asarray(theta, dtype=np.float64)
+
+
+def _track_bounds(recs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The 3σ bounds of a tracker's records (their ``track_covariance``), or nothing."""
+    if not any(r.get("track_covariance") for r in recs):
+        return {}
+    om = np.full(len(recs), np.nan)
+    th = np.full(len(recs), np.nan)
+    for i, r in enumerate(recs):
+        c = r.get("track_covariance")
+        if c:
+            cov = np.reshape(np.asarray(c, dtype=np.float64), (6, 6))
+            th[i] = 3.0 * np.degrees(np.sqrt(max(np.trace(cov[:3, :3]), 0.0)))
+            om[i] = 3.0 * np.sqrt(max(np.trace(cov[3:, 3:]), 0.0))
+    return {"omega_3sigma": om, "theta_3sigma_deg": th}
 
 
 def evaluate_run(
@@ -195,6 +215,7 @@ def evaluate_run(
             u_rgb=np.array([np.nan if r.get("u_rgb") is None else r["u_rgb"] for r in recs]),
             u_event=np.array([np.nan if r.get("u_event") is None else r["u_event"] for r in recs]),
             branches=[str(r.get("branch", "")) for r in recs],
+            **_track_bounds(recs),
         )
         if not detection and method != "rgb-only":  # rgb-only may crop its own box
             gt = labels.bbox[:n].astype(np.float64)
@@ -381,6 +402,7 @@ def plot_sequence(
         "event-only": "tab:blue",
         "ransac-fusion-prime": "tab:olive",
         "ransac-fusion": "tab:green",
+        "ransac-fusion-track": "tab:cyan",
     }
     from matplotlib.ticker import MaxNLocator
 
@@ -399,6 +421,17 @@ def plot_sequence(
             y = getattr(mr, key)
             ax.plot(frames, y, lw=1.0, color=colors.get(m), label=METHOD_TITLES.get(m, m))
             ax.plot(frames[mr.failed], y[mr.failed], "x", color="red", ms=4)
+            bound = mr.omega_3sigma if key == "omega" else mr.theta_3sigma_deg
+            if bound is not None:
+                ax.fill_between(
+                    frames,
+                    0.0,
+                    bound,
+                    color=colors.get(m, "grey"),
+                    alpha=0.15,
+                    lw=0,
+                    label=f"{METHOD_TITLES.get(m, m)} 3σ",
+                )
         ax.axhline(thr, color="black", ls="--", lw=0.8, label=f"threshold {thr:g}")
         ax.set_ylabel(label)
         ax.set_yscale("symlog", linthresh=1.0)

@@ -11,7 +11,13 @@ dropout samples from its MC twin); then
 - ``ransac-fusion-prime`` (the paper's RANSAC-fusion'): RANSAC over both channels'
   correspondences concatenated against the duplicated landmarks;
 - ``ransac-fusion``: the CMKD check, and the channel of lower uncertainty when the
-  channels disagree (:func:`fresh.geometry.fuse`).
+  channels disagree (:func:`fresh.geometry.fuse`);
+- ``ransac-fusion-track`` (beyond the paper, :mod:`fresh.track`): RANSAC-fusion's
+  channel choice with a pose tracker's prior (keypoints far from where the prediction
+  puts their landmark are left out; a symmetric target's relabelling closest to the
+  prediction is used), its pose entering the tracker with a covariance from its inliers
+  and the MC-dropout uncertainty; the record is the tracker's state, so every frame after
+  the first measurement has a pose. It runs in frame order after the other methods.
 
 One inference pass serves every method. Every choice of the method is an option of
 :class:`PipelineOptions`: the defaults are the paper's hyperparameters with the fast
@@ -31,11 +37,14 @@ import numpy as np
 import numpy.typing as npt
 
 from fresh import geometry
+from fresh import track as ftrack
 from fresh.exceptions import FreshValueError
 
 __all__ = [
+    "ALL_METHODS",
     "LANDMARK_TOLERANCE_MM",
     "METHODS",
+    "TRACK_METHODS",
     "Detection",
     "FrameInputs",
     "FrameRecord",
@@ -46,7 +55,13 @@ __all__ = [
 ]
 
 METHODS = ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")
-Method = Literal["rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion"]
+"""The paper's four synthetic-only methods."""
+TRACK_METHODS = ("ransac-fusion-track",)
+"""Methods with a tracker over the frames (:mod:`fresh.track`)."""
+ALL_METHODS = METHODS + TRACK_METHODS
+Method = Literal[
+    "rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion", "ransac-fusion-track"
+]
 
 
 @dataclass(frozen=True)
@@ -99,6 +114,14 @@ class PipelineOptions:
         ``(mc_seed, i, channel)``, so the same inputs, models and seed give the same
         records whatever the worker count; ``None``: unseeded masks (no session per
         frame, a few tens of ms faster per MC frame).
+    track : fresh.track.TrackerOptions
+        The tracker of ``ransac-fusion-track``.
+    track_n_sigma : float
+        Its prior keeps a keypoint within ``threshold_px + track_n_sigma · σ`` of where
+        the prediction projects the landmark (σ the projection's standard deviation).
+    frame_interval_us : int
+        Time between frames that carry no time of their own (a dataset sequence; the
+        capture path gives τ_n), µs: 33,333 (30 Hz).
     """
 
     alpha: float = 0.2
@@ -114,6 +137,9 @@ class PipelineOptions:
     preset: str = "fast"
     seed: int = 0
     mc_seed: int | None = 0
+    track: ftrack.TrackerOptions = field(default_factory=ftrack.TrackerOptions)
+    track_n_sigma: float = 3.0
+    frame_interval_us: int = 33_333
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, Any, tuple[Any, ...]]] = [
@@ -127,7 +153,9 @@ class PipelineOptions:
                 raise FreshValueError(f"{name}: {value!r}, expected one of {list(allowed)}")
         if self.mc_samples < 2:
             raise FreshValueError(f"mc_samples: {self.mc_samples}, must be ≥ 2")
-        for name in ("alpha", "k_sigma", "threshold_px"):
+        if self.frame_interval_us <= 0:
+            raise FreshValueError(f"frame_interval_us: {self.frame_interval_us}, must be > 0")
+        for name in ("alpha", "k_sigma", "threshold_px", "track_n_sigma"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise FreshValueError(f"{name}: {v}, must be finite and positive")
@@ -288,6 +316,18 @@ class FrameRecord:
     keypoints_event: list[float] | None = None
     t_us: int | None = None
     times_s: dict[str, float] = field(default_factory=dict)
+    track_event: str | None = None
+    """``ransac-fusion-track``: what the tracker did (:data:`fresh.track.TrackEvent`)."""
+    track_covariance: list[float] | None = None
+    """``ransac-fusion-track``: the pose's 6×6 covariance over ``[δθ rad, δt mm]``,
+    row-major."""
+    track_mahalanobis2: float | None = None
+    """``ransac-fusion-track``: squared Mahalanobis distance of the frame's measurement to
+    the prediction."""
+    track_measured: bool | None = None
+    """``ransac-fusion-track``: whether the frame's prior-filtered RANSAC gave a pose."""
+    track_relabelling: int | None = None
+    """``ransac-fusion-track``: the symmetric relabelling used (0 the identity)."""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -377,6 +417,9 @@ class Pipeline:
         (:func:`check_landmark_agreement`); ``False`` skips the check.
     landmark_tolerance_mm : float
         Default :data:`LANDMARK_TOLERANCE_MM` (1 mm).
+    symmetries : sequence of permutations
+        The target's landmark relabellings (:attr:`fresh.targets.Target.symmetries`), for
+        ``ransac-fusion-track``'s tie-breaker.
     """
 
     def __init__(
@@ -389,6 +432,7 @@ class Pipeline:
         methods: Sequence[str] | None = None,
         check_landmarks: bool = True,
         landmark_tolerance_mm: float = LANDMARK_TOLERANCE_MM,
+        symmetries: Sequence[Sequence[int]] = (),
     ) -> None:
         self.models = models
         self.landmarks_3d = np.ascontiguousarray(landmarks_3d, dtype=np.float64)
@@ -398,10 +442,17 @@ class Pipeline:
             )
         self.K = np.ascontiguousarray(K, dtype=np.float64)
         self.options = options or PipelineOptions()
-        self.methods = tuple(METHODS if methods is None else methods)
-        unknown = [m for m in self.methods if m not in METHODS]
+        self.methods = tuple(ALL_METHODS if methods is None else methods)
+        unknown = [m for m in self.methods if m not in ALL_METHODS]
         if unknown:
-            raise FreshValueError(f"unknown methods {unknown}; expected some of {METHODS}")
+            raise FreshValueError(f"unknown methods {unknown}; expected some of {ALL_METHODS}")
+        self._tracking = "ransac-fusion-track" in self.methods
+        # the per-frame methods; the tracker builds on ransac-fusion's channel choice
+        self._frame_methods = tuple(m for m in self.methods if m not in TRACK_METHODS)
+        if self._tracking and "ransac-fusion" not in self._frame_methods:
+            self._frame_methods += ("ransac-fusion",)
+        self.symmetries = tuple(tuple(int(i) for i in p) for p in symmetries)
+        self.tracker = ftrack.PoseTracker(self.options.track) if self._tracking else None
         z = len(self.landmarks_3d)
         for name in ("landmarks_rgb", "landmarks_event"):
             net = getattr(models, name)
@@ -421,7 +472,7 @@ class Pipeline:
                     tolerance_mm=landmark_tolerance_mm,
                     what=name,
                 )
-        if "ransac-fusion" in self.methods and (
+        if "ransac-fusion" in self._frame_methods and (
             models.landmarks_rgb_mc is None or models.landmarks_event_mc is None
         ):
             raise FreshValueError(
@@ -431,16 +482,23 @@ class Pipeline:
         self._strong_event_seen = False
 
     def reset(self) -> None:
-        """Starts a new sequence (forgets the gate's history)."""
+        """Starts a new sequence (forgets the gate's and the tracker's history)."""
         self.gate.reset()
         self._strong_event_seen = False
+        if self.tracker is not None:
+            self.tracker.reset()
 
-    def _ransac(self, points_2d: npt.NDArray[np.float64], channels: Any = None) -> Any:
-        l3 = self.landmarks_3d
-        ids = np.arange(len(l3))
-        if channels is not None:
-            l3 = np.concatenate([l3, l3])
-            ids = np.concatenate([ids, ids])
+    def _ransac(
+        self,
+        points_2d: npt.NDArray[np.float64],
+        channels: Any = None,
+        ids: npt.NDArray[np.int64] | None = None,
+    ) -> Any:
+        if ids is None:
+            ids = np.arange(len(self.landmarks_3d))
+            if channels is not None:
+                ids = np.concatenate([ids, ids])
+        l3 = self.landmarks_3d[ids]
         o = self.options
         return geometry.ransac_pnp(
             points_2d,
@@ -454,8 +512,9 @@ class Pipeline:
         )
 
     def process(self, frame: FrameInputs) -> dict[str, FrameRecord]:
-        """Runs every method on one frame pair; returns a record per method."""
-        return self.estimate(frame, self.detect(frame))
+        """Runs every method on one frame pair; returns a record per method. Call in
+        frame order (the gate and the tracker carry state across frames)."""
+        return self.track(self.estimate(frame, self.detect(frame)))
 
     def detect(self, frame: FrameInputs) -> Detection:
         """The sequential stage of a frame: detection and the temporal box gate (Alg. 1),
@@ -515,7 +574,7 @@ class Pipeline:
         thr = geometry.cmkd_threshold(box, o.alpha)
         u_r = u_e = None
         t0 = time.perf_counter()
-        if "ransac-fusion" in self.methods and (o.mc == "always" or cmkd > thr):
+        if "ransac-fusion" in self._frame_methods and (o.mc == "always" or cmkd > thr):
             assert m.landmarks_rgb_mc is not None and m.landmarks_event_mc is not None
             s_r = m.landmarks_rgb_mc.predict_mc(
                 frame.rgb, box, o.mc_samples, seed=self._mc_seed(frame.index, 0)
@@ -545,7 +604,7 @@ class Pipeline:
             "t_us": frame.t_us,
         }
         out: dict[str, FrameRecord] = {}
-        for method in self.methods:
+        for method in self._frame_methods:
             t0 = time.perf_counter()
             reason = ""
             if method == "rgb-only":
@@ -631,8 +690,90 @@ class Pipeline:
                 t_us=frame.t_us,
                 times_s=dict(detection.times_s),
             )
-            for method in self.methods
+            for method in self._frame_methods
         }
+
+    def track(self, records: dict[str, FrameRecord]) -> dict[str, FrameRecord]:
+        """The sequential stage after :meth:`estimate`: ``ransac-fusion-track`` from the
+        frame's ``ransac-fusion`` record and the tracker's prediction; returns the records
+        of the methods asked for. Call in frame order."""
+        if self.tracker is None:
+            return records
+        fr = records["ransac-fusion"]
+        o = self.options
+        t0 = time.perf_counter()
+        t_us = fr.t_us if fr.t_us is not None else fr.frame * o.frame_interval_us
+        prior = self.tracker.predict(t_us)
+        cands: list[ftrack.Measurement] = []
+        r = None
+        relabelling = None
+        if fr.keypoints_rgb is not None and fr.keypoints_event is not None and fr.branch:
+            z = len(self.landmarks_3d)
+            kp = {
+                0: np.reshape(np.asarray(fr.keypoints_rgb, dtype=np.float64), (z, 2)),
+                1: np.reshape(np.asarray(fr.keypoints_event, dtype=np.float64), (z, 2)),
+            }
+            used = {"rgb": (0,), "event": (1,), "both": (0, 1)}.get(fr.branch, (0, 1))
+            keep = {c: np.ones(z, dtype=bool) for c in used}
+            if prior is not None:
+                uv, cov = ftrack.project_with_covariance(
+                    prior.rotation,
+                    prior.translation,
+                    prior.pose_covariance,
+                    self.K,
+                    self.landmarks_3d,
+                )
+                for c in used:
+                    if self.symmetries:
+                        kp[c], relabelling = ftrack.closest_relabelling(kp[c], uv, self.symmetries)
+                    keep[c] = ftrack.prior_keypoint_mask(
+                        kp[c], uv, cov, threshold_px=o.threshold_px, n_sigma=o.track_n_sigma
+                    )
+                # a prior that leaves too few landmarks is no help: RANSAC sees them all
+                if np.logical_or.reduce([keep[c] for c in used]).sum() < 6:
+                    keep = {c: np.ones(z, dtype=bool) for c in used}
+            ids = np.concatenate([np.flatnonzero(keep[c]) for c in used])
+            pts = np.concatenate([kp[c][keep[c]] for c in used])
+            chans = np.concatenate([np.full(int(keep[c].sum()), c) for c in used])
+            r = self._ransac(pts, chans, ids)
+            if r.success:
+                n_in = int(np.count_nonzero(r.inliers))
+                us = [u for c, u in ((0, fr.u_rgb), (1, fr.u_event)) if c in used]
+                u = max((x for x in us if x is not None), default=None)
+                sigma = ftrack.measurement_sigma_px(r.rmse_px, n_in, u, k_sigma=o.k_sigma)
+                inlier_ids = np.unique(ids[np.asarray(r.inliers, dtype=bool)])
+                try:
+                    cov6 = ftrack.pose_covariance(
+                        r.rotation, r.translation, self.K, self.landmarks_3d[inlier_ids], sigma
+                    )
+                    cands.append(ftrack.Measurement(r.rotation, r.translation, cov6))
+                except FreshValueError:
+                    pass  # inliers that do not constrain the pose: no measurement
+        step = self.tracker.step(t_us, cands)
+        s = step.state
+        ipc = np.asarray(r.inliers_per_channel) if r is not None else np.zeros(0)
+        rec = replace(
+            fr,
+            method="ransac-fusion-track",
+            success=s is not None,
+            # without a track, the fusion record's failure says why (no_detection, ...)
+            status=step.event if s is not None or fr.success else fr.status,
+            rotation=None if s is None else _l(s.rotation),
+            translation=None if s is None else _l(s.translation),
+            inliers_rgb=int(ipc[0]) if len(ipc) > 0 else 0,
+            inliers_event=int(ipc[1]) if len(ipc) > 1 else 0,
+            rmse_px=None if r is None else _f(r.rmse_px),
+            reason="" if s is not None else "no measurement has started the track yet",
+            times_s=dict(fr.times_s, tracking=time.perf_counter() - t0),
+            track_event=step.event,
+            track_covariance=None if s is None else _l(s.pose_covariance),
+            track_mahalanobis2=step.mahalanobis2,
+            track_measured=bool(cands),
+            track_relabelling=relabelling,
+        )
+        out = {m: records[m] for m in self.methods if m in records}
+        out["ransac-fusion-track"] = rec
+        return {m: out[m] for m in self.methods}
 
     def run_live(
         self, session: Iterable[Any], *, workers: int = 1, skip_without_rgb: bool = True
@@ -671,9 +812,9 @@ class Pipeline:
                 for f in frames:
                     pending.append(pool.submit(self.estimate, f, self.detect(f)))
                     while len(pending) >= 2 * workers:
-                        yield pending.popleft().result()
+                        yield self.track(pending.popleft().result())
                 while pending:
-                    yield pending.popleft().result()
+                    yield self.track(pending.popleft().result())
             finally:
                 for fut in pending:
                     fut.cancel()

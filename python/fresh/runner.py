@@ -16,10 +16,20 @@ from pathlib import Path
 from typing import Any
 
 from fresh.exceptions import DatasetError, FreshValueError
-from fresh.pipeline import METHODS, FrameInputs, Pipeline, PipelineModels, PipelineOptions
+from fresh.pipeline import ALL_METHODS, FrameInputs, Pipeline, PipelineModels, PipelineOptions
 from fresh.targets import BUILTIN as TARGETS
 
 __all__ = ["guess_target", "run_sequence"]
+
+
+def target_symmetries(target: str) -> tuple[tuple[int, ...], ...]:
+    """The landmark relabellings of a known target (:mod:`fresh.targets`); none for the
+    procedural fixtures and unknown names."""
+    if target not in TARGETS:
+        return ()
+    from fresh import targets
+
+    return targets.load(target).symmetries
 
 
 def guess_target(sequence: Path) -> str:
@@ -77,7 +87,7 @@ def run_sequence(
     *,
     models: PipelineModels | None = None,
     target: str | None = None,
-    methods: Sequence[str] = METHODS,
+    methods: Sequence[str] = ALL_METHODS,
     options: PipelineOptions | None = None,
     labels_override: Path | None = None,
     progress: bool = True,
@@ -111,6 +121,7 @@ def run_sequence(
         options=options,
         methods=methods,
         check_landmarks=check_landmarks,
+        symmetries=target_symmetries(target),
     )
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     if n == 0:

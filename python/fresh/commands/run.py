@@ -10,7 +10,7 @@ if TYPE_CHECKING:
     from fresh.pipeline import PipelineOptions
 
 NAME = "run"
-HELP = "run the pose pipeline (all four methods by default) on a FRESH-layout sequence"
+HELP = "run the pose pipeline (every method by default) on a FRESH-layout sequence"
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -21,8 +21,16 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--method",
         action="append",
-        choices=["rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion", "all"],
-        help="method to run (repeatable; default all)",
+        choices=[
+            "rgb-only",
+            "event-only",
+            "ransac-fusion-prime",
+            "ransac-fusion",
+            "ransac-fusion-track",
+            "all",
+        ],
+        help="method to run (repeatable; default all: the paper's four and "
+        "ransac-fusion-track, RANSAC-fusion with a pose tracker)",
     )
     method = parser.add_argument_group(
         "the method's choices",
@@ -133,10 +141,10 @@ def options_from_args(args: argparse.Namespace) -> PipelineOptions:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fresh.pipeline import METHODS, PipelineModels
+    from fresh.pipeline import ALL_METHODS, PipelineModels
     from fresh.runner import default_workers, guess_target, model_threads, run_sequence
 
-    methods = list(METHODS) if not args.method or "all" in args.method else args.method
+    methods = list(ALL_METHODS) if not args.method or "all" in args.method else args.method
     options = options_from_args(args)
     target = args.target or guess_target(args.sequence)
     workers = args.workers or default_workers()
