@@ -6,7 +6,8 @@
 #   scripts/ship_default_models.sh CKPT_ROOT [--calib CALIB_SEQ... --] HELDOUT_SEQ...
 #
 # With --calib, the exported detectors' scores are calibrated on those sequences first
-# (scripts/calibrate_detectors.py: Platt scaling stored as fresh.score_calibration).
+# (scripts/calibrate_detectors.py, stored as fresh.score_calibration: a logistic model on
+# the score and the box's event contrast for an event detector, Platt scaling for RGB).
 # CKPT_ROOT holds <target>-<channel>-{detector,landmarks}/last.pt (fresh train --out).
 # Needs the training environment (torch, onnx): PYTHON=/path/to/python. CKPT=best.pt
 # (or stage0.pt) ships that checkpoint of each run instead of last.pt (when it exists).

@@ -1,4 +1,6 @@
-"""Detector score calibration (Platt scaling stored in a model's metadata)."""
+"""Detector score calibration (Platt scaling or a logistic model on the score and the box's
+event contrast, stored in a model's metadata) and Alg. 1's gate on the shipped event
+detector's calibrated scores."""
 
 from __future__ import annotations
 
@@ -53,9 +55,81 @@ def test_a_detector_applies_its_stored_calibration(tmp_path: Path) -> None:
     raw = fm.Detector(path, threads=1, raw_scores=True).detect(img).scores
     fm.write_metadata(path, {"score_calibration": {"method": "platt", "a": 2.0, "b": 1.5}})
     det = fm.Detector(path, threads=1)
-    assert det.score_calibration == (2.0, 1.5)
+    assert det.score_calibration == fm.ScoreCalibration("platt", ("logit_score",), (2.0,), 1.5)
     np.testing.assert_allclose(det.detect(img).scores, fm.calibrate_scores(raw, (2.0, 1.5)))
     with pytest.raises(fm.ModelContractError, match="score_calibration"):
         fm.parse_score_calibration(json.dumps({"method": "isotonic"}), "x.onnx")
     with pytest.raises(fm.ModelContractError, match="positive"):
         fm.parse_score_calibration({"method": "platt", "a": -1, "b": 0}, "x.onnx")
+
+
+def test_event_contrast_matches_hand_counts() -> None:
+    h, w = 100, 200
+    img = np.full((h, w), 127, np.uint8)
+    img[20:40, 50:90] = 255  # 800 events, all inside the box below
+    rng = np.random.default_rng(3)
+    far = rng.choice(h * w, 600, replace=False)
+    far = far[(far % w >= 130) | (far // w >= 60)]  # outside the box grown to 2× (30..110, 10..50)
+    img.reshape(-1)[far] = 0
+    box = np.array([[50.0, 20.0, 90.0, 40.0]])
+    a_grown = 80 * 40
+    d_in = 1.0
+    d_far = len(far) / (h * w - a_grown)
+    eps = fm.EVENT_CONTRAST_EPS
+    want = np.log((d_in + eps) / (d_far + eps))
+    np.testing.assert_allclose(fm.event_contrast(img, box), [want], rtol=1e-12)
+    # a box on the noise only, and one outside the image (empty: no events inside)
+    noise_box = np.array([150.0, 70.0, 190.0, 90.0])
+    n_in = int((img[70:90, 150:190] != 127).sum())
+    got = fm.event_contrast(img, np.stack([noise_box, [300.0, 0.0, 350.0, 10.0]]))
+    assert got[0] < 1.0 and n_in > 0
+    assert got[1] == pytest.approx(np.log(eps / ((800 + len(far)) / (h * w) + eps)))
+    with pytest.raises(FreshValueError, match="H×W"):
+        fm.event_contrast(np.zeros((4, 4, 4), np.uint8), box)
+
+
+def test_logistic_fit_recovers_a_known_relation_and_refuses_bad_ones() -> None:
+    rng = np.random.default_rng(1)
+    z = rng.normal(0.0, 2.0, 30000)
+    c = rng.normal(1.0, 1.0, z.size)
+    raw = 1.0 / (1.0 + np.exp(-z))
+    p = 1.0 / (1.0 + np.exp(-(0.7 * z + 2.0 * c - 1.5)))
+    correct = rng.random(z.size) < p
+    cal = fm.fit_logistic_calibration(raw, correct, event_contrast=c, l2=0.0)
+    assert cal.method == "logistic" and cal.features == ("logit_score", "event_contrast")
+    assert cal.weights == pytest.approx((0.7, 2.0), rel=0.06)
+    assert cal.bias == pytest.approx(-1.5, abs=0.1)
+    got = fm.calibrate_scores(raw, cal, event_contrast=c)
+    np.testing.assert_allclose(got, p, atol=0.05)
+    # stored and read back
+    assert fm.parse_score_calibration(json.dumps(cal.to_metadata())) == cal
+    with pytest.raises(FreshValueError, match="event_contrast"):
+        fm.calibrate_scores(raw, cal)
+    with pytest.raises(FreshValueError, match="rank"):  # contrast lowers P(correct)
+        fm.fit_logistic_calibration(raw, correct, event_contrast=-c, l2=0.0)
+    for bad, what in [
+        (
+            {"method": "logistic", "features": ["logit_score"], "weights": [1, 2], "bias": 0},
+            "2 weights",
+        ),
+        ({"method": "logistic", "features": ["area"], "weights": [1], "bias": 0}, "unknown"),
+        (
+            {"method": "logistic", "features": ["logit_score"], "weights": [-1], "bias": 0},
+            "positive",
+        ),
+        ({"method": "logistic", "features": "logit_score", "weights": [1], "bias": 0}, "lists"),
+    ]:
+        with pytest.raises(fm.ModelContractError, match=what):
+            fm.parse_score_calibration(bad, "x.onnx")
+
+
+def test_an_rgb_detector_refuses_an_event_contrast_calibration(tmp_path: Path) -> None:
+    pytest.importorskip("onnx")
+    src = next(i for i in fm.list_default() if i.kind == "detector" and i.channel == "rgb")
+    assert src.path is not None
+    path = tmp_path / "det.onnx"
+    shutil.copy(src.path, path)
+    cal = fm.ScoreCalibration("logistic", ("logit_score", "event_contrast"), (1.0, 1.0), 0.0)
+    fm.write_metadata(path, {"score_calibration": cal.to_metadata()})
+    with pytest.raises(fm.ModelContractError, match="rgb detector"):
+        fm.Detector(path, threads=1)

@@ -40,12 +40,15 @@ import numpy.typing as npt
 from fresh.exceptions import FreshValueError
 
 __all__ = [
+    "CALIBRATION_METHODS",
     "COLOR_ORDERS",
     "DEFAULT_MODELS_DIR",
+    "EVENT_CONTRAST_EPS",
     "HEATMAP_FIELDS",
     "METADATA_PREFIX",
     "REFINE_MODES",
     "SCHEMA_VERSION",
+    "SCORE_FEATURES",
     "Detection",
     "Detector",
     "LandmarkRegressor",
@@ -53,12 +56,15 @@ __all__ = [
     "MCLandmarks",
     "ModelContractError",
     "ModelInfo",
+    "ScoreCalibration",
     "available_providers",
     "calibrate_scores",
     "check_image",
     "check_refine",
     "crop_transform",
     "decode_heatmaps",
+    "event_contrast",
+    "fit_logistic_calibration",
     "fit_score_calibration",
     "fold_polarity",
     "invert_affine",
@@ -1035,34 +1041,199 @@ class _Model:
         return [np.concatenate([p[j] for p in parts]) for j in range(len(self.output_names))]
 
 
-def parse_score_calibration(raw: Any, source: str = "model") -> tuple[float, float] | None:
-    """The ``(a, b)`` of a detector's ``fresh.score_calibration`` metadata
-    (``{"method": "platt", "a": …, "b": …}``, a JSON string or a mapping), or ``None``
-    when there is none. A bad value is a :class:`ModelContractError` naming it."""
+SCORE_FEATURES: tuple[str, ...] = ("logit_score", "event_contrast")
+"""What a ``fresh.score_calibration`` may weigh: ``logit_score``, the logit of the
+network's score; ``event_contrast``, the box's event contrast (:func:`event_contrast`,
+event detectors only)."""
+
+CALIBRATION_METHODS: tuple[str, ...] = ("platt", "logistic")
+"""``platt``: ``{"a", "b"}`` on the score's logit alone; ``logistic``: ``{"features",
+"weights", "bias"}``, a logistic model on :data:`SCORE_FEATURES`."""
+
+#: Events per pixel added to both densities of :func:`event_contrast`, so that a box and
+#: a background without events give a finite contrast (0.1 %, a third of the synthetic
+#: sensor's noise floor).
+EVENT_CONTRAST_EPS = 1e-3
+
+
+@dataclass(frozen=True)
+class ScoreCalibration:
+    """A detector's score calibration: ``sigmoid(Σ weights·features + bias)`` estimates
+    the probability that the box has IoU > 0.5 with the target.
+
+    ``method="platt"`` is ``features=("logit_score",)``, ``weights=(a,)``, ``bias=b``.
+    """
+
+    method: str
+    features: tuple[str, ...]
+    weights: tuple[float, ...]
+    bias: float
+
+    def __post_init__(self) -> None:
+        if self.method not in CALIBRATION_METHODS:
+            raise FreshValueError(
+                f"score calibration: method must be one of {CALIBRATION_METHODS}, "
+                f"got {self.method!r}"
+            )
+        if not self.features or len(set(self.features)) != len(self.features):
+            raise FreshValueError(
+                f"score calibration: features must be distinct and not empty, got {self.features}"
+            )
+        bad = [f for f in self.features if f not in SCORE_FEATURES]
+        if bad:
+            raise FreshValueError(
+                f"score calibration: unknown features {bad} (known: {SCORE_FEATURES})"
+            )
+        if self.method == "platt" and self.features != ("logit_score",):
+            raise FreshValueError("score calibration: platt weighs logit_score alone")
+        if len(self.weights) != len(self.features):
+            raise FreshValueError(
+                f"score calibration: {len(self.weights)} weights for {len(self.features)} features"
+            )
+        vals = (*self.weights, self.bias)
+        if not all(math.isfinite(float(v)) for v in vals):
+            raise FreshValueError(f"score calibration: weights and bias must be finite, got {vals}")
+        if any(float(w) <= 0 for w in self.weights):
+            # a calibrated score must grow with the network's score and the evidence
+            raise FreshValueError(
+                f"score calibration: weights must be positive (a must be positive for "
+                f"platt), got {self.weights}"
+            )
+
+    @property
+    def needs_image(self) -> bool:
+        """True when a feature is measured on the image (not only the score)."""
+        return "event_contrast" in self.features
+
+    def to_metadata(self) -> dict[str, Any]:
+        """The ``fresh.score_calibration`` value (without the fit's description)."""
+        if self.method == "platt":
+            return {"method": "platt", "a": self.weights[0], "b": self.bias}
+        return {
+            "method": self.method,
+            "features": list(self.features),
+            "weights": list(self.weights),
+            "bias": self.bias,
+        }
+
+
+CalibrationLike = ScoreCalibration | tuple[float, float] | None
+
+
+def parse_score_calibration(raw: Any, source: str = "model") -> ScoreCalibration | None:
+    """A detector's ``fresh.score_calibration`` metadata (a JSON string or a mapping:
+    ``{"method": "platt", "a": …, "b": …}`` or ``{"method": "logistic", "features":
+    […], "weights": […], "bias": …}``, other keys describe the fit and are ignored), or
+    ``None`` when there is none. A bad value is a :class:`ModelContractError` naming it."""
     if raw in (None, "", "{}"):
         return None
     try:
         d = json.loads(raw) if isinstance(raw, str) else dict(raw)
-        if d.get("method") != "platt":
-            raise ValueError(f"method must be 'platt', got {d.get('method')!r}")
-        a, b = float(d["a"]), float(d["b"])
-        if not (math.isfinite(a) and math.isfinite(b) and a > 0):
-            raise ValueError(f"a must be positive and b finite, got a={a}, b={b}")
-    except (TypeError, ValueError, KeyError) as e:
+        method = d.get("method")
+        if method == "platt":
+            return ScoreCalibration("platt", ("logit_score",), (float(d["a"]),), float(d["b"]))
+        if method == "logistic":
+            feats, weights = d["features"], d["weights"]
+            if not isinstance(feats, list) or not isinstance(weights, list):
+                raise ValueError("features and weights must be lists")
+            return ScoreCalibration(
+                "logistic",
+                tuple(str(f) for f in feats),
+                tuple(float(w) for w in weights),
+                float(d["bias"]),
+            )
+        raise ValueError(f"method must be one of {CALIBRATION_METHODS}, got {method!r}")
+    except (TypeError, ValueError, KeyError, FreshValueError) as e:
         raise ModelContractError(f"{source}: bad fresh.score_calibration {raw!r}: {e}") from None
-    return a, b
 
 
-def calibrate_scores(raw: npt.ArrayLike, ab: tuple[float, float] | None) -> F64:
-    """Calibrated detector scores: ``sigmoid(a·logit(raw) + b)`` (Platt scaling on the
-    score's logit; ``a = 1, b = 0`` is the identity), ``raw`` unchanged without ``ab``."""
-    s = np.asarray(raw, dtype=np.float64)
-    if ab is None:
-        return s
-    a, b = ab
+def _logit(raw: npt.ArrayLike) -> F64:
     eps = 1e-7
-    z = np.log(np.clip(s, eps, 1 - eps)) - np.log1p(-np.clip(s, eps, 1 - eps))
-    return _sigmoid(a * z + b)
+    s = np.clip(np.asarray(raw, dtype=np.float64), eps, 1 - eps)
+    return np.asarray(np.log(s) - np.log1p(-s), dtype=np.float64)
+
+
+def event_contrast(event: npt.ArrayLike, boxes: npt.ArrayLike) -> F64:
+    """The event contrast of each box (K×4 [x1, y1, x2, y2], full-image pixels) in an
+    H×W event frame: ``log((d_in + ε) / (d_far + ε))``, where ``d_in`` is the share of
+    pixels with events (≠ 127) inside the box and ``d_far`` that share outside the box
+    grown to twice its width and height about its centre (ε =
+    :data:`EVENT_CONTRAST_EPS`). A box on the target is dense against the sensor's noise
+    far from it; a box on noise, on a blank region or on a flare's scattered events is
+    not. The grown box leaves the target's parts just outside a tight box out of
+    ``d_far``. Boxes are clipped to the image; an empty one has ``d_in = 0``."""
+    e = np.asarray(event)
+    if e.ndim == 3 and e.shape[2] in (1, 3):
+        e = e[..., 0]
+    if e.ndim != 2:
+        raise FreshValueError(f"event_contrast: expected an H×W event frame, got shape {e.shape}")
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    if not np.isfinite(b).all():
+        raise FreshValueError("event_contrast: boxes must be finite")
+    h, w = e.shape
+    active = (e != EVENT_BACKGROUND).astype(np.int64)
+    integral = np.zeros((h + 1, w + 1), dtype=np.int64)
+    integral[1:, 1:] = active.cumsum(0).cumsum(1)
+    total = int(integral[-1, -1])
+
+    def count(box: F64) -> tuple[int, int]:
+        x1, x2 = (round(float(np.clip(v, 0, w))) for v in (box[0], box[2]))
+        y1, y2 = (round(float(np.clip(v, 0, h))) for v in (box[1], box[3]))
+        if x2 <= x1 or y2 <= y1:
+            return 0, 0
+        n = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
+        return int(n), (x2 - x1) * (y2 - y1)
+
+    out = np.zeros(len(b))
+    for k, box in enumerate(b):
+        n_in, a_in = count(box)
+        c, half = (box[:2] + box[2:]) / 2, (box[2:] - box[:2]) / 2
+        n_g, a_g = count(np.r_[c - 2 * half, c + 2 * half])
+        d_in = n_in / a_in if a_in else 0.0
+        a_far = h * w - a_g
+        d_far = (total - n_g) / a_far if a_far > 0 else 0.0
+        out[k] = math.log((d_in + EVENT_CONTRAST_EPS) / (d_far + EVENT_CONTRAST_EPS))
+    return out
+
+
+def calibrate_scores(
+    raw: npt.ArrayLike,
+    calibration: CalibrationLike,
+    *,
+    event_contrast: npt.ArrayLike | None = None,
+) -> F64:
+    """Calibrated detector scores, ``raw`` unchanged without a calibration.
+
+    ``calibration``: a :class:`ScoreCalibration`, or the ``(a, b)`` of Platt scaling
+    (``sigmoid(a·logit(raw) + b)``; ``a = 1, b = 0`` is the identity). A calibration that
+    weighs ``event_contrast`` needs it, one value per score (:func:`event_contrast`)."""
+    s = np.asarray(raw, dtype=np.float64)
+    if calibration is None:
+        return s
+    cal = (
+        calibration
+        if isinstance(calibration, ScoreCalibration)
+        else ScoreCalibration(
+            "platt", ("logit_score",), (float(calibration[0]),), float(calibration[1])
+        )
+    )
+    z = np.full(s.shape, cal.bias, dtype=np.float64)
+    for name, wt in zip(cal.features, cal.weights, strict=True):
+        if name == "logit_score":
+            x = _logit(s)
+        else:
+            if event_contrast is None:
+                raise FreshValueError(
+                    "calibrate_scores: this calibration weighs event_contrast; pass "
+                    "event_contrast= (fresh.models.event_contrast of the boxes)"
+                )
+            x = np.asarray(event_contrast, dtype=np.float64)
+            if x.shape != s.shape:
+                raise FreshValueError(
+                    f"calibrate_scores: event_contrast has shape {x.shape}, the scores {s.shape}"
+                )
+        z = z + wt * x
+    return _sigmoid(z)
 
 
 def _sigmoid(x: npt.ArrayLike) -> F64:
@@ -1072,6 +1243,25 @@ def _sigmoid(x: npt.ArrayLike) -> F64:
     )
 
 
+def _fit_logistic(X: F64, y: F64, prior: F64, l2: float, what: str) -> F64:
+    """Maximum-likelihood logistic weights (last column: the bias) by Newton's method,
+    with a ridge ``l2·n`` pulling the weights (not the bias) toward ``prior``."""
+    n, k = X.shape
+    ridge = np.diag(np.r_[np.ones(k - 1), 0.0]) * (l2 * n)
+    w = prior.copy()
+    for _ in range(200):
+        p = _sigmoid(X @ w)
+        grad = X.T @ (p - y) + ridge @ (w - prior)
+        H = (X * (p * (1 - p))[:, None]).T @ X + ridge + 1e-9 * np.eye(k)
+        step = np.linalg.solve(H, grad)
+        w = w - step
+        if np.abs(step).max() < 1e-10:
+            break
+    if not np.isfinite(w).all():
+        raise FreshValueError(f"{what}: the fit diverged")
+    return w
+
+
 def fit_score_calibration(
     raw_scores: npt.ArrayLike, correct: npt.ArrayLike, *, l2: float = 1e-2
 ) -> tuple[float, float]:
@@ -1079,7 +1269,7 @@ def fit_score_calibration(
     maximum-likelihood estimate of P(correct) (a box with IoU > 0.5), by Newton's method
     with a small ridge ``l2`` on ``(a - 1, b)`` so that separable data stays finite.
     Needs both outcomes among the samples."""
-    s = np.clip(np.asarray(raw_scores, dtype=np.float64).reshape(-1), 1e-7, 1 - 1e-7)
+    s = np.asarray(raw_scores, dtype=np.float64).reshape(-1)
     y = np.asarray(correct, dtype=np.float64).reshape(-1)
     if s.shape != y.shape or len(s) < 2:
         raise FreshValueError("fit_score_calibration: needs matching scores and outcomes")
@@ -1087,7 +1277,7 @@ def fit_score_calibration(
         raise FreshValueError(
             "fit_score_calibration: the samples need both correct and wrong detections"
         )
-    z = np.log(s) - np.log1p(-s)
+    z = _logit(s)
     X = np.stack([z, np.ones_like(z)], axis=1)
     w = np.array([1.0, 0.0])
     prior = np.array([1.0, 0.0])
@@ -1106,12 +1296,52 @@ def fit_score_calibration(
     return float(w[0]), float(w[1])
 
 
+def fit_logistic_calibration(
+    raw_scores: npt.ArrayLike,
+    correct: npt.ArrayLike,
+    *,
+    event_contrast: npt.ArrayLike,
+    l2: float = 1e-3,
+) -> ScoreCalibration:
+    """A ``logistic`` calibration on the score's logit and the box's event contrast
+    (:func:`event_contrast`): the maximum-likelihood estimate of P(correct) (a box with
+    IoU > 0.5), with a small ridge ``l2`` on the weights (not the bias) so that
+    separable data stays finite. Platt scaling on the score alone cannot make 0.98 mean
+    98 % when wrong boxes (few events, a flare) score as high as right ones; the event
+    contrast tells them apart. Needs both outcomes; refuses a fit in which a feature
+    does not raise the probability (a negative weight)."""
+    s = np.asarray(raw_scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(correct, dtype=np.float64).reshape(-1)
+    c = np.asarray(event_contrast, dtype=np.float64).reshape(-1)
+    if s.shape != y.shape or c.shape != s.shape or len(s) < 3:
+        raise FreshValueError(
+            "fit_logistic_calibration: needs matching scores, outcomes and event contrasts"
+        )
+    if not np.isfinite(c).all():
+        raise FreshValueError("fit_logistic_calibration: event contrasts must be finite")
+    if y.min() == y.max():
+        raise FreshValueError(
+            "fit_logistic_calibration: the samples need both correct and wrong detections"
+        )
+    X = np.stack([_logit(s), c, np.ones_like(s)], axis=1)
+    w = _fit_logistic(X, y, np.zeros(3), l2, "fit_logistic_calibration")
+    if (w[:2] <= 0).any():
+        raise FreshValueError(
+            "fit_logistic_calibration: a feature does not rank the detections "
+            f"(weights {w[0]:.3g} on logit_score, {w[1]:.3g} on event_contrast)"
+        )
+    return ScoreCalibration(
+        "logistic", ("logit_score", "event_contrast"), (float(w[0]), float(w[1])), float(w[2])
+    )
+
+
 class Detector(_Model):
     """A detector ONNX model (see the module docs for the contract).
 
     Scores are calibrated by the model's ``fresh.score_calibration`` when it has one
-    (Platt scaling fitted on held-out frames, so that a score estimates the probability
-    that the box has IoU > 0.5 with the target: what Alg. 1's thresholds assume);
+    (fitted on held-out frames, so that a score estimates the probability that the box
+    has IoU > 0.5 with the target: what Alg. 1's thresholds assume; Platt scaling on
+    the score, or a logistic model on the score and the box's :func:`event_contrast`);
     ``raw_scores=True`` keeps the network's own.
 
     Parameters
@@ -1139,7 +1369,12 @@ class Detector(_Model):
     ) -> None:
         super().__init__(path, metadata=metadata, threads=threads, providers=providers)
         cal = parse_score_calibration(self.info.extra.get("score_calibration"), str(self.path))
-        self.score_calibration = None if raw_scores else cal
+        if cal is not None and cal.needs_image and self.info.channel != "event":
+            raise ModelContractError(
+                f"{self.path}: fresh.score_calibration weighs event_contrast, but the model "
+                f"is a {self.info.channel} detector"
+            )
+        self.score_calibration: ScoreCalibration | None = None if raw_scores else cal
 
     def input_transform(self, image_size: tuple[int, int]) -> F64:
         """The 2×3 affine from a (width, height) image to the network input."""
@@ -1162,11 +1397,14 @@ class Detector(_Model):
         x, A = self.preprocess(image, color_order)
         boxes, scores = self._run(x)
         b = np.asarray(boxes, dtype=np.float64)[0].reshape(-1, 4)
-        s = calibrate_scores(
-            np.asarray(scores, dtype=np.float64)[0].reshape(-1), self.score_calibration
-        )
         inv = invert_affine(A)
         full = transform_points(inv, b.reshape(-1, 2, 2)).reshape(-1, 4)
+        raw = np.asarray(scores, dtype=np.float64)[0].reshape(-1)
+        cal = self.score_calibration
+        contrast = None
+        if cal is not None and cal.needs_image:
+            contrast = event_contrast(check_image(image, self.info, color_order), full)
+        s = calibrate_scores(raw, cal, event_contrast=contrast)
         order = np.argsort(-s, kind="stable")
         return Detection(full[order], s[order])
 
