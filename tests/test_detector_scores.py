@@ -133,3 +133,53 @@ def test_an_rgb_detector_refuses_an_event_contrast_calibration(tmp_path: Path) -
     fm.write_metadata(path, {"score_calibration": cal.to_metadata()})
     with pytest.raises(fm.ModelContractError, match="rgb detector"):
         fm.Detector(path, threads=1)
+
+
+def _blank(img: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """The event frame with the label box, grown by 60 %, set to the background."""
+    out = img.copy()
+    c, half = (box[:2] + box[2:]) / 2, (box[2:] - box[:2]) * 0.8
+    x1, y1 = np.maximum(0, np.floor(c - half)).astype(int)
+    x2, y2 = np.ceil(c + half).astype(int)
+    out[y1:y2, x1:x2] = 127
+    return out
+
+
+@pytest.mark.parametrize("trajectory", [1, 4])
+def test_gate_accepts_the_shipped_event_detector_on_a_moving_target(trajectory: int) -> None:
+    """Alg. 1 with the paper's thresholds (0.98, 0.6), unchanged, on the shipped event
+    detector's calibrated scores: on a held-out moving-target sequence (seed 5, neither
+    the calibration's 3001 nor the held-out set's 4000/4001) it accepts the detector's
+    box on at least 90 % of the clean frames, each accepted box is right (IoU > 0.5 with
+    the labels), and a frame with the target blanked out, or without any event, scores
+    below 0.98."""
+    from fresh import synth
+    from fresh.geometry import BoxGate
+    from fresh.geometry import iou as box_iou
+
+    det = fm.load_default("proc-satty", "event", "detector", threads=1)
+    assert isinstance(det, fm.Detector) and det.score_calibration is not None
+    res = synth.run_sequence(
+        synth.plan_test("proc-satty", trajectory, "far", frames=60, seed=5), progress=False
+    )
+    assert res.event_frames is not None and res.labels is not None
+    n = len(res.event_frames)
+    gt = res.labels.bbox.astype(np.float64)
+    centres = (gt[:, :2] + gt[:, 2:]) / 2
+    assert np.ptp(centres[:, 0]) > 40  # the target moves across the image
+    clean = ~res.periods.psi_mask(n)
+    assert clean.sum() >= 20
+    gate = BoxGate(0.98, 0.6)
+    accepted = np.zeros(n, bool)
+    for i in range(n):
+        d = det.detect(res.event_frames[i])
+        assert d.box is not None
+        g = gate.update(d.box, d.score)
+        accepted[i] = g.source == "accepted"
+        if accepted[i]:
+            assert box_iou(d.box, gt[i]) > 0.5, i
+    share = accepted[clean].mean()
+    assert share >= 0.9, f"the gate accepted the event box on {share:.0%} of the clean frames"
+    for i in np.flatnonzero(clean)[::6]:
+        assert det.detect(_blank(res.event_frames[i], gt[i])).score < 0.98, i
+    assert det.detect(np.full_like(res.event_frames[0], 127)).score < 0.98
