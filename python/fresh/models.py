@@ -1171,18 +1171,15 @@ def event_contrast(event: npt.ArrayLike, boxes: npt.ArrayLike) -> F64:
     if not np.isfinite(b).all():
         raise FreshValueError("event_contrast: boxes must be finite")
     h, w = e.shape
-    active = (e != EVENT_BACKGROUND).astype(np.int64)
-    integral = np.zeros((h + 1, w + 1), dtype=np.int64)
-    integral[1:, 1:] = active.cumsum(0).cumsum(1)
-    total = int(integral[-1, -1])
+    active = e != EVENT_BACKGROUND
+    total = int(np.count_nonzero(active))
 
     def count(box: F64) -> tuple[int, int]:
         x1, x2 = (round(float(np.clip(v, 0, w))) for v in (box[0], box[2]))
         y1, y2 = (round(float(np.clip(v, 0, h))) for v in (box[1], box[3]))
         if x2 <= x1 or y2 <= y1:
             return 0, 0
-        n = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
-        return int(n), (x2 - x1) * (y2 - y1)
+        return int(np.count_nonzero(active[y1:y2, x1:x2])), (x2 - x1) * (y2 - y1)
 
     out = np.zeros(len(b))
     for k, box in enumerate(b):
