@@ -183,3 +183,47 @@ def test_gate_accepts_the_shipped_event_detector_on_a_moving_target(trajectory: 
     for i in np.flatnonzero(clean)[::6]:
         assert det.detect(_blank(res.event_frames[i], gt[i])).score < 0.98, i
     assert det.detect(np.full_like(res.event_frames[0], 127)).score < 0.98
+
+
+def test_calibrate_script_writes_the_calibration_and_the_index(tmp_path: Path) -> None:
+    """scripts/calibrate_detectors.py --write on a tiny sequence: the model then carries
+    the calibration it printed, and its index.json entry mirrors the file's metadata
+    (the other entries unchanged)."""
+    pytest.importorskip("onnx")
+    import subprocess
+    import sys
+
+    from fresh import synth
+
+    spec = synth.plan_test("proc-satty", 1, "far", frames=8, seed=9)
+    synth.make_sequence(tmp_path / "data", spec, progress=False)
+    models = tmp_path / "models"
+    models.mkdir()
+    src = fm.DEFAULT_MODELS_DIR
+    index = json.loads((src / "index.json").read_text())
+    keep = [e for e in index["models"] if "detector" in e["file"]]
+    for e in keep:
+        shutil.copy(src / e["file"], models / e["file"])
+    (models / "index.json").write_text(json.dumps({"models": keep}, indent=2) + "\n")
+    script = Path(__file__).resolve().parents[1] / "scripts" / "calibrate_detectors.py"
+    seq = tmp_path / "data" / spec.name
+    cmd = [sys.executable, str(script), "--models", str(models), "--channel", "event"]
+    run = subprocess.run(
+        [*cmd, "--seq", str(seq), "--write"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout.splitlines()[0])
+    assert report["n"] == 16 and report["samples"] == "calibration"
+    det_file = next(e["file"] for e in keep if "event" in e["file"])
+    info = fm.read_info(models / det_file)
+    cal = fm.parse_score_calibration(info.extra["score_calibration"])
+    assert cal is not None and cal.method == "logistic"
+    assert cal.weights == pytest.approx(report["logistic"]["weights"], abs=1e-6)
+    assert cal.bias == pytest.approx(report["logistic"]["bias"], abs=1e-6)
+    listed = {m.path.name: m for m in fm.list_models(models) if m.path is not None}
+    assert listed[det_file] == info
+    rgb_file = next(e["file"] for e in keep if "rgb" in e["file"])
+    assert "score_calibration" not in fm.read_info(models / rgb_file).extra
