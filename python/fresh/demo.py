@@ -4,7 +4,7 @@
    (glare, then a deceleration and pause) and trajectory 2 (glare during the pause), at
    the close distance, with ``periods.json`` for the harsh-lighting and low-motion
    frames.
-2. Runs the four synthetic-only methods with the shipped models.
+2. Runs the four synthetic-only methods and ransac-fusion-track with the shipped models.
 3. Prints Table 2 and the PnP failure counts, and writes the tables, one error figure
    per sequence and RANSAC-fusion's overlays: PNG frames, a video (H.264 MP4, or VP9
    WebM where PyAV has no H.264 encoder) and an MCAP file for Foxglove with the

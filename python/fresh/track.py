@@ -57,7 +57,7 @@ TrackEvent = Literal[
 class TrackerOptions:
     """Settings of a :class:`PoseTracker` (the core's defaults)."""
 
-    angular_noise_rad2_s3: float = 0.05
+    angular_noise_rad2_s3: float = 0.5
     """Spectral density of the white angular acceleration, rad²/s³."""
     linear_noise_mm2_s3: float = 2.0e3
     """Spectral density of the white linear acceleration, mm²/s³."""

@@ -37,7 +37,10 @@ use crate::error::{Result, check_finite, invalid};
 pub type Matrix12 = SMatrix<f64, 12, 12>;
 type Vector12 = SVector<f64, 12>;
 
-/// Settings of a [`PoseTracker`].
+/// Settings of a [`PoseTracker`]. The default noise densities fit a chaser's view of a
+/// tumbling target whose rates change over about a second (the FRESH trajectories slow
+/// to a pause): an angular acceleration of about 0.7 rad/s² and a linear one of about
+/// 45 mm/s² sustained for a second, `q ≈ a² · 1 s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackerOptions {
     /// Spectral density of the white angular acceleration, rad²/s³: how fast the
@@ -62,7 +65,7 @@ pub struct TrackerOptions {
 impl Default for TrackerOptions {
     fn default() -> Self {
         Self {
-            angular_noise_rad2_s3: 0.05,
+            angular_noise_rad2_s3: 0.5,
             linear_noise_mm2_s3: 2.0e3,
             initial_angular_speed_sigma_rad_s: 0.5,
             initial_linear_speed_sigma_mm_s: 100.0,

@@ -1,4 +1,4 @@
-"""``fresh demo``: synthetic data, the four methods with the shipped models, Table 2,
+"""``fresh demo``: synthetic data, the paper's four methods and the tracker with the shipped models, Table 2,
 figures and the overlays (frames, video, MCAP), offline."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 NAME = "demo"
-HELP = "make a small synthetic test set, run the four methods with the shipped models, report"
+HELP = "make a small synthetic test set, run the four methods and the tracker with the shipped models, report"
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -56,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
     paths = res["paths"]
     print()
     print(paths["table2.md"].read_text())
-    methods = ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")
-    print("PnP failures per method (all demo sequences):")
+    from fresh.pipeline import ALL_METHODS
+
+    print("PnP failures per method (all demo sequences; for the tracker: frames without a pose):")
+    methods = ALL_METHODS
     for m in methods:
         n = sum(r.methods[m].failures for r in res["results"] if m in r.methods)
         print(f"  {m:22s} {n}")
