@@ -18,6 +18,7 @@ from fresh.models import Detection
 from fresh.overlays import write_overlays
 from fresh.pipeline import (
     ALL_METHODS,
+    TRACKED,
     FrameInputs,
     Pipeline,
     PipelineModels,
@@ -57,13 +58,18 @@ def test_every_method_gives_a_record_per_frame(
     for method in ALL_METHODS:
         frames = sorted(r["frame"] for r in records if r["method"] == method)
         assert frames == list(range(FRAMES))
+    for method in TRACKED:  # the tracker's state: a pose on every frame once started
+        recs = sorted((r for r in records if r["method"] == method), key=lambda r: r["frame"])
+        start = next(i for i, r in enumerate(recs) if r["success"])
+        assert recs[start]["status"] == "initialised" and recs[start]["track_measured"]
+        for r in recs[start:]:
+            assert r["success"] and r["status"] == r["track_event"]
+            assert r["status"] in ("initialised", "updated", "rejected", "coasted")
+            assert len(r["track_covariance"]) == 36
+        for r in recs[:start]:  # before: the per-frame method's failure
+            assert r["track_event"] == "uninitialised" and r["status"] == "unsupported"
     for r in records:
-        if r["method"] == "ransac-fusion-track":  # the tracker's state: a pose once started
-            assert r["status"] == r["track_event"]
-            assert r["status"] in ("initialised", "updated", "rejected", "coasted", "reinitialised")
-            assert r["success"] and len(r["track_covariance"]) == 36
-            assert (r["frame"] == 0) == (r["status"] == "initialised")
-        else:
+        if not r["method"].endswith("-track"):
             assert r["status"] in ("success", "too_few_inliers", "degenerate", "unsupported")
             assert r["success"] == (r["status"] == "success")
         if r["success"]:

@@ -46,6 +46,8 @@ METHOD_TITLES = {
     "event-only": "Event-only",
     "ransac-fusion-prime": "RANSAC-fusion'",
     "ransac-fusion": "RANSAC-fusion",
+    "rgb-only-track": "RGB-only + tracker",
+    "event-only-track": "Event-only + tracker",
     "ransac-fusion-track": "RANSAC-fusion + tracker",
 }
 
@@ -402,6 +404,8 @@ def plot_sequence(
         "event-only": "tab:blue",
         "ransac-fusion-prime": "tab:olive",
         "ransac-fusion": "tab:green",
+        "rgb-only-track": "tab:brown",
+        "event-only-track": "tab:purple",
         "ransac-fusion-track": "tab:cyan",
     }
     from matplotlib.ticker import MaxNLocator

@@ -12,7 +12,8 @@ dropout samples from its MC twin); then
   correspondences concatenated against the duplicated landmarks;
 - ``ransac-fusion``: the CMKD check, and the channel of lower uncertainty when the
   channels disagree (:func:`fresh.geometry.fuse`);
-- ``ransac-fusion-track`` (beyond the paper, :mod:`fresh.track`): RANSAC-fusion's
+- ``ransac-fusion-track`` (beyond the paper, :mod:`fresh.track`; ``rgb-only-track`` and
+  ``event-only-track`` the same on one channel): RANSAC-fusion's
   channel choice with a pose tracker's prior (keypoints far from where the prediction
   puts their landmark are left out; a symmetric target's relabelling closest to the
   prediction is used), its pose entering the tracker with a covariance from its inliers
@@ -44,6 +45,7 @@ __all__ = [
     "ALL_METHODS",
     "LANDMARK_TOLERANCE_MM",
     "METHODS",
+    "TRACKED",
     "TRACK_METHODS",
     "Detection",
     "FrameInputs",
@@ -56,11 +58,22 @@ __all__ = [
 
 METHODS = ("rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion")
 """The paper's four synthetic-only methods."""
-TRACK_METHODS = ("ransac-fusion-track",)
-"""Methods with a tracker over the frames (:mod:`fresh.track`)."""
+TRACKED = {
+    "rgb-only-track": "rgb-only",
+    "event-only-track": "event-only",
+    "ransac-fusion-track": "ransac-fusion",
+}
+"""The tracked methods (:mod:`fresh.track`) and the per-frame method each builds on."""
+TRACK_METHODS = tuple(TRACKED)
 ALL_METHODS = METHODS + TRACK_METHODS
 Method = Literal[
-    "rgb-only", "event-only", "ransac-fusion-prime", "ransac-fusion", "ransac-fusion-track"
+    "rgb-only",
+    "event-only",
+    "ransac-fusion-prime",
+    "ransac-fusion",
+    "rgb-only-track",
+    "event-only-track",
+    "ransac-fusion-track",
 ]
 
 
@@ -446,13 +459,17 @@ class Pipeline:
         unknown = [m for m in self.methods if m not in ALL_METHODS]
         if unknown:
             raise FreshValueError(f"unknown methods {unknown}; expected some of {ALL_METHODS}")
-        self._tracking = "ransac-fusion-track" in self.methods
-        # the per-frame methods; the tracker builds on ransac-fusion's channel choice
-        self._frame_methods = tuple(m for m in self.methods if m not in TRACK_METHODS)
-        if self._tracking and "ransac-fusion" not in self._frame_methods:
-            self._frame_methods += ("ransac-fusion",)
+        # the per-frame methods, with those the tracked ones build on
+        frame_methods = [m for m in self.methods if m not in TRACK_METHODS]
+        for m in self.methods:
+            if m in TRACKED and TRACKED[m] not in frame_methods:
+                frame_methods.append(TRACKED[m])
+        self._frame_methods = tuple(frame_methods)
         self.symmetries = tuple(tuple(int(i) for i in p) for p in symmetries)
-        self.tracker = ftrack.PoseTracker(self.options.track) if self._tracking else None
+        #: One tracker per tracked method asked for.
+        self.trackers = {
+            m: ftrack.PoseTracker(self.options.track) for m in self.methods if m in TRACKED
+        }
         z = len(self.landmarks_3d)
         for name in ("landmarks_rgb", "landmarks_event"):
             net = getattr(models, name)
@@ -485,8 +502,8 @@ class Pipeline:
         """Starts a new sequence (forgets the gate's and the tracker's history)."""
         self.gate.reset()
         self._strong_event_seen = False
-        if self.tracker is not None:
-            self.tracker.reset()
+        for tracker in self.trackers.values():
+            tracker.reset()
 
     def _ransac(
         self,
@@ -639,7 +656,12 @@ class Pipeline:
             rec_times = dict(times, fusion=time.perf_counter() - t0)
             own = common
             if method == "rgb-only" and rgb_only_box is not box:
-                own = dict(common, bbox=_l(rgb_only_box), box_source="rgb-detector")
+                own = dict(
+                    common,
+                    bbox=_l(rgb_only_box),
+                    box_source="rgb-detector",
+                    keypoints_rgb=_l(kp_r_only),
+                )
             out[method] = FrameRecord(
                 method=method,
                 success=bool(r.success),
@@ -694,27 +716,35 @@ class Pipeline:
         }
 
     def track(self, records: dict[str, FrameRecord]) -> dict[str, FrameRecord]:
-        """The sequential stage after :meth:`estimate`: ``ransac-fusion-track`` from the
-        frame's ``ransac-fusion`` record and the tracker's prediction; returns the records
-        of the methods asked for. Call in frame order."""
-        if self.tracker is None:
+        """The sequential stage after :meth:`estimate`: each method of
+        :data:`TRACK_METHODS` asked for, from its per-frame method's record (the channels
+        it used, their keypoints and uncertainties) and its tracker's prediction; returns
+        the records of the methods asked for. Call in frame order."""
+        if not self.trackers:
             return records
-        fr = records["ransac-fusion"]
+        out = {m: records[m] for m in self.methods if m in records}
+        for method, tracker in self.trackers.items():
+            out[method] = self._track_one(method, tracker, records[TRACKED[method]])
+        return {m: out[m] for m in self.methods}
+
+    def _track_one(self, method: str, tracker: ftrack.PoseTracker, fr: FrameRecord) -> FrameRecord:
+        """One tracked record: the prior-filtered RANSAC over the channels ``fr`` used,
+        its pose and covariance into ``tracker``, the filter's state out."""
         o = self.options
         t0 = time.perf_counter()
         t_us = fr.t_us if fr.t_us is not None else fr.frame * o.frame_interval_us
-        prior = self.tracker.predict(t_us)
+        prior = tracker.predict(t_us)
         cands: list[ftrack.Measurement] = []
         r = None
         relabelling = None
-        if fr.keypoints_rgb is not None and fr.keypoints_event is not None and fr.branch:
-            z = len(self.landmarks_3d)
-            kp = {
-                0: np.reshape(np.asarray(fr.keypoints_rgb, dtype=np.float64), (z, 2)),
-                1: np.reshape(np.asarray(fr.keypoints_event, dtype=np.float64), (z, 2)),
-            }
-            used = {"rgb": (0,), "event": (1,), "both": (0, 1)}.get(fr.branch, (0, 1))
-            keep = {c: np.ones(z, dtype=bool) for c in used}
+        z = len(self.landmarks_3d)
+        used = {"rgb": (0,), "event": (1,), "both": (0, 1)}.get(fr.branch, ())
+        kp: dict[int, npt.NDArray[np.float64]] = {}
+        for c, key in ((0, fr.keypoints_rgb), (1, fr.keypoints_event)):
+            if c in used and key is not None:
+                kp[c] = np.reshape(np.asarray(key, dtype=np.float64), (z, 2))
+        if kp:
+            keep = {c: np.ones(z, dtype=bool) for c in kp}
             if prior is not None:
                 uv, cov = ftrack.project_with_covariance(
                     prior.rotation,
@@ -723,22 +753,22 @@ class Pipeline:
                     self.K,
                     self.landmarks_3d,
                 )
-                for c in used:
+                for c in kp:
                     if self.symmetries:
                         kp[c], relabelling = ftrack.closest_relabelling(kp[c], uv, self.symmetries)
                     keep[c] = ftrack.prior_keypoint_mask(
                         kp[c], uv, cov, threshold_px=o.threshold_px, n_sigma=o.track_n_sigma
                     )
                 # a prior that leaves too few landmarks is no help: RANSAC sees them all
-                if np.logical_or.reduce([keep[c] for c in used]).sum() < 6:
-                    keep = {c: np.ones(z, dtype=bool) for c in used}
-            ids = np.concatenate([np.flatnonzero(keep[c]) for c in used])
-            pts = np.concatenate([kp[c][keep[c]] for c in used])
-            chans = np.concatenate([np.full(int(keep[c].sum()), c) for c in used])
-            r = self._ransac(pts, chans, ids)
+                if np.logical_or.reduce([keep[c] for c in kp]).sum() < 6:
+                    keep = {c: np.ones(z, dtype=bool) for c in kp}
+            ids = np.concatenate([np.flatnonzero(keep[c]) for c in kp])
+            pts = np.concatenate([kp[c][keep[c]] for c in kp])
+            chans = np.concatenate([np.full(int(keep[c].sum()), c) for c in kp])
+            r = self._ransac(pts, chans if len(kp) > 1 else None, ids)
             if r.success:
                 n_in = int(np.count_nonzero(r.inliers))
-                us = [u for c, u in ((0, fr.u_rgb), (1, fr.u_event)) if c in used]
+                us = [u for c, u in ((0, fr.u_rgb), (1, fr.u_event)) if c in kp]
                 u = max((x for x in us if x is not None), default=None)
                 sigma = ftrack.measurement_sigma_px(r.rmse_px, n_in, u, k_sigma=o.k_sigma)
                 inlier_ids = np.unique(ids[np.asarray(r.inliers, dtype=bool)])
@@ -749,19 +779,25 @@ class Pipeline:
                     cands.append(ftrack.Measurement(r.rotation, r.translation, cov6))
                 except FreshValueError:
                     pass  # inliers that do not constrain the pose: no measurement
-        step = self.tracker.step(t_us, cands)
+        step = tracker.step(t_us, cands)
         s = step.state
-        ipc = np.asarray(r.inliers_per_channel) if r is not None else np.zeros(0)
-        rec = replace(
+        counts = {0: 0, 1: 0}
+        if r is not None:
+            ipc = [int(v) for v in np.asarray(r.inliers_per_channel)]
+            if len(kp) > 1:  # tagged by channel id
+                counts.update(enumerate(ipc[:2]))
+            else:  # one untagged channel: its count comes first
+                counts[next(iter(kp))] = ipc[0] if ipc else 0
+        return replace(
             fr,
-            method="ransac-fusion-track",
+            method=method,
             success=s is not None,
-            # without a track, the fusion record's failure says why (no_detection, ...)
+            # without a track, the per-frame record's failure says why (no_detection, ...)
             status=step.event if s is not None or fr.success else fr.status,
             rotation=None if s is None else _l(s.rotation),
             translation=None if s is None else _l(s.translation),
-            inliers_rgb=int(ipc[0]) if len(ipc) > 0 else 0,
-            inliers_event=int(ipc[1]) if len(ipc) > 1 else 0,
+            inliers_rgb=counts[0],
+            inliers_event=counts[1],
             rmse_px=None if r is None else _f(r.rmse_px),
             reason="" if s is not None else "no measurement has started the track yet",
             times_s=dict(fr.times_s, tracking=time.perf_counter() - t0),
@@ -771,9 +807,6 @@ class Pipeline:
             track_measured=bool(cands),
             track_relabelling=relabelling,
         )
-        out = {m: records[m] for m in self.methods if m in records}
-        out["ransac-fusion-track"] = rec
-        return {m: out[m] for m in self.methods}
 
     def run_live(
         self, session: Iterable[Any], *, workers: int = 1, skip_without_rgb: bool = True

@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
 
     from fresh.demo import DEMO_TARGET, cache_dir, make_demo_data
     from fresh.evaluation import load_run
-    from fresh.pipeline import ALL_METHODS, PipelineModels, PipelineOptions
+    from fresh.pipeline import ALL_METHODS, TRACKED, PipelineModels, PipelineOptions
     from fresh.runner import model_threads, run_sequence
 
     root = cache_dir() / "demo" / f"{DEMO_TARGET}-{args.frames}"
@@ -59,35 +59,37 @@ def run(args: argparse.Namespace) -> int:
     n = len({r["frame"] for r in records})
     shared: dict[str, list[float]] = {k: [] for k in ("detection", "landmarks", "mc_sampling")}
     fusion: dict[str, list[float]] = {m: [] for m in ALL_METHODS}
-    tracking: list[float] = []
+    tracking: dict[str, list[float]] = {m: [] for m in TRACKED}
     for r in records:
         if r["method"] == ALL_METHODS[0]:
             for k in shared:
                 shared[k].append(r["times_s"].get(k, 0.0))
         fusion[r["method"]].append(r["times_s"].get("fusion", 0.0))
-        if r["method"] == "ransac-fusion-track":
-            tracking.append(r["times_s"].get("tracking", 0.0))
+        if r["method"] in TRACKED:
+            tracking[r["method"]].append(r["times_s"].get("tracking", 0.0))
     print(f"fresh bench: {n} frames of {seq.name}, preset {args.preset}, workers {args.workers}")
     print(f"{'stage':28s} {'median ms':>10s} {'mean ms':>10s}")
     for k, v in shared.items():
         print(f"{k:28s} {1e3 * np.median(v):10.2f} {1e3 * np.mean(v):10.2f}")
     for m, v in fusion.items():
-        if m != "ransac-fusion-track":
+        if m not in TRACKED:
             print(f"{'fusion ' + m:28s} {1e3 * np.median(v):10.2f} {1e3 * np.mean(v):10.2f}")
-    if tracking:  # prior, prior-filtered RANSAC, covariance, filter step
-        track_ms = (1e3 * np.median(tracking), 1e3 * np.mean(tracking))
-        print(f"{'tracking (after fusion)':28s} {track_ms[0]:10.2f} {track_ms[1]:10.2f}")
+    for m, v in tracking.items():  # prior, prior-filtered RANSAC, covariance, filter step
+        if v:
+            print(f"{'tracking ' + m:28s} {1e3 * np.median(v):10.2f} {1e3 * np.mean(v):10.2f}")
     base = sum(float(np.mean(v)) for v in shared.values())
     print(f"\n{'method':28s} {'ms/frame':>10s} {'frames/s':>10s}")
-    for m, v in fusion.items():
-        single = m in ("rgb-only", "event-only")
-        fused = m in ("ransac-fusion", "ransac-fusion-track")
+    for m in fusion:
+        if not fusion[m]:
+            continue
+        base_m = TRACKED.get(m, m)  # a tracked method costs its per-frame method + tracking
+        single = base_m in ("rgb-only", "event-only")
         per = (
             float(np.mean(shared["detection"]))
             + float(np.mean(shared["landmarks"])) / (2 if single else 1)
-            + (float(np.mean(shared["mc_sampling"])) if fused else 0.0)
-            + float(np.mean(v))
-            + (float(np.mean(tracking)) if m == "ransac-fusion-track" and tracking else 0.0)
+            + (float(np.mean(shared["mc_sampling"])) if base_m == "ransac-fusion" else 0.0)
+            + float(np.mean(fusion[base_m]))
+            + (float(np.mean(tracking[m])) if tracking.get(m) else 0.0)
         )
         print(f"{m:28s} {1e3 * per:10.2f} {1.0 / per:10.2f}")
     print(

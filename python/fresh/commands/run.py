@@ -26,11 +26,13 @@ def register(parser: argparse.ArgumentParser) -> None:
             "event-only",
             "ransac-fusion-prime",
             "ransac-fusion",
+            "rgb-only-track",
+            "event-only-track",
             "ransac-fusion-track",
             "all",
         ],
-        help="method to run (repeatable; default all: the paper's four and "
-        "ransac-fusion-track, RANSAC-fusion with a pose tracker)",
+        help="method to run (repeatable; default all: the paper's four and the tracked "
+        "ones, *-track: the same with a pose tracker over the frames)",
     )
     method = parser.add_argument_group(
         "the method's choices",
