@@ -387,7 +387,8 @@ def plot_sequence(
     sigma_deg: float | None = None,
 ) -> Path:
     """The paper's error figure: ω and θ over frames per method, harsh-lighting periods
-    pink, low-motion purple, failures as red crosses, the success thresholds (``rho`` mm,
+    pink, low-motion purple, failures as red crosses, a tracker's 3σ bounds dashed in its
+    colour, the success thresholds (``rho`` mm,
     ``sigma_deg`` °; default: those the result was scored at) dashed, U_rgb / U_event on a
     second axis; integer frame ticks."""
     rho = result.rho if rho is None else rho
@@ -426,14 +427,13 @@ def plot_sequence(
             ax.plot(frames, y, lw=1.0, color=colors.get(m), label=METHOD_TITLES.get(m, m))
             ax.plot(frames[mr.failed], y[mr.failed], "x", color="red", ms=4)
             bound = mr.omega_3sigma if key == "omega" else mr.theta_3sigma_deg
-            if bound is not None:
-                ax.fill_between(
+            if bound is not None:  # a tracker's 3σ bound, dashed in its colour
+                ax.plot(
                     frames,
-                    0.0,
                     bound,
+                    ls="--",
+                    lw=0.7,
                     color=colors.get(m, "grey"),
-                    alpha=0.15,
-                    lw=0,
                     label=f"{METHOD_TITLES.get(m, m)} 3σ",
                 )
         ax.axhline(thr, color="black", ls="--", lw=0.8, label=f"threshold {thr:g}")
