@@ -7,6 +7,7 @@ import json
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -20,6 +21,7 @@ from fresh.pipeline import (
     ALL_METHODS,
     TRACKED,
     FrameInputs,
+    FrameRecord,
     Pipeline,
     PipelineModels,
     PipelineOptions,
@@ -312,3 +314,69 @@ def test_the_method_takes_the_channel_that_glare_spares(
     g, m = got["glare"], got["no motion"]
     assert g.branch == "event" and g.u_rgb > 5 * g.u_event, (g.u_rgb, g.u_event)
     assert m.branch == "rgb" and m.u_event > 5 * m.u_rgb, (m.u_rgb, m.u_event)
+
+
+def _event_record(frame: int, keypoints: np.ndarray, pnp: object) -> FrameRecord:
+    """An event-only record as :meth:`Pipeline.estimate` writes it, for given keypoints."""
+    return FrameRecord(
+        frame=frame,
+        method="event-only",
+        success=bool(pnp.success),  # type: ignore[attr-defined]
+        status=str(pnp.status),  # type: ignore[attr-defined]
+        rotation=None,
+        translation=None,
+        inliers_rgb=0,
+        inliers_event=0,
+        rmse_px=None,
+        bbox=[0.0, 0.0, 800.0, 720.0],
+        score=1.0,
+        box_source="accepted",
+        branch="event",
+        keypoints_event=keypoints.reshape(-1).tolist(),
+        keypoints_rgb=None,
+    )
+
+
+def test_the_tracker_carries_the_pose_through_frames_whose_keypoints_are_garbage(
+    models: PipelineModels,
+) -> None:
+    """The tracked stage on its own, fed event-only records of a known trajectory: 1-px
+    keypoint noise, then 15 frames (a pause with hardly any events) whose keypoints are
+    random; the tracker predicts through them and its error stays within its 3σ and
+    under 10 mm, and the poses of the per-frame method there are failures or far off."""
+    from fresh import geometry
+    from fresh.dataset import project
+
+    rng = np.random.default_rng(8)
+    K = np.array([[1000.0, 0, 400], [0, 1000.0, 360], [0, 0, 1]])
+    lm = synth_landmarks()
+    p = Pipeline(models, lm, K, methods=["event-only", "event-only-track"])
+    w, v = np.array([0.0, 0.2, 0.05]), np.array([8.0, -4.0, 0.0])  # rad/s, mm/s
+    r0, _ = cv2.Rodrigues(np.array([0.3, -0.4, 0.2]))
+    t0 = np.array([10.0, -5.0, 600.0])
+    errors, garbage_ok = [], 0
+    for i in range(60):
+        dt = i / 30
+        r_true = cv2.Rodrigues(w * dt)[0] @ r0
+        t_true = t0 + v * dt
+        uv = project(lm, np.column_stack([r_true, t_true]), K)
+        garbage = 30 <= i < 45
+        kp = (
+            rng.uniform([0, 0], [800, 720], uv.shape)
+            if garbage
+            else uv + rng.normal(0, 1, uv.shape)
+        )
+        pnp = geometry.ransac_pnp(kp, lm, K, preset="fast", seed=i)
+        garbage_ok += garbage and pnp.success
+        out = p.track({"event-only": _event_record(i, kp, pnp)})
+        rec = out["event-only-track"]
+        assert rec.success and (rec.track_event == "initialised") == (i == 0)
+        assert rec.track_event != "reinitialised"
+        cov = np.reshape(rec.track_covariance, (6, 6))
+        err = float(np.linalg.norm(np.asarray(rec.translation) - t_true))
+        assert err < 3.0 * np.sqrt(np.trace(cov[3:, 3:])) + 1.0, (i, err)
+        if garbage:
+            assert rec.track_event in ("coasted", "rejected") and not rec.track_measured
+        errors.append(err)
+    assert garbage_ok <= 1  # the a-contrario test fails random keypoints
+    assert max(errors[30:45]) < 10.0 and np.median(errors[5:30]) < 3.0
