@@ -128,7 +128,7 @@ class PipelineOptions:
         records whatever the worker count; ``None``: unseeded masks (no session per
         frame, a few tens of ms faster per MC frame).
     track : fresh.track.TrackerOptions
-        The tracker of ``ransac-fusion-track``.
+        The tracker of the tracked methods (``*-track``).
     track_n_sigma : float
         Its prior keeps a keypoint within ``threshold_px + track_n_sigma · σ`` of where
         the prediction projects the landmark (σ the projection's standard deviation).
@@ -330,17 +330,17 @@ class FrameRecord:
     t_us: int | None = None
     times_s: dict[str, float] = field(default_factory=dict)
     track_event: str | None = None
-    """``ransac-fusion-track``: what the tracker did (:data:`fresh.track.TrackEvent`)."""
+    """A tracked method (``*-track``): what the tracker did (:data:`fresh.track.TrackEvent`)."""
     track_covariance: list[float] | None = None
-    """``ransac-fusion-track``: the pose's 6×6 covariance over ``[δθ rad, δt mm]``,
+    """A tracked method (``*-track``): the pose's 6×6 covariance over ``[δθ rad, δt mm]``,
     row-major."""
     track_mahalanobis2: float | None = None
-    """``ransac-fusion-track``: squared Mahalanobis distance of the frame's measurement to
+    """A tracked method (``*-track``): squared Mahalanobis distance of the frame's measurement to
     the prediction."""
     track_measured: bool | None = None
-    """``ransac-fusion-track``: whether the frame's prior-filtered RANSAC gave a pose."""
+    """A tracked method (``*-track``): whether the frame's prior-filtered RANSAC gave a pose."""
     track_relabelling: int | None = None
-    """``ransac-fusion-track``: the symmetric relabelling used (0 the identity)."""
+    """A tracked method (``*-track``): the symmetric relabelling used (0 the identity)."""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -423,7 +423,7 @@ class Pipeline:
         Intrinsics of the aligned frames.
     options : PipelineOptions, optional
     methods : sequence of str, optional
-        Which of :data:`METHODS` to run (default all).
+        Which of :data:`ALL_METHODS` to run (default all: the paper's four and the tracked ones).
     check_landmarks : bool
         Refuse models whose ``landmarks_3d`` (the points they were trained to find)
         differ from ``landmarks_3d`` by more than ``landmark_tolerance_mm``
@@ -432,7 +432,7 @@ class Pipeline:
         Default :data:`LANDMARK_TOLERANCE_MM` (1 mm).
     symmetries : sequence of permutations
         The target's landmark relabellings (:attr:`fresh.targets.Target.symmetries`), for
-        ``ransac-fusion-track``'s tie-breaker.
+        the tracked methods' tie-breaker.
     """
 
     def __init__(
