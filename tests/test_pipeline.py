@@ -380,3 +380,45 @@ def test_the_tracker_carries_the_pose_through_frames_whose_keypoints_are_garbage
         errors.append(err)
     assert garbage_ok <= 1  # the a-contrario test fails random keypoints
     assert max(errors[30:45]) < 10.0 and np.median(errors[5:30]) < 3.0
+
+
+def test_smooth_reports_the_smoothers_poses_and_keeps_the_last_frames(
+    tiny_sequence: Path, models: PipelineModels, tmp_path: Path
+) -> None:
+    """``run_sequence(smooth=True)``: the tracked records carry the smoothed poses; the
+    Rauch-Tung-Striebel pass leaves the last frame's state as the filter had it."""
+    methods = ["event-only", "event-only-track"]
+    runs = {
+        smooth: load_run(
+            run_sequence(
+                tiny_sequence,
+                tmp_path / f"run-{smooth}",
+                models=models,
+                methods=methods,
+                progress=False,
+                smooth=smooth,
+            )
+        )
+        for smooth in (False, True)
+    }
+    (m0, r0), (m1, r1) = runs[False], runs[True]
+    assert m1["smooth"] is True and m0["smooth"] is False
+    causal = {r["frame"]: r for r in r0 if r["method"] == "event-only-track"}
+    smoothed = {r["frame"]: r for r in r1 if r["method"] == "event-only-track"}
+    assert sorted(smoothed) == list(range(FRAMES))
+    last = FRAMES - 1
+    assert smoothed[last]["track_smoothed"] and causal[last]["track_smoothed"] is None
+    np.testing.assert_allclose(smoothed[last]["translation"], causal[last]["translation"])
+    moved = [
+        f
+        for f in range(last)
+        if smoothed[f]["success"]
+        and not np.allclose(smoothed[f]["translation"], causal[f]["translation"])
+    ]
+    assert moved, "the smoother changed no earlier pose"
+
+    # the per-frame method's records are the same either way (but for their timings)
+    def plain(recs: list[dict[str, object]]) -> list[dict[str, object]]:
+        return [{**r, "times_s": None} for r in recs if r["method"] == "event-only"]
+
+    assert plain(r0) == plain(r1)

@@ -168,3 +168,24 @@ def test_measurement_sigma_takes_the_largest_noise_estimate() -> None:
     # 10 inliers: rmse × √(20 / 14)
     assert track.measurement_sigma_px(3.0, 10) == pytest.approx(3.0 * np.sqrt(20 / 14))
     assert track.measurement_sigma_px(1.0, 10, 15.0, k_sigma=3.0) == pytest.approx(5.0)
+
+
+def test_the_smoother_uses_the_frames_after_a_gap() -> None:
+    """Forward filter and smoother on the same measurements with a one-second gap: the
+    smoothed poses in the gap are closer to the truth than the filter's predictions, the
+    events are the filter's, and the smoothed covariance is no larger."""
+    rng = np.random.default_rng(6)
+    rs, ts = trajectory(150)
+    frames = [(k * DT_US, [] if 60 <= k < 90 else [noisy(rng, rs[k], ts[k])]) for k in range(150)]
+    tr = track.PoseTracker()
+    filtered = [tr.step(t, c) for t, c in frames]
+    smoothed = track.smooth(frames)
+    assert [s.event for s in smoothed] == [f.event for f in filtered]
+    gap = range(60, 90)
+    err_f = [np.linalg.norm(filtered[k].state.translation - ts[k]) for k in gap]  # type: ignore[union-attr]
+    err_s = [np.linalg.norm(smoothed[k].state.translation - ts[k]) for k in gap]  # type: ignore[union-attr]
+    assert np.mean(err_s) < 0.5 * np.mean(err_f)
+    for k in gap:
+        fs, ss = filtered[k].state, smoothed[k].state
+        assert fs is not None and ss is not None
+        assert np.trace(ss.pose_covariance) <= np.trace(fs.pose_covariance) + 1e-9

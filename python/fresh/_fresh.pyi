@@ -38,6 +38,7 @@ __all__ = [
     "geometry_rotation_errors_deg",
     "geometry_solve_pnp",
     "geometry_success_rate",
+    "geometry_track_smooth",
     "geometry_translation_errors",
     "read_capture_recording",
     "read_events",
@@ -240,6 +241,23 @@ class PoseTracker:
     def predict(self, t_us: int) -> _TrackState | None: ...
     def reset(self) -> None: ...
 
+def geometry_track_smooth(
+    angular_noise_rad2_s3: float,
+    linear_noise_mm2_s3: float,
+    initial_angular_speed_sigma_rad_s: float,
+    initial_linear_speed_sigma_mm_s: float,
+    gate_chi2: float,
+    max_coast_s: float,
+    reinit_after_rejections: int,
+    frames: list[tuple[int, _F64, _F64, _F64]],
+) -> list[
+    tuple[
+        Literal["uninitialised", "initialised", "updated", "rejected", "coasted", "reinitialised"],
+        _TrackState | None,
+        float | None,
+        int | None,
+    ]
+]: ...
 def geometry_pose_covariance(
     rotation: _F64,
     translation: _F64,

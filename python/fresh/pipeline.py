@@ -341,6 +341,9 @@ class FrameRecord:
     """A tracked method (``*-track``): whether the frame's prior-filtered RANSAC gave a pose."""
     track_relabelling: int | None = None
     """A tracked method (``*-track``): the symmetric relabelling used (0 the identity)."""
+    track_smoothed: bool | None = None
+    """A tracked method (``*-track``): the pose is the offline smoother's (``fresh run
+    --smooth``), not the causal filter's."""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -433,6 +436,9 @@ class Pipeline:
     symmetries : sequence of permutations
         The target's landmark relabellings (:attr:`fresh.targets.Target.symmetries`), for
         the tracked methods' tie-breaker.
+    keep_track_log : bool
+        Keep each tracked method's measurements, for :meth:`smoothed` (offline; the log
+        grows with the sequence).
     """
 
     def __init__(
@@ -446,6 +452,7 @@ class Pipeline:
         check_landmarks: bool = True,
         landmark_tolerance_mm: float = LANDMARK_TOLERANCE_MM,
         symmetries: Sequence[Sequence[int]] = (),
+        keep_track_log: bool = False,
     ) -> None:
         self.models = models
         self.landmarks_3d = np.ascontiguousarray(landmarks_3d, dtype=np.float64)
@@ -470,6 +477,10 @@ class Pipeline:
         self.trackers = {
             m: ftrack.PoseTracker(self.options.track) for m in self.methods if m in TRACKED
         }
+        #: With ``keep_track_log``: each tracked method's ``(t_us, candidates)`` per frame.
+        self.track_log: dict[str, list[tuple[int, list[ftrack.Measurement]]]] | None = (
+            {m: [] for m in self.trackers} if keep_track_log else None
+        )
         z = len(self.landmarks_3d)
         for name in ("landmarks_rgb", "landmarks_event"):
             net = getattr(models, name)
@@ -504,6 +515,9 @@ class Pipeline:
         self._strong_event_seen = False
         for tracker in self.trackers.values():
             tracker.reset()
+        if self.track_log is not None:
+            for log in self.track_log.values():
+                log.clear()
 
     def _ransac(
         self,
@@ -780,6 +794,8 @@ class Pipeline:
                 except FreshValueError:
                     pass  # inliers that do not constrain the pose: no measurement
         step = tracker.step(t_us, cands)
+        if self.track_log is not None:
+            self.track_log[method].append((t_us, cands))
         s = step.state
         counts = {0: 0, 1: 0}
         if r is not None:
@@ -807,6 +823,15 @@ class Pipeline:
             track_measured=bool(cands),
             track_relabelling=relabelling,
         )
+
+    def smoothed(self, method: str) -> list[ftrack.TrackStep]:
+        """The fixed-interval smoother (:func:`fresh.track.smooth`) over the frames a
+        tracked method has seen since the last :meth:`reset`; needs ``keep_track_log``."""
+        if self.track_log is None:
+            raise FreshValueError("smoothed() needs a Pipeline made with keep_track_log=True")
+        if method not in self.track_log:
+            raise FreshValueError(f"{method!r} is not a tracked method of this pipeline")
+        return ftrack.smooth(self.track_log[method], self.options.track)
 
     def run_live(
         self, session: Iterable[Any], *, workers: int = 1, skip_without_rgb: bool = True

@@ -12,6 +12,7 @@ import os
 import platform
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +96,7 @@ def run_sequence(
     workers: int = 1,
     check_landmarks: bool = True,
     labels_unit: str = "auto",
+    smooth: bool = False,
 ) -> Path:
     """Runs ``methods`` on every frame pair of ``sequence``; returns the run directory.
 
@@ -102,7 +104,9 @@ def run_sequence(
     (:meth:`Pipeline.run`); give the models one ONNX Runtime thread each then.
     ``check_landmarks=False`` runs models whose ``landmarks_3d`` differ from the
     labels' (:func:`fresh.pipeline.check_landmark_agreement`; refused by default).
-    ``labels_unit`` is the label file's length unit (:func:`fresh.dataset.read_labels`)."""
+    ``labels_unit`` is the label file's length unit (:func:`fresh.dataset.read_labels`).
+    ``smooth``: the tracked methods' records get the offline smoother's poses
+    (:meth:`Pipeline.smoothed`), written once the sequence is done."""
     from fresh.dataset import Sequence as FreshSequence
 
     seq = FreshSequence(
@@ -122,6 +126,7 @@ def run_sequence(
         methods=methods,
         check_landmarks=check_landmarks,
         symmetries=target_symmetries(target),
+        keep_track_log=smooth,
     )
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     if n == 0:
@@ -144,9 +149,24 @@ def run_sequence(
     preds = out / "predictions.jsonl"
     partial = out / "predictions.jsonl.partial"
     try:
+        held: dict[str, list[Any]] = {m: [] for m in pipe.trackers} if smooth else {}
         with partial.open("w") as f:
             for records in results:
-                for rec in records.values():
+                for m, rec in records.items():
+                    if m in held:
+                        held[m].append(rec)
+                    else:
+                        f.write(json.dumps(rec.to_json()) + "\n")
+            for m, recs in held.items():
+                for rec, step in zip(recs, pipe.smoothed(m), strict=True):
+                    if step.state is not None:
+                        rec = replace(
+                            rec,
+                            rotation=step.state.rotation.reshape(-1).tolist(),
+                            translation=step.state.translation.tolist(),
+                            track_covariance=step.state.pose_covariance.reshape(-1).tolist(),
+                            track_smoothed=True,
+                        )
                     f.write(json.dumps(rec.to_json()) + "\n")
     except BaseException:
         # Nothing half-written stays: the partial file goes, and the folder if it is ours.
@@ -168,6 +188,7 @@ def run_sequence(
         "seed": options.seed,
         "workers": workers,
         "check_landmarks": check_landmarks,
+        "smooth": smooth,
         "wall_time_s": time.time() - started,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")

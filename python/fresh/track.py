@@ -14,7 +14,9 @@ It feeds back (:func:`prior_keypoint_mask`, :func:`closest_relabelling`): the pr
 says where each landmark should appear (:func:`project_with_covariance`), so keypoints
 far outside that region are left out of the next RANSAC, and for a symmetric target the
 relabelling of the landmarks closest to the prediction is used. The method that does all
-this in the pipeline is ``ransac-fusion-track`` (:mod:`fresh.pipeline`).
+this in the pipeline is ``ransac-fusion-track`` (:mod:`fresh.pipeline`). For offline
+evaluation, :func:`smooth` runs the filter forward and a Rauch-Tung-Striebel pass
+backward (``fresh run --smooth``).
 
 Units: rotations as ``camera_from_model`` matrices, translations in mm, times in µs,
 covariances over ``[δθ (rad), δt (mm)]`` with the rotation error left-multiplied
@@ -45,6 +47,7 @@ __all__ = [
     "pose_covariance",
     "prior_keypoint_mask",
     "project_with_covariance",
+    "smooth",
 ]
 
 F64 = npt.NDArray[np.float64]
@@ -142,35 +145,46 @@ def _f64(name: str, a: npt.ArrayLike, shape: tuple[int | None, ...]) -> F64:
     return arr
 
 
+def _stack(candidates: Sequence[Measurement]) -> tuple[F64, F64, F64]:
+    """Candidates as the core takes them: rotations (C×3×3), translations (C×3),
+    covariances (C×6×6)."""
+    n = len(candidates)
+    r, t, c = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 6, 6))
+    for i, m in enumerate(candidates):
+        r[i] = _f64("rotation", m.rotation, (3, 3))
+        t[i] = _f64("translation", m.translation, (3,)).reshape(3)
+        c[i] = _f64("covariance", m.covariance, (6, 6))
+    return r, t, c
+
+
+def _step(raw: Any) -> TrackStep:
+    event, state, d2, cand = raw
+    return TrackStep(event, _state(state), d2, cand)
+
+
+def _option_values(o: TrackerOptions) -> tuple[float, float, float, float, float, float, int]:
+    return (
+        float(o.angular_noise_rad2_s3),
+        float(o.linear_noise_mm2_s3),
+        float(o.initial_angular_speed_sigma_rad_s),
+        float(o.initial_linear_speed_sigma_mm_s),
+        float(o.gate_chi2),
+        float(o.max_coast_s),
+        int(o.reinit_after_rejections),
+    )
+
+
 class PoseTracker:
     """The tracker: :meth:`step` once per frame, in time order."""
 
     def __init__(self, options: TrackerOptions | None = None) -> None:
         self.options = options or TrackerOptions()
-        o = self.options
-        self._core = _fresh.PoseTracker(
-            float(o.angular_noise_rad2_s3),
-            float(o.linear_noise_mm2_s3),
-            float(o.initial_angular_speed_sigma_rad_s),
-            float(o.initial_linear_speed_sigma_mm_s),
-            float(o.gate_chi2),
-            float(o.max_coast_s),
-            int(o.reinit_after_rejections),
-        )
+        self._core = _fresh.PoseTracker(*_option_values(self.options))
 
     def step(self, t_us: int, candidates: Sequence[Measurement] = ()) -> TrackStep:
         """One frame at ``t_us`` with its candidate measurements: none (the frame gave no
         pose), one, or alternatives of which the one closest to the prediction is used."""
-        n = len(candidates)
-        r = np.zeros((n, 3, 3))
-        t = np.zeros((n, 3))
-        c = np.zeros((n, 6, 6))
-        for i, m in enumerate(candidates):
-            r[i] = _f64("rotation", m.rotation, (3, 3))
-            t[i] = _f64("translation", m.translation, (3,)).reshape(3)
-            c[i] = _f64("covariance", m.covariance, (6, 6))
-        event, state, d2, cand = self._core.step(int(t_us), r, t, c)
-        return TrackStep(event, _state(state), d2, cand)
+        return _step(self._core.step(int(t_us), *_stack(candidates)))
 
     def predict(self, t_us: int) -> TrackState | None:
         """The state predicted at ``t_us`` (the prior of that frame), or ``None``."""
@@ -179,6 +193,23 @@ class PoseTracker:
     def reset(self) -> None:
         """Forgets the track (a new sequence)."""
         self._core.reset()
+
+
+def smooth(
+    frames: Sequence[tuple[int, Sequence[Measurement]]],
+    options: TrackerOptions | None = None,
+) -> list[TrackStep]:
+    """The fixed-interval smoother for offline evaluation: the tracker run forward over
+    ``frames`` (``(t_us, candidates)`` in time order, as for :meth:`PoseTracker.step`),
+    then a Rauch-Tung-Striebel pass backward over each stretch of the track (never across
+    a start or re-initialisation), so that every state also uses the frames after it.
+    Returns one step per frame: the forward pass's events, the smoothed states. Its
+    latency is the whole sequence."""
+    o = options or TrackerOptions()
+    raw = _fresh.geometry_track_smooth(
+        *_option_values(o), [(int(t), *_stack(c)) for t, c in frames]
+    )
+    return [_step(r) for r in raw]
 
 
 def pose_covariance(

@@ -44,6 +44,6 @@ pub use ransac::{
 };
 pub use track::{
     PoseMeasurement, PoseTracker, TrackEvent, TrackState, TrackStep, TrackerOptions,
-    pose_covariance, project_with_covariance,
+    pose_covariance, project_with_covariance, smooth,
 };
 pub use visibility::{Surface, points_in_view};

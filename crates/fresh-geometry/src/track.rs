@@ -28,9 +28,11 @@
 //! [`TrackerOptions::reinit_after_rejections`] consecutive rejected measurements the
 //! filter, not the measurements, is taken to be wrong and restarts from the latest.
 
-use nalgebra::{Matrix3, Matrix6, Rotation3, SMatrix, SVector, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector2, Vector3, Vector6};
 
-use crate::camera::{CameraFromModel, PinholeCamera, rotation_from_vector, skew};
+use crate::camera::{
+    CameraFromModel, PinholeCamera, rotation_from_vector, rotation_to_quaternion_wxyz, skew,
+};
 use crate::error::{Result, check_finite, invalid};
 
 /// 12 × 12 matrices of the error state.
@@ -167,9 +169,14 @@ impl TrackState {
 
     /// This state carried forward to `t_us` by the motion model, without measurement.
     fn predicted(&self, t_us: i64, opts: &TrackerOptions) -> TrackState {
+        self.predicted_with_jacobian(t_us, opts).0
+    }
+
+    /// [`Self::predicted`] and the error-state transition `F` it used.
+    fn predicted_with_jacobian(&self, t_us: i64, opts: &TrackerOptions) -> (TrackState, Matrix12) {
         let dt = (t_us - self.t_us) as f64 * 1e-6;
         if dt <= 0.0 {
-            return *self;
+            return (*self, Matrix12::identity());
         }
         let step = self.angular_velocity_rad_s * dt;
         let rot = rotation_from_vector(&step);
@@ -197,19 +204,45 @@ impl TrackState {
             }
         }
         let covariance = symmetric(f * self.covariance * f.transpose() + q);
-        TrackState {
+        let state = TrackState {
             t_us,
             pose,
             angular_velocity_rad_s: self.angular_velocity_rad_s,
             linear_velocity_mm_s: self.linear_velocity_mm_s,
             covariance,
+        };
+        (state, f)
+    }
+
+    /// The error-state difference `self ⊖ other`: `[log(R Rₒᵀ), t − tₒ, ω − ωₒ, v − vₒ]`.
+    fn minus(&self, other: &TrackState) -> Vector12 {
+        let w = rotation_log(&(self.pose.rotation * other.pose.rotation.transpose()));
+        let dt = self.pose.translation - other.pose.translation;
+        let dw = self.angular_velocity_rad_s - other.angular_velocity_rad_s;
+        let dv = self.linear_velocity_mm_s - other.linear_velocity_mm_s;
+        Vector12::from_iterator([
+            w.x, w.y, w.z, dt.x, dt.y, dt.z, dw.x, dw.y, dw.z, dv.x, dv.y, dv.z,
+        ])
+    }
+
+    /// `self ⊕ δ` for an error-state increment (the covariance kept).
+    fn plus(&self, d: &Vector12) -> TrackState {
+        let rot = rotation_from_vector(&Vector3::new(d[0], d[1], d[2]));
+        TrackState {
+            t_us: self.t_us,
+            pose: CameraFromModel::new(
+                orthonormal(rot * self.pose.rotation),
+                self.pose.translation + Vector3::new(d[3], d[4], d[5]),
+            ),
+            angular_velocity_rad_s: self.angular_velocity_rad_s + Vector3::new(d[6], d[7], d[8]),
+            linear_velocity_mm_s: self.linear_velocity_mm_s + Vector3::new(d[9], d[10], d[11]),
+            covariance: self.covariance,
         }
     }
 
     /// The residual `[log(R_m R̂ᵀ), t_m − t̂]` of a measurement against this state.
     fn residual(&self, m: &PoseMeasurement) -> Vector6<f64> {
-        let dr = m.pose.rotation * self.pose.rotation.transpose();
-        let w = Rotation3::from_matrix_unchecked(dr).scaled_axis();
+        let w = rotation_log(&(m.pose.rotation * self.pose.rotation.transpose()));
         let dt = m.pose.translation - self.pose.translation;
         Vector6::new(w.x, w.y, w.z, dt.x, dt.y, dt.z)
     }
@@ -467,6 +500,56 @@ impl PoseTracker {
     }
 }
 
+/// The fixed-interval smoother for offline use: [`PoseTracker`] run forward over the
+/// frames (`(t_us, candidates)` in time order, as for [`PoseTracker::step`]), then the
+/// Rauch-Tung-Striebel pass backward over each stretch of the track (from a start or
+/// re-initialisation to the frame before the next), so every state uses the frames after
+/// it as well. Returns the forward steps with their states replaced by the smoothed
+/// ones (`None` where the filter had none). Its latency is the whole sequence: for
+/// evaluation, not for live use.
+pub fn smooth(
+    options: TrackerOptions,
+    frames: &[(i64, Vec<PoseMeasurement>)],
+) -> Result<Vec<TrackStep>> {
+    let mut tracker = PoseTracker::new(options)?;
+    let mut steps = Vec::with_capacity(frames.len());
+    for (t_us, cands) in frames {
+        steps.push(tracker.step(*t_us, cands)?);
+    }
+    let starts = |e: TrackEvent| matches!(e, TrackEvent::Initialised | TrackEvent::Reinitialised);
+    // backward, within each stretch of consecutive states
+    let mut k = steps.len();
+    while k > 0 {
+        k -= 1;
+        let Some(last) = steps[k].state else {
+            continue;
+        };
+        let mut smoothed = last;
+        let mut j = k;
+        while j > 0 && !starts(steps[j].event) {
+            let Some(filtered) = steps[j - 1].state else {
+                break;
+            };
+            let (pred, f) = filtered.predicted_with_jacobian(smoothed.t_us, &options);
+            let Some(pp_inv) = symmetric(pred.covariance).cholesky().map(|c| c.inverse()) else {
+                break;
+            };
+            let gain = filtered.covariance * f.transpose() * pp_inv;
+            let d = gain * smoothed.minus(&pred);
+            let mut s = filtered.plus(&d);
+            s.covariance = symmetric(
+                filtered.covariance
+                    + gain * (smoothed.covariance - pred.covariance) * gain.transpose(),
+            );
+            steps[j - 1].state = Some(s);
+            smoothed = s;
+            j -= 1;
+        }
+        k = j;
+    }
+    Ok(steps)
+}
+
 /// The covariance of a PnP pose from its inlier correspondences: `σ² (JᵀJ)⁻¹`, with `J`
 /// the Jacobian of the pixel reprojections with respect to `[δθ, δt]` (the rotation
 /// error left-multiplied, as in [`crate::refine`]) and `σ` the keypoints' pixel noise
@@ -575,6 +658,20 @@ pub fn project_with_covariance(
             Ok((uv, c))
         })
         .collect()
+}
+
+/// The rotation vector `φ` with `exp([φ]×) = r`, through the unit quaternion (Shepperd's
+/// method), so that rotations a rounding error away from the identity give a tiny `φ`
+/// rather than the NaN of an arccos of a trace just above 3.
+fn rotation_log(r: &Matrix3<f64>) -> Vector3<f64> {
+    let [w, x, y, z] = rotation_to_quaternion_wxyz(r);
+    let v = Vector3::new(x, y, z);
+    let s = v.norm();
+    if s < 1e-12 {
+        return v * (2.0 / w.max(1e-300));
+    }
+    // w >= 0: the angle 2·atan2(s, w) lies in [0, π]
+    v * (2.0 * s.atan2(w) / s)
 }
 
 /// The left Jacobian of SO(3) at `φ`: `exp([φ + δ]×) ≈ exp([J_l(φ) δ]×) exp([φ]×)`.
@@ -1004,5 +1101,101 @@ mod tests {
                 assert!((0.9..1.1).contains(&ratio), "axis {i}: {ratio}");
             }
         }
+    }
+
+    #[test]
+    fn the_smoother_beats_the_filter_and_stays_consistent() {
+        let o = TrackerOptions::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let (mut f_err, mut s_err, mut nees, mut n) = (0.0, 0.0, 0.0, 0usize);
+        for _ in 0..20 {
+            let mut truth = start_truth();
+            let mut poses = vec![];
+            let mut frames = vec![];
+            for k in 0..120i64 {
+                if k > 0 {
+                    truth.advance(0.033_333, &o, &mut rng);
+                }
+                poses.push(truth.pose);
+                // a gap in the middle: the smoother bridges it from both sides
+                let cands = if (50..70).contains(&k) {
+                    vec![]
+                } else {
+                    vec![measurement(&truth.pose, &meas_cov(), &mut rng)]
+                };
+                frames.push((k * 33_333, cands));
+            }
+            let mut tr = PoseTracker::new(o).expect("options");
+            let filtered: Vec<TrackState> = frames
+                .iter()
+                .map(|(t, c)| tr.step(*t, c).expect("step").state.expect("tracked"))
+                .collect();
+            let smoothed = smooth(o, &frames).expect("smooth");
+            for k in 20..120 {
+                let s = smoothed[k].state.expect("smoothed");
+                let ef = error(&filtered[k], &poses[k]);
+                let es = error(&s, &poses[k]);
+                f_err += ef.fixed_rows::<3>(3).norm_squared();
+                s_err += es.fixed_rows::<3>(3).norm_squared();
+                nees += es.dot(&s.pose_covariance().cholesky().expect("pd").solve(&es));
+                n += 1;
+            }
+        }
+        let (f_rms, s_rms) = ((f_err / n as f64).sqrt(), (s_err / n as f64).sqrt());
+        assert!(
+            s_rms < 0.8 * f_rms,
+            "smoothed {s_rms} mm vs filtered {f_rms} mm"
+        );
+        let nees = nees / n as f64;
+        assert!(
+            (4.0..8.0).contains(&nees),
+            "smoothed NEES {nees} (6 expected)"
+        );
+    }
+
+    #[test]
+    fn the_smoother_does_not_cross_a_reinitialisation() {
+        let o = TrackerOptions::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let truth = start_truth();
+        let mut moved = truth.pose;
+        moved.translation += Vector3::new(0.0, 400.0, 0.0);
+        let mut frames = vec![];
+        for k in 0..40i64 {
+            let pose = if k < 20 { truth.pose } else { moved };
+            frames.push((k * 33_333, vec![measurement(&pose, &meas_cov(), &mut rng)]));
+        }
+        let steps = smooth(o, &frames).expect("smooth");
+        let re = steps
+            .iter()
+            .position(|s| s.event == TrackEvent::Reinitialised)
+            .expect("the jump restarts the filter");
+        // before the restart the states stay on the first pose, not pulled to the second
+        for s in &steps[..20] {
+            let y = s.state.expect("tracked").pose.translation.y;
+            assert!((y - truth.pose.translation.y).abs() < 20.0, "y = {y}");
+        }
+        assert!(re > 20);
+    }
+
+    #[test]
+    fn the_rotation_log_inverts_exp_and_stays_finite_at_the_identity() {
+        for v in [
+            Vector3::new(0.3, -0.2, 0.1),
+            Vector3::new(0.0, 3.0, 0.0),
+            Vector3::new(1e-9, 0.0, -2e-9),
+            Vector3::zeros(),
+        ] {
+            let got = rotation_log(&rotation_from_vector(&v));
+            assert!((got - v).norm() < 1e-9, "{v} -> {got}");
+        }
+        // a product of a rotation and its transpose: the identity up to rounding
+        let r = rotation_from_vector(&Vector3::new(0.7, 0.2, -1.1));
+        let near = r * r.transpose();
+        assert!(
+            rotation_log(&near)
+                .iter()
+                .all(|x| x.is_finite() && x.abs() < 1e-12)
+        );
     }
 }

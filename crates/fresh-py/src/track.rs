@@ -5,8 +5,8 @@
 use fresh_geometry::nalgebra::{Matrix3, Matrix6, Vector3};
 use fresh_geometry::{
     BrownConrady, CameraFromModel, GeometryError, PinholeCamera, PoseMeasurement,
-    PoseTracker as CoreTracker, TrackState, TrackerOptions, pose_covariance,
-    project_with_covariance,
+    PoseTracker as CoreTracker, TrackState, TrackStep, TrackerOptions, pose_covariance,
+    project_with_covariance, smooth,
 };
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{
@@ -15,7 +15,7 @@ use numpy::{
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 
-use crate::errors::PyFreshResult;
+use crate::errors::{PyFreshResult, detach};
 
 fn bad(argument: &'static str, value: String, reason: &str) -> GeometryError {
     GeometryError::InvalidArgument {
@@ -164,48 +164,10 @@ impl PyPoseTracker {
         translations: PyReadonlyArray2<'py, f64>,
         covariances: PyReadonlyArray3<'py, f64>,
     ) -> PyFreshResult<Bound<'py, PyTuple>> {
-        let (r, t, c) = (
-            rotations.as_array(),
-            translations.as_array(),
-            covariances.as_array(),
-        );
-        let n = r.shape()[0];
-        if r.shape()[1..] != [3, 3] || t.shape() != [n, 3] || c.shape() != [n, 6, 6] {
-            return Err(bad(
-                "candidates",
-                format!(
-                    "rotations {:?}, translations {:?}, covariances {:?}",
-                    r.shape(),
-                    t.shape(),
-                    c.shape()
-                ),
-                "must have shapes (C, 3, 3), (C, 3) and (C, 6, 6)",
-            )
-            .into());
-        }
-        let cands: Vec<PoseMeasurement> = (0..n)
-            .map(|i| PoseMeasurement {
-                pose: CameraFromModel::new(
-                    Matrix3::from_fn(|a, b| r[(i, a, b)]),
-                    Vector3::from_fn(|a, _| t[(i, a)]),
-                ),
-                covariance: Matrix6::from_fn(|a, b| c[(i, a, b)]),
-            })
-            .collect();
-        let step = self.inner.step(t_us, &cands)?;
-        let state = match &step.state {
-            Some(s) => state_to_py(py, s)?.into_any(),
-            None => py.None().into_bound(py),
-        };
-        Ok(PyTuple::new(
-            py,
-            [
-                step.event.name().into_pyobject(py)?.into_any(),
-                state,
-                step.mahalanobis2.into_pyobject(py)?.into_any(),
-                step.candidate.into_pyobject(py)?.into_any(),
-            ],
-        )?)
+        let cands = candidates(&rotations, &translations, &covariances)?;
+        let inner = &mut self.inner;
+        let step = detach(py, || inner.step(t_us, &cands))??;
+        Ok(step_to_py(py, &step)?)
     }
 
     /// The state predicted at `t_us` (the prior of that frame), or `None` without a live
@@ -215,7 +177,8 @@ impl PyPoseTracker {
         py: Python<'py>,
         t_us: i64,
     ) -> PyFreshResult<Option<Bound<'py, PyTuple>>> {
-        match self.inner.predict(t_us)? {
+        let inner = &self.inner;
+        match detach(py, || inner.predict(t_us))?? {
             Some(s) => Ok(Some(state_to_py(py, &s)?)),
             None => Ok(None),
         }
@@ -225,6 +188,101 @@ impl PyPoseTracker {
     fn reset(&mut self) {
         self.inner.reset();
     }
+}
+
+/// Candidates of one frame as core measurements, checking the shapes.
+fn candidates(
+    rotations: &PyReadonlyArray3<'_, f64>,
+    translations: &PyReadonlyArray2<'_, f64>,
+    covariances: &PyReadonlyArray3<'_, f64>,
+) -> Result<Vec<PoseMeasurement>, GeometryError> {
+    let (r, t, c) = (
+        rotations.as_array(),
+        translations.as_array(),
+        covariances.as_array(),
+    );
+    let n = r.shape()[0];
+    if r.shape()[1..] != [3, 3] || t.shape() != [n, 3] || c.shape() != [n, 6, 6] {
+        return Err(bad(
+            "candidates",
+            format!(
+                "rotations {:?}, translations {:?}, covariances {:?}",
+                r.shape(),
+                t.shape(),
+                c.shape()
+            ),
+            "must have shapes (C, 3, 3), (C, 3) and (C, 6, 6)",
+        ));
+    }
+    Ok((0..n)
+        .map(|i| PoseMeasurement {
+            pose: CameraFromModel::new(
+                Matrix3::from_fn(|a, b| r[(i, a, b)]),
+                Vector3::from_fn(|a, _| t[(i, a)]),
+            ),
+            covariance: Matrix6::from_fn(|a, b| c[(i, a, b)]),
+        })
+        .collect())
+}
+
+/// A step as `(event, state or None, mahalanobis2 or None, candidate or None)`.
+fn step_to_py<'py>(py: Python<'py>, step: &TrackStep) -> PyResult<Bound<'py, PyTuple>> {
+    let state = match &step.state {
+        Some(s) => state_to_py(py, s)?.into_any(),
+        None => py.None().into_bound(py),
+    };
+    PyTuple::new(
+        py,
+        [
+            step.event.name().into_pyobject(py)?.into_any(),
+            state,
+            step.mahalanobis2.into_pyobject(py)?.into_any(),
+            step.candidate.into_pyobject(py)?.into_any(),
+        ],
+    )
+}
+
+/// One frame for the smoother: `(t_us, rotations, translations, covariances)`.
+type FrameCandidates<'py> = (
+    i64,
+    PyReadonlyArray3<'py, f64>,
+    PyReadonlyArray2<'py, f64>,
+    PyReadonlyArray3<'py, f64>,
+);
+
+/// The fixed-interval smoother (`fresh_geometry::smooth`): `frames` a list of `(t_us,
+/// rotations, translations, covariances)`; returns one step tuple per frame.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn geometry_track_smooth<'py>(
+    py: Python<'py>,
+    angular_noise_rad2_s3: f64,
+    linear_noise_mm2_s3: f64,
+    initial_angular_speed_sigma_rad_s: f64,
+    initial_linear_speed_sigma_mm_s: f64,
+    gate_chi2: f64,
+    max_coast_s: f64,
+    reinit_after_rejections: usize,
+    frames: Vec<FrameCandidates<'py>>,
+) -> PyFreshResult<Vec<Bound<'py, PyTuple>>> {
+    let o = TrackerOptions {
+        angular_noise_rad2_s3,
+        linear_noise_mm2_s3,
+        initial_angular_speed_sigma_rad_s,
+        initial_linear_speed_sigma_mm_s,
+        gate_chi2,
+        max_coast_s,
+        reinit_after_rejections,
+    };
+    let frames = frames
+        .iter()
+        .map(|(t, r, tr, c)| Ok((*t, candidates(r, tr, c)?)))
+        .collect::<Result<Vec<_>, GeometryError>>()?;
+    let steps = detach(py, || smooth(o, &frames))??;
+    Ok(steps
+        .iter()
+        .map(|s| step_to_py(py, s))
+        .collect::<PyResult<Vec<_>>>()?)
 }
 
 /// `σ² (JᵀJ)⁻¹` of a pose from its inliers' model points (6×6, `[δθ rad, δt mm]`).
@@ -245,7 +303,7 @@ fn geometry_pose_covariance<'py>(
     );
     let cam = camera(&k, distortion.as_ref())?;
     let p = points3(&points_3d)?;
-    let c = pose_covariance(&pose, &cam, &p, sigma_px)?;
+    let c = detach(py, || pose_covariance(&pose, &cam, &p, sigma_px))??;
     Ok(Array2::from_shape_fn((6, 6), |(i, j)| c[(i, j)]).into_pyarray(py))
 }
 
@@ -272,7 +330,7 @@ fn geometry_project_with_covariance<'py>(
     let cov = matrix6("pose_covariance", &pose_covariance)?;
     let cam = camera(&k, distortion.as_ref())?;
     let p = points3(&points_3d)?;
-    let out = project_with_covariance(&pose, &cov, &cam, &p)?;
+    let out = detach(py, || project_with_covariance(&pose, &cov, &cam, &p))??;
     let uv = Array2::from_shape_fn((out.len(), 2), |(i, j)| out[i].0[j]);
     let c = Array3::from_shape_fn((out.len(), 2, 2), |(i, a, b)| out[i].1[(a, b)]);
     Ok((uv.into_pyarray(py), c.into_pyarray(py)))
@@ -281,6 +339,7 @@ fn geometry_project_with_covariance<'py>(
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(geometry_pose_covariance, m)?)?;
     m.add_function(wrap_pyfunction!(geometry_project_with_covariance, m)?)?;
+    m.add_function(wrap_pyfunction!(geometry_track_smooth, m)?)?;
     m.add_class::<PyPoseTracker>()?;
     Ok(())
 }

@@ -34,6 +34,12 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="method to run (repeatable; default all: the paper's four and the tracked "
         "ones, *-track: the same with a pose tracker over the frames)",
     )
+    parser.add_argument(
+        "--smooth",
+        action="store_true",
+        help="offline: the tracked methods (*-track) report the fixed-interval smoother's "
+        "poses (forward filter, Rauch-Tung-Striebel backward), written at the end",
+    )
     method = parser.add_argument_group(
         "the method's choices",
         "defaults: the paper's hyperparameters with the fast RANSAC preset; --paper sets "
@@ -169,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
         workers=workers,
         check_landmarks=not args.allow_landmark_mismatch,
         labels_unit=args.labels_unit,
+        smooth=args.smooth,
     )
     print(f"fresh run: wrote {out / 'predictions.jsonl'} and {out / 'manifest.json'}")
     return 0
