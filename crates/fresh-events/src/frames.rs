@@ -25,6 +25,7 @@ use rayon::prelude::*;
 use crate::error::{EventError, Result};
 use crate::event::Event;
 use crate::mem::zeroed;
+use crate::source::{BLOCK, EventSource};
 
 /// Default window: one RGB frame period at 30 fps, in microseconds.
 pub const DEFAULT_WINDOW_US: i64 = 33_333;
@@ -60,6 +61,11 @@ pub enum Windows {
 impl Windows {
     /// The `(start, end)` microsecond bounds of every window, validated.
     pub fn bounds(&self, events: &[Event]) -> Result<Vec<(i64, i64)>> {
+        self.bounds_to(events.last().map(|e| e.t_us))
+    }
+
+    /// [`Windows::bounds`] of a stream whose last event is at `last_t_us`.
+    pub fn bounds_to(&self, last_t_us: Option<i64>) -> Result<Vec<(i64, i64)>> {
         match self {
             Windows::Regular {
                 t0_us,
@@ -69,9 +75,9 @@ impl Windows {
                 check_window(*window_us)?;
                 let n = match count {
                     Some(n) => *n,
-                    None => match events.last() {
-                        Some(last) if last.t_us >= *t0_us => {
-                            let span = (last.t_us - t0_us) as u128 + 1;
+                    None => match last_t_us {
+                        Some(last) if last >= *t0_us => {
+                            let span = (last - t0_us) as u128 + 1;
                             span.div_ceil(*window_us as u128) as usize
                         }
                         _ => 0,
@@ -189,6 +195,14 @@ impl FrameMode {
         })
     }
 
+    /// Whether the mode tells ON from OFF events.
+    pub const fn uses_polarity(self) -> bool {
+        matches!(
+            self,
+            FrameMode::Fresh { .. } | FrameMode::Folded { .. } | FrameMode::Polarity
+        )
+    }
+
     /// Channels per frame.
     pub const fn channels(self) -> usize {
         match self {
@@ -290,40 +304,71 @@ pub struct Frames {
     pub dropped_outside: u64,
 }
 
-/// Checks that events are sorted by time and, without a warp, inside the frame.
-fn validate(events: &[Event], width: u16, height: u16, warp: bool) -> Result<()> {
+/// Checks, in index order, that every value fits its field, that events are sorted by
+/// time and, without a warp, inside the frame; the error names the first offender.
+fn validate<S: EventSource + ?Sized>(src: &S, width: u16, height: u16, warp: bool) -> Result<()> {
     let mut prev = i64::MIN;
-    for (i, e) in events.iter().enumerate() {
-        if e.t_us < prev {
-            return Err(EventError::Unsorted {
-                index: i as u64,
-                t_us: e.t_us,
-                previous_t_us: prev,
-                location: None,
-            });
-        }
-        prev = e.t_us;
-        if !warp && (e.x >= width || e.y >= height) {
-            return Err(EventError::OutOfBounds {
-                index: i as u64,
-                x: e.x,
-                y: e.y,
-                width,
-                height,
-                location: None,
-            });
-        }
+    let mut start = 0;
+    while start < src.len() {
+        let end = (start + BLOCK).min(src.len());
+        let mut found = Ok(());
+        src.for_blocks((start, end), false, |block, unfit| {
+            for (k, e) in block.iter().enumerate() {
+                let i = start + k;
+                if unfit && let Err(err) = src.check(i) {
+                    found = Err(err);
+                    return;
+                }
+                if e.t_us < prev {
+                    found = Err(EventError::Unsorted {
+                        index: i as u64,
+                        t_us: e.t_us,
+                        previous_t_us: prev,
+                        location: None,
+                    });
+                    return;
+                }
+                prev = e.t_us;
+                if !warp && (e.x >= width || e.y >= height) {
+                    found = Err(EventError::OutOfBounds {
+                        index: i as u64,
+                        x: e.x,
+                        y: e.y,
+                        width,
+                        height,
+                        location: None,
+                    });
+                    return;
+                }
+            }
+        });
+        found?;
+        start = end;
     }
     Ok(())
 }
 
-/// The events of each window, as index ranges into a sorted slice.
-fn window_ranges(events: &[Event], bounds: &[(i64, i64)]) -> Vec<(usize, usize)> {
+/// The first index in `lo..src.len()` whose time is not before `t` (time-sorted events).
+fn first_at_or_after<S: EventSource + ?Sized>(src: &S, mut lo: usize, t: i64) -> usize {
+    let mut hi = src.len();
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if src.t_us(mid) < t {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
+/// The events of each window, as index ranges into a sorted source.
+fn window_ranges<S: EventSource + ?Sized>(src: &S, bounds: &[(i64, i64)]) -> Vec<(usize, usize)> {
     bounds
         .iter()
         .map(|&(s, e)| {
-            let a = events.partition_point(|ev| ev.t_us < s);
-            let b = a + events[a..].partition_point(|ev| ev.t_us < e);
+            let a = first_at_or_after(src, 0, s);
+            let b = first_at_or_after(src, a, e).max(a);
             (a, b)
         })
         .collect()
@@ -367,46 +412,48 @@ impl WarpTable {
     }
 }
 
-/// Events per block of [`Indexer::for_blocks`]: the block's events and indices stay in
-/// L1 between the indexing pass and the binning pass.
-const BLOCK: usize = 512;
-
 /// Turns events into pixel indices (row-major `y·w + x`, or the warp table's destination
 /// with `u32::MAX` outside the frame), checking the stream on the way.
 struct Indexer<'a> {
     w: u32,
     h: u32,
     table: Option<&'a WarpTable>,
+    /// Whether the binning reads the events' polarity.
+    polarity: bool,
 }
 
 impl Indexer<'_> {
-    /// Calls `bin(indices, events)` on consecutive blocks of `events[a..b]` and returns
-    /// the checks that failed ([`UNSORTED`]: an event earlier than the one before it, also
-    /// across `a`; [`OUTSIDE`]: without a warp, an event outside the frame). An event
-    /// outside the frame gets an index inside it, so binning stays in bounds; the caller
-    /// then reports the error and discards the result.
+    /// Calls `bin(indices, events)` on consecutive blocks of the events `a..b` and
+    /// returns the checks that failed ([`UNSORTED`]: an event earlier than the one before
+    /// it, also across `a`; [`OUTSIDE`]: without a warp, an event outside the frame;
+    /// [`UNFIT`]: a value that does not fit its field). An event outside the frame gets an
+    /// index inside it, so binning stays in bounds; the caller then reports the error and
+    /// discards the result.
     #[inline]
-    fn for_blocks(
+    fn for_blocks<S: EventSource + ?Sized>(
         &self,
-        events: &[Event],
+        src: &S,
         (a, b): (usize, usize),
         mut bin: impl FnMut(&[u32], &[Event]),
     ) -> u8 {
         let mut idx = [0u32; BLOCK];
-        let mut prev_t = match a.checked_sub(1).and_then(|i| events.get(i)) {
-            Some(e) => e.t_us,
-            None => i64::MIN,
+        let mut prev_t = match a.checked_sub(1) {
+            Some(i) if i < src.len() => src.t_us(i),
+            _ => i64::MIN,
         };
         let mut faults = 0;
-        for block in events[a..b].chunks(BLOCK) {
+        src.for_blocks((a, b), self.polarity, |block, unfit| {
             let idx = &mut idx[..block.len()];
             faults |= match self.table {
                 None => index_direct(block, prev_t, self.w, self.h, idx),
                 Some(t) => index_warped(block, prev_t, t, idx),
             };
-            prev_t = block[block.len() - 1].t_us;
+            faults |= unfit as u8 * UNFIT;
+            if let Some(last) = block.last() {
+                prev_t = last.t_us;
+            }
             bin(idx, block);
-        }
+        });
         faults
     }
 }
@@ -415,6 +462,8 @@ impl Indexer<'_> {
 const UNSORTED: u8 = 1;
 /// A check of [`Indexer::for_blocks`] failed: an event outside the frame (no warp).
 const OUTSIDE: u8 = 2;
+/// A check of [`Indexer::for_blocks`] failed: a value that does not fit its field.
+const UNFIT: u8 = 4;
 
 /// Indices of events without a warp, and the checks that failed.
 /// Written as flat loops without early exits so that they vectorise (AVX2 where the CPU
@@ -478,30 +527,28 @@ fn unsorted(events: &[Event], prev_t: i64) -> u8 {
 }
 
 /// The checks of [`validate`] on the events that no window covers (before, between and
-/// after the windows); the windows' own events are checked while they are binned.
-fn validate_outside(
-    events: &[Event],
+/// after the windows), by an indexing pass without binning; the windows' own events are
+/// checked while they are binned.
+fn validate_outside<S: EventSource + ?Sized>(
+    src: &S,
     ranges: &[(usize, usize)],
-    width: u16,
-    height: u16,
-    warp: bool,
+    ix: &Indexer,
 ) -> bool {
     let mut covered: Vec<(usize, usize)> = ranges.iter().copied().filter(|r| r.0 < r.1).collect();
     covered.sort_unstable();
-    let mut clean = true;
+    let mut faults = 0;
     let mut at = 0;
     for &(a, b) in covered
         .iter()
-        .chain(std::iter::once(&(events.len(), events.len())))
+        .chain(std::iter::once(&(src.len(), src.len())))
     {
         if a > at {
-            // Events at..a, each checked against the one before it.
-            let from = at.saturating_sub(1);
-            clean &= validate(&events[from..a], width, height, warp).is_ok();
+            // Events at..a, the first checked against the one before it.
+            faults |= ix.for_blocks(src, (at, a), |_, _| {});
         }
         at = at.max(b);
     }
-    clean
+    faults == 0
 }
 
 /// Rejects an empty frame size or a percentile outside (0, 100].
@@ -525,36 +572,51 @@ fn check_spec(width: u16, height: u16, mode: FrameMode) -> Result<()> {
 
 /// Builds one frame per window.
 pub fn build(events: &[Event], spec: &FrameSpec) -> Result<Frames> {
+    build_from(events, spec)
+}
+
+/// Builds one frame per window from any [`EventSource`]: a slice of [`Event`]s (read in
+/// place) or [`crate::source::Columns`] of any integer types and strides (converted block
+/// by block while binning), with identical results.
+pub fn build_from<S: EventSource + ?Sized>(events: &S, spec: &FrameSpec) -> Result<Frames> {
     check_spec(spec.width, spec.height, spec.mode)?;
-    // The stream checks (time order, and coordinates inside the frame when there is no
-    // warp) ride along with the binning instead of costing a pass of their own: the
-    // events of each window are checked as they are indexed, the events outside every
-    // window here. The exact error comes from `validate`, run only if a check failed.
-    let bounds = spec.windows.bounds(events)?;
+    // The stream checks (values that fit, time order, and coordinates inside the frame
+    // when there is no warp) ride along with the binning instead of costing a pass of
+    // their own: the events of each window are checked as they are indexed, the events
+    // outside every window by an indexing pass here. The exact error comes from
+    // `validate`, run only if a check failed.
+    let last_t = events.len().checked_sub(1).map(|i| events.t_us(i));
+    let bounds = spec.windows.bounds_to(last_t)?;
     let ranges = window_ranges(events, &bounds);
-    let outside_clean = validate_outside(
-        events,
-        &ranges,
-        spec.width,
-        spec.height,
-        spec.warp.is_some(),
-    );
     let (w, h) = (spec.width as usize, spec.height as usize);
     let pixels = w * h;
     let channels = spec.mode.channels();
     let plane = pixels * channels;
     let table = spec.warp.map(|warp| {
-        let sw = events.iter().map(|e| e.x as usize).max().unwrap_or(0) + 1;
-        let sh = events.iter().map(|e| e.y as usize).max().unwrap_or(0) + 1;
-        WarpTable::new(&warp, sw, sh, spec.width, spec.height)
+        let (mut mx, mut my) = (0u16, 0u16);
+        events.for_blocks((0, events.len()), false, |block, _| {
+            for e in block {
+                mx = mx.max(e.x);
+                my = my.max(e.y);
+            }
+        });
+        WarpTable::new(
+            &warp,
+            mx as usize + 1,
+            my as usize + 1,
+            spec.width,
+            spec.height,
+        )
     });
     let table = table.as_ref();
     let ix = Indexer {
         w: spec.width as u32,
         h: spec.height as u32,
         table,
+        polarity: spec.mode.uses_polarity(),
     };
     let ix = &ix;
+    let outside_clean = validate_outside(events, &ranges, ix);
     let n = bounds.len();
     let events_per_frame: Vec<u64> = ranges.iter().map(|&(a, b)| (b - a) as u64).collect();
 
@@ -730,6 +792,7 @@ impl Accumulator {
             w: self.width as u32,
             h: self.height as u32,
             table: self.table.as_ref(),
+            polarity: self.mode.uses_polarity(),
         };
         let all = (0, events.len());
         let pixels = self.pixels();
@@ -867,7 +930,12 @@ impl Scratch {
 
     /// Net (ON − OFF) counts; a pixel is listed in `touched` once.
     #[inline]
-    fn accumulate_net(&mut self, events: &[Event], range: (usize, usize), ix: &Indexer) -> Binned {
+    fn accumulate_net<S: EventSource + ?Sized>(
+        &mut self,
+        events: &S,
+        range: (usize, usize),
+        ix: &Indexer,
+    ) -> Binned {
         let mut dropped = 0;
         let faults = ix.for_blocks(events, range, |idx, block| {
             for (&i, e) in idx.iter().zip(block) {
@@ -888,9 +956,9 @@ impl Scratch {
 
     /// Total counts; a pixel is listed in `touched` once.
     #[inline]
-    fn accumulate_counts(
+    fn accumulate_counts<S: EventSource + ?Sized>(
         &mut self,
-        events: &[Event],
+        events: &S,
         range: (usize, usize),
         ix: &Indexer,
     ) -> Binned {
@@ -975,8 +1043,8 @@ impl Counter for u32 {
 
 /// Counts the events of `range` per pixel.
 #[inline]
-fn count<T: Counter>(
-    events: &[Event],
+fn count<T: Counter, S: EventSource + ?Sized>(
+    events: &S,
     range: (usize, usize),
     ix: &Indexer,
     frame: &mut [T],
@@ -995,8 +1063,8 @@ fn count<T: Counter>(
 
 /// Counts the events of `range` per pixel and polarity: OFF plane, then ON plane.
 #[inline]
-fn polarity_u16(
-    events: &[Event],
+fn polarity_u16<S: EventSource + ?Sized>(
+    events: &S,
     range: (usize, usize),
     ix: &Indexer,
     frame: &mut [u16],
@@ -1010,7 +1078,9 @@ fn polarity_u16(
                 dropped += 1;
                 continue;
             }
-            let c = &mut frame[(e.p as usize) * pixels + i];
+            // Any non-zero polarity is ON, as everywhere else (a u8 of 2 must not index
+            // past the ON plane).
+            let c = &mut frame[((e.p != 0) as usize) * pixels + i];
             *c = c.saturating_add(1);
         }
     });

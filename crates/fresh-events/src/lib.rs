@@ -5,6 +5,8 @@
 //!   CSV, NPY/NPZ), format detection and `info`;
 //! - [`frames`]: event frames per window on an external clock, in the modes of the FRESH
 //!   paper, with an optional event → RGB affine warp;
+//! - [`source`]: what frames are built from: a slice of events, or typed strided columns
+//!   (any integer widths, any structured layout) converted block by block;
 //! - [`cli`]: the `fresh-events` command line (also reachable from Python).
 
 pub mod capture;
@@ -15,6 +17,7 @@ pub mod frames;
 pub mod io;
 mod mem;
 pub mod output;
+pub mod source;
 
 pub use error::{EventError, Result};
 pub use event::{Event, SensorSize, Trigger};
