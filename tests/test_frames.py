@@ -171,3 +171,158 @@ def test_epoch_times_start_at_the_first_events_window_and_big_requests_are_refus
         fe.frames(ev, width=W, height=H, window_us=33_333, t0_us=0)
     with pytest.raises(FreshValueError, match="raise the limit"):
         fe.frames(ev, width=W, height=H, window_us=1, max_output_bytes=1e3)
+
+
+def _layouts(ev: np.ndarray) -> dict[str, np.ndarray]:
+    """The same events in the layouts other libraries hand over."""
+    out: dict[str, np.ndarray] = {}
+    packed = np.zeros(len(ev), dtype=[("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
+    padded = np.zeros(
+        len(ev),
+        dtype=np.dtype(
+            {
+                "names": ["p", "x", "y", "t", "extra"],
+                "formats": ["i1", "<i4", "<i2", "<i8", "<f4"],
+                "offsets": [1, 4, 10, 12, 20],
+                "itemsize": 24,
+            }
+        ),
+    )
+    # faery.EVENTS_DTYPE and dv-processing's EventStore.numpy() dtype.
+    faery = np.zeros(len(ev), dtype=[("t", "<u8"), ("x", "<u2"), ("y", "<u2"), (("p", "on"), "?")])
+    dv = np.zeros(
+        len(ev),
+        dtype=np.dtype(
+            {
+                "names": ["timestamp", "x", "y", "polarity"],
+                "formats": ["<i8", "<i2", "<i2", "i1"],
+                "offsets": [0, 8, 10, 12],
+                "itemsize": 16,
+            }
+        ),
+    )
+    for arr, names in (
+        (packed, "txyp"),
+        (padded, "txyp"),
+        (faery, ("t", "x", "y", "on")),
+        (dv, ("timestamp", "x", "y", "polarity")),
+    ):
+        for src, dst in zip("txyp", names, strict=True):
+            arr[dst] = ev[src]
+    padded["p"] = np.where(ev["p"] > 0, 1, -1)
+    out.update(packed=packed, padded=padded, faery=faery, dv=dv)
+    out["strided native"] = np.repeat(ev, 2)[::2]
+    return out
+
+
+@pytest.mark.parametrize("mode", fe.MODES)
+def test_every_layout_gives_the_frames_of_the_native_layout(
+    rng: np.random.Generator, mode: str
+) -> None:
+    ev = random_events(rng, 5_000, W, H, 0, 200_000)
+    kw = {"width": W, "height": H, "mode": mode, "window_us": 20_000, "t0_us": 0}
+    native = fe.frames(ev, **kw)
+    if mode == "count":
+        for i in range(len(native)):
+            s, e = native.windows_us[i]
+            np.testing.assert_array_equal(native.frames[i], oracle_counts(ev, s, e))
+    for name, arr in _layouts(ev).items():
+        got = fe.frames(arr, **kw)
+        np.testing.assert_array_equal(got.frames, native.frames, err_msg=name)
+        np.testing.assert_array_equal(got.events_per_frame, native.events_per_frame)
+    cols = fe.frames(
+        t=ev["t"].astype(np.int32),
+        x=ev["x"],
+        y=ev["y"].astype(np.int64),
+        p=ev["p"].astype(bool),
+        **kw,
+    )
+    np.testing.assert_array_equal(cols.frames, native.frames)
+    # Other widths and non-contiguous columns: every third event of longer columns.
+    t3, x3 = np.repeat(ev["t"], 3).astype(np.uint64), np.repeat(ev["x"], 3).astype(np.uint8)
+    y3, p3 = np.repeat(ev["y"], 3).astype(np.int16), np.repeat(ev["p"], 3).astype(np.int8)
+    views = fe.frames(t=t3[1::3], x=x3[::3], y=y3[2::3], p=p3[::3] * 2 - 1, **kw)
+    np.testing.assert_array_equal(views.frames, native.frames)
+    # With a warp and frame end times.
+    warp = [[1.1, 0.05, -2.0], [-0.03, 0.9, 1.5]]
+    taus = [30_000, 30_000, 90_000, 199_000]
+    kw2 = {"width": W, "height": H, "mode": mode, "window_us": 25_000, "timestamps_us": taus}
+    ref = fe.frames(ev, warp=warp, **kw2)
+    got = fe.frames(_layouts(ev)["packed"], warp=warp, **kw2)
+    np.testing.assert_array_equal(got.frames, ref.frames)
+    assert got.dropped_outside == ref.dropped_outside
+
+
+def test_real_peer_arrays_give_the_native_frames(rng: np.random.Generator) -> None:
+    ev = random_events(rng, 3_000, W, H, 0, 100_000)
+    kw = {"width": W, "height": H, "mode": "fresh", "window_us": 20_000, "t0_us": 0}
+    native = fe.frames(ev, **kw).frames
+    try:
+        import faery  # type: ignore[import-not-found]
+    except ImportError:
+        faery = None
+    if faery is not None:
+        arr = np.zeros(len(ev), dtype=faery.EVENTS_DTYPE)
+        arr["t"], arr["x"], arr["y"], arr["on"] = ev["t"], ev["x"], ev["y"], ev["p"] == 1
+        np.testing.assert_array_equal(fe.frames(arr, **kw).frames, native)
+    try:
+        import dv_processing as dv  # type: ignore[import-not-found]
+    except ImportError:
+        dv = None
+    if dv is not None:
+        store = dv.EventStore()
+        for e in ev:
+            store.push_back(int(e["t"]), int(e["x"]), int(e["y"]), bool(e["p"]))
+        np.testing.assert_array_equal(fe.frames(store.numpy(), **kw).frames, native)
+    if faery is None and dv is None:
+        pytest.skip("neither faery nor dv-processing is installed")
+
+
+def test_column_errors_are_clear(rng: np.random.Generator) -> None:
+    ev = random_events(rng, 2_000, W, H, 0, 100_000)
+    t, x, y, p = (ev[k] for k in "txyp")
+    kw = {"width": W, "height": H}
+    xi = x.astype(np.int32)
+    xi[1500] = -1
+    with pytest.raises(
+        FreshValueError, match=r"`x`: must lie in \[0, 65535\]: event 1500 has x = -1"
+    ):
+        fe.frames(t=t, x=xi, y=y, p=p, **kw)
+    xi[1500] = 70_000
+    with pytest.raises(FreshValueError, match="event 1500 has x = 70000"):
+        fe.frames(t=t, x=xi, y=y, p=p, **kw)
+    with pytest.raises(FreshValueError, match="event 1500 has x = 70000"):
+        fe.frames(t=t, x=xi, y=y, p=p, warp=[[1, 0, 0], [0, 1, 0]], **kw)
+    with pytest.raises(FreshValueError, match="outside the 10x48 sensor"):
+        fe.frames(t=t, x=x, y=y, p=p, width=10, height=H)
+    with pytest.raises(FreshValueError, match="earlier than the previous"):
+        fe.frames(t=t[::-1], x=x, y=y, p=p, **kw)
+    packed = _layouts(ev)["packed"]
+    with pytest.raises(FreshValueError, match="earlier than the previous"):
+        fe.frames(packed[::-1], **kw)
+    with pytest.raises(FreshValueError, match="x must be integers, got dtype float64"):
+        fe.frames(t=t, x=x.astype(float), y=y, p=p, **kw)
+    with pytest.raises(FreshValueError, match="t must be integers, got dtype bool"):
+        fe.frames(t=t > 0, x=x, y=y, p=p, **kw)
+    with pytest.raises(FreshValueError, match="one length"):
+        fe.frames(t=t, x=x[:-1], y=y, p=p, **kw)
+    with pytest.raises(FreshValueError, match="must be 1-D"):
+        fe.frames(t=t.reshape(2, -1), x=x, y=y, p=p, **kw)
+    floaty = np.zeros(3, dtype=[("t", "<f8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
+    with pytest.raises(FreshValueError, match="t must be integers"):
+        fe.frames(floaty, **kw)
+    with pytest.raises(FreshValueError, match="t/timestamp, x, y, p/on/polarity"):
+        fe.frames(np.zeros(3, dtype=[("t", "<i8"), ("x", "<u2")]), **kw)
+
+
+def test_polarity_is_on_for_any_positive_value(rng: np.random.Generator) -> None:
+    ev = random_events(rng, 1_000, W, H, 0, 10_000)
+    kw = {"width": W, "height": H, "count": 1, "window_us": 10_000, "t0_us": 0}
+    ref = fe.frames(ev, mode="polarity", **kw).frames
+    odd = ev.copy()
+    odd["p"] *= 7  # ON stored as 7: still ON, and never beyond the ON plane
+    np.testing.assert_array_equal(fe.frames(odd, mode="polarity", **kw).frames, ref)
+    big_endian = fe.frames(
+        t=ev["t"].astype(">i8"), x=ev["x"], y=ev["y"], p=ev["p"], mode="polarity", **kw
+    )
+    np.testing.assert_array_equal(big_endian.frames, ref)

@@ -63,8 +63,12 @@ def write_events(
     header: bool = True,
 ) -> None: ...
 def event_frames(
-    events: npt.NDArray[Any],
+    events: npt.NDArray[Any] | None = None,
     *,
+    t: npt.NDArray[Any] | None = None,
+    x: npt.NDArray[Any] | None = None,
+    y: npt.NDArray[Any] | None = None,
+    p: npt.NDArray[Any] | None = None,
     width: int,
     height: int,
     mode: str = "fresh",

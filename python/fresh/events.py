@@ -4,6 +4,10 @@ Events are NumPy structured arrays of :data:`EVENT_DTYPE`: fields ``t`` (int64,
 microseconds on the sensor clock), ``x`` and ``y`` (uint16 pixels), ``p`` (uint8,
 1 = brighter), aligned to 16 bytes per event so that the Rust core reads them without a
 copy. Functions that take events also take the columns separately (``t=, x=, y=, p=``).
+:func:`frames` reads any other layout in place, without a conversion in NumPy: a
+structured array of any field order, widths and padding (packed 13-byte records, faery's
+and dv-processing's arrays; field names in :data:`FIELD_NAMES`), a strided view, or
+separate columns of any integer type (bool for ``p``).
 
 Formats (detected from the file's first bytes): Prophesee EVT3 and EVT2 ``.raw``, DAT,
 iniVation AEDAT4, CSV ``t,x,y,p`` (the FRESH dataset's ``events/events.txt``) and NumPy
@@ -40,6 +44,7 @@ from fresh.exceptions import FreshValueError
 __all__ = [
     "DEFAULT_WINDOW_US",
     "EVENT_DTYPE",
+    "FIELD_NAMES",
     "MODES",
     "TRIGGER_DTYPE",
     "Chunk",
@@ -66,6 +71,16 @@ DEFAULT_WINDOW_US = 33_333
 """One RGB frame period at 30 fps, in microseconds (the paper's Δτ)."""
 
 MODES = ("count", "count32", "fresh", "folded", "normalized", "polarity")
+
+FIELD_NAMES: dict[str, tuple[str, ...]] = {
+    "t": ("t", "timestamp"),
+    "x": ("x",),
+    "y": ("y",),
+    "p": ("p", "on", "polarity"),
+}
+"""Field names of a structured event array that :func:`frames` reads as t, x, y and p,
+first match first: fresh, tonic and expelliarmus use ``t, x, y, p``, faery ``t, x, y, on``
+(``on`` a bool), dv-processing ``timestamp, x, y, polarity``. Times are microseconds."""
 
 #: The largest frame stack :func:`frames` makes unless told otherwise, bytes.
 MAX_OUTPUT_BYTES = 4e9
@@ -262,6 +277,51 @@ def _as_events(
     return make_events(arr["t"], arr["x"], arr["y"], arr["p"])
 
 
+def _column(name: str, c: npt.ArrayLike) -> npt.NDArray[Any]:
+    """A column as a NumPy array for the Rust reader (native byte order; no copy else)."""
+    a = np.asarray(c)
+    if a.ndim != 1:
+        raise FreshValueError(f"{name} must be 1-D, got shape {a.shape}")
+    if a.dtype.kind in "iub" and not a.dtype.isnative:
+        a = a.astype(a.dtype.newbyteorder("="))
+    if a.dtype.kind not in "iub" or (a.dtype.kind == "b" and name != "p"):
+        raise FreshValueError(
+            f"{name} must be integers{' (or bool)' if name == 'p' else ''}, got dtype {a.dtype}"
+        )
+    return a
+
+
+def _frame_input(
+    events: npt.ArrayLike | None,
+    t: npt.ArrayLike | None,
+    x: npt.ArrayLike | None,
+    y: npt.ArrayLike | None,
+    p: npt.ArrayLike | None,
+) -> tuple[npt.NDArray[Any] | None, tuple[npt.NDArray[Any], ...]]:
+    """What :func:`frames` hands to Rust: a contiguous :data:`EVENT_DTYPE` array (read in
+    place), or else the four columns t, x, y, p (read in place, any type and stride)."""
+    if events is None:
+        if t is None or x is None or y is None or p is None:
+            raise FreshValueError("pass events, or all four columns t=, x=, y=, p=")
+        cols: tuple[npt.ArrayLike, ...] = (t, x, y, p)
+    else:
+        if t is not None or x is not None or y is not None or p is not None:
+            raise FreshValueError("pass either events or the columns t=, x=, y=, p=, not both")
+        arr = np.asarray(events)
+        if arr.dtype == EVENT_DTYPE and arr.ndim == 1 and arr.flags.c_contiguous:
+            return arr, ()
+        fields: Any = arr.dtype.fields or {}
+        found = [next((n for n in FIELD_NAMES[k] if n in fields), None) for k in "txyp"]
+        if None in found:
+            wanted = ", ".join("/".join(FIELD_NAMES[k]) for k in "txyp")
+            raise FreshValueError(
+                f"events must be a structured array with fields t, x, y, p ({wanted}); "
+                f"got dtype {arr.dtype}"
+            )
+        cols = tuple(arr[n] for n in found)
+    return None, tuple(_column(k, c) for k, c in zip("txyp", cols, strict=True))
+
+
 def write(
     path: PathLike,
     events: npt.ArrayLike | None = None,
@@ -338,8 +398,10 @@ def frames(
     Parameters
     ----------
     events:
-        :data:`EVENT_DTYPE` array (or any structured array with t, x, y, p), or pass the
-        columns ``t=, x=, y=, p=``.
+        :data:`EVENT_DTYPE` array, or any structured array with the fields of
+        :data:`FIELD_NAMES` (any layout, integer widths and strides), or pass the columns
+        ``t=, x=, y=, p=`` (1-D integers of any width, ``p`` also bool; ``p > 0`` is ON).
+        Other layouts are read in place, as fast as :data:`EVENT_DTYPE`.
     width, height:
         Frame size in pixels. Without a warp, events outside it raise an error.
     mode:
@@ -366,7 +428,8 @@ def frames(
         raise FreshValueError(f"mode must be one of {MODES}, got {mode!r}")
     if not 0 <= contrast <= 255:
         raise FreshValueError(f"contrast must be in [0, 255], got {contrast}")
-    ev = _as_events(events, t, x, y, p)
+    ev, cols = _frame_input(events, t, x, y, p)
+    t_col = ev["t"] if ev is not None else cols[0]
     ends = None
     if timestamps_us is not None:
         ends = np.ascontiguousarray(timestamps_us, dtype=np.int64)
@@ -375,13 +438,13 @@ def frames(
     if window_us <= 0:
         raise FreshValueError(f"window_us must be positive, got {window_us}")
     if t0_us is None:
-        t0_us = int(ev["t"][0]) // window_us * window_us if len(ev) and ends is None else 0
+        t0_us = int(t_col[0]) // window_us * window_us if len(t_col) and ends is None else 0
     if ends is not None:
         n_frames = len(ends)
     elif count is not None:
         n_frames = int(count)
     else:
-        n_frames = (int(ev["t"][-1]) - t0_us) // window_us + 1 if len(ev) else 0
+        n_frames = (int(t_col[-1]) - t0_us) // window_us + 1 if len(t_col) else 0
     bpp = _BYTES_PER_PIXEL.get(mode, 4)
     total = max(n_frames, 0) * int(width) * int(height) * bpp
     if total > max_output_bytes:
@@ -396,8 +459,13 @@ def frames(
         if w.shape not in ((2, 3), (6,)):
             raise FreshValueError(f"warp must be 2x3 (or 6 numbers), got shape {w.shape}")
         warp6 = [float(v) for v in w.reshape(6)]
+    ct, cx, cy, cp = cols if cols else (None, None, None, None)
     arr, windows, per_frame, dropped = _fresh.event_frames(
         ev,
+        t=ct,
+        x=cx,
+        y=cy,
+        p=cp,
         width=width,
         height=height,
         mode=mode,

@@ -3,17 +3,20 @@
 //! Events cross the boundary as NumPy structured arrays of [`EVENT_DTYPE`]-compatible
 //! records (`t` int64 µs, `x` uint16, `y` uint16, `p` uint8; aligned, 16 bytes), which
 //! is exactly the layout of [`fresh_events::Event`]: arrays are borrowed, and results are
-//! handed over without copying.
+//! handed over without copying. Event frames also take four 1-D integer columns of any
+//! width and stride (a field of a structured array of any layout is one), read in place
+//! through [`fresh_events::source::Columns`].
 
 use std::path::PathBuf;
 use std::sync::Mutex;
 
 use fresh_events::frames::{self, Affine2, FrameData, FrameMode, FrameSpec, Frames, Windows};
 use fresh_events::io::{self, ChunkBy, ChunkIter, Format, ReadOptions, WriteOptions};
+use fresh_events::source::{Column, ColumnType, Columns};
 use fresh_events::{Event, SensorSize, Trigger};
 use numpy::{
-    Element, IntoPyArray, PyArray1, PyArray2, PyArrayDescr, PyArrayDyn, PyArrayMethods,
-    PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
+    Element, IntoPyArray, PyArray1, PyArray2, PyArrayDescr, PyArrayDescrMethods, PyArrayDyn,
+    PyArrayMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
@@ -380,13 +383,71 @@ pub(crate) fn frames_to_py(py: Python<'_>, f: Frames) -> PyResult<Bound<'_, PyAn
     })
 }
 
-/// Builds event frames; returns `(frames, windows_us (n, 2), events_per_frame, dropped)`.
+/// A borrowed 1-D NumPy array of integers (or bool) as a [`Column`], any stride.
+fn column<'a>(name: &str, arr: &'a Bound<'_, PyAny>) -> PyFreshResult<Column<'a>> {
+    let a = arr.cast::<PyUntypedArray>().map_err(|_| {
+        FreshValueError::new_err(format!(
+            "{name} must be a NumPy array, got a {}",
+            arr.get_type()
+        ))
+    })?;
+    if a.ndim() != 1 {
+        return Err(FreshValueError::new_err(format!(
+            "{name} must be 1-D, got shape {:?}",
+            a.shape()
+        ))
+        .into());
+    }
+    let dtype = a.dtype();
+    let ty = ColumnType::from_numpy(dtype.kind(), dtype.itemsize())
+        .filter(|_| dtype.is_native_byteorder() != Some(false))
+        .ok_or_else(|| {
+            FreshValueError::new_err(format!(
+                "{name} must be a 1-D array of native-endian integers (or bool for p), got {dtype}"
+            ))
+        })?;
+    let len = a.len();
+    let stride = a.strides()[0];
+    let size = ty.size() as isize;
+    // The bytes the array addresses: from its lowest to its highest element.
+    let (lo, span) = match len {
+        0 => (0, 0),
+        n => {
+            let last = (n as isize - 1)
+                .checked_mul(stride)
+                .ok_or_else(|| FreshValueError::new_err(format!("{name}: stride overflow")))?;
+            (last.min(0), last.unsigned_abs() + size as usize)
+        }
+    };
+    // SAFETY: `a` is a live NumPy array of `len` elements of `size` bytes, element `i` at
+    // `data + i·stride`: NumPy guarantees that this addresses memory of its buffer, so the
+    // `span` bytes from its lowest element (`data + lo`) are allocated and initialised,
+    // and `a`, borrowed for `'a`, keeps them alive. The frames are built with the GIL
+    // released: as for every NumPy consumer that releases it, another Python thread must
+    // not write into the array meanwhile. Elements are read unaligned.
+    let bytes: &'a [u8] = unsafe {
+        let data = (*a.as_array_ptr()).data.cast::<u8>().cast_const();
+        if span == 0 {
+            &[]
+        } else {
+            std::slice::from_raw_parts(data.offset(lo), span)
+        }
+    };
+    Ok(Column::new(bytes, lo.unsigned_abs(), stride, len, ty)?)
+}
+
+/// Builds event frames from an event array or from four columns; returns `(frames,
+/// windows_us (n, 2), events_per_frame, dropped)`.
 #[pyfunction]
-#[pyo3(signature = (events, *, width, height, mode="fresh", t0_us=0, window_us=33_333, count=None, ends_us=None, contrast=127, percentile=None, warp=None))]
+#[pyo3(signature = (events=None, *, t=None, x=None, y=None, p=None, width, height, mode="fresh", t0_us=0, window_us=33_333, count=None, ends_us=None, contrast=127, percentile=None, warp=None))]
 #[allow(clippy::too_many_arguments)]
 fn event_frames<'py>(
     py: Python<'py>,
-    events: &Bound<'py, PyAny>,
+    events: Option<&Bound<'py, PyAny>>,
+    t: Option<&Bound<'py, PyAny>>,
+    x: Option<&Bound<'py, PyAny>>,
+    y: Option<&Bound<'py, PyAny>>,
+    p: Option<&Bound<'py, PyAny>>,
     width: u16,
     height: u16,
     mode: &str,
@@ -398,8 +459,6 @@ fn event_frames<'py>(
     percentile: Option<f64>,
     warp: Option<[f64; 6]>,
 ) -> PyFreshResult<Bound<'py, PyTuple>> {
-    let events = borrow_events(events)?;
-    let events = as_events(events.as_slice()?);
     let windows = match ends_us {
         Some(ends) => Windows::EndTimes {
             ends_us: ends.as_slice()?.to_vec(),
@@ -418,7 +477,28 @@ fn event_frames<'py>(
         mode: FrameMode::from_name(mode, contrast, percentile)?,
         warp: warp.map(Affine2::new).transpose()?,
     };
-    let f = detach(py, || frames::build(events, &spec))??;
+    let f = match (events, t, x, y, p) {
+        (Some(events), None, None, None, None) => {
+            let events = borrow_events(events)?;
+            let events = as_events(events.as_slice()?);
+            detach(py, || frames::build(events, &spec))??
+        }
+        (None, Some(t), Some(x), Some(y), Some(p)) => {
+            let src = Columns::new(
+                column("t", t)?,
+                column("x", x)?,
+                column("y", y)?,
+                column("p", p)?,
+            )?;
+            detach(py, || frames::build_from(&src, &spec))??
+        }
+        _ => {
+            return Err(FreshValueError::new_err(
+                "pass either events or all four columns t=, x=, y=, p=",
+            )
+            .into());
+        }
+    };
     let windows: Vec<i64> = f.windows_us.iter().flat_map(|&(a, b)| [a, b]).collect();
     let n = f.count;
     let windows = windows.into_pyarray(py).reshape([n, 2])?;
