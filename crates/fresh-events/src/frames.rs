@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use crate::error::{EventError, Result};
 use crate::event::Event;
 use crate::mem::zeroed;
-use crate::source::{BLOCK, EventSource};
+use crate::source::{BLOCK, EventSource, IndexOut};
 
 /// Default window: one RGB frame period at 30 fps, in microseconds.
 pub const DEFAULT_WINDOW_US: i64 = 33_333;
@@ -428,7 +428,7 @@ impl Indexer<'_> {
     /// it, also across `a`; [`OUTSIDE`]: without a warp, an event outside the frame;
     /// [`UNFIT`]: a value that does not fit its field). An event outside the frame gets an
     /// index inside it, so binning stays in bounds; the caller then reports the error and
-    /// discards the result.
+    /// discards the result. `bin` may read only the polarity of the events.
     #[inline]
     fn for_blocks<S: EventSource + ?Sized>(
         &self,
@@ -442,6 +442,27 @@ impl Indexer<'_> {
             _ => i64::MIN,
         };
         let mut faults = 0;
+        if self.table.is_none() && src.indexes_directly() {
+            // The source reads its events straight into indices (and polarities): the
+            // block handed to `bin` then holds only `p`, all that binning reads.
+            let mut buf = [Event::default(); BLOCK];
+            let mut i = a;
+            while i < b {
+                let n = (b - i).min(BLOCK);
+                let out = IndexOut {
+                    idx: &mut idx[..n],
+                    block: &mut buf[..n],
+                };
+                let c = src.index_block(i, prev_t, (self.w, self.h), out, self.polarity);
+                faults |= (c.unsorted as u8 * UNSORTED)
+                    | (c.outside as u8 * OUTSIDE)
+                    | (c.unfit as u8 * UNFIT);
+                prev_t = c.last_t;
+                bin(&idx[..n], &buf[..n]);
+                i += n;
+            }
+            return faults;
+        }
         src.for_blocks((a, b), self.polarity, |block, unfit| {
             let idx = &mut idx[..block.len()];
             faults |= match self.table {

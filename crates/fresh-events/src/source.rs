@@ -39,6 +39,85 @@ pub trait EventSource: Sync {
     /// Whether every value of event `i < len()` fits its [`Event`] field; the error
     /// names the event and the value.
     fn check(&self, i: usize) -> Result<()>;
+
+    /// Whether [`EventSource::index_block`] is faster than converting a block and
+    /// indexing the events.
+    fn indexes_directly(&self) -> bool {
+        false
+    }
+
+    /// For frames without a warp: the pixel index `y·w + x` (at most `w·h − 1`) of the
+    /// events `i0..i0 + n` (`n` = the length of `out.idx` and `out.block`, at most
+    /// [`BLOCK`], within `len()`) into `out.idx`, and with `polarity` their polarity into
+    /// `out.block[k].p` (the rest of `out.block` is unspecified), with the checks of the
+    /// block: the time of its last event, an event earlier than the one before it (the
+    /// first against `prev`), one outside `size` = `(w, h)`, a value that does not fit.
+    fn index_block(
+        &self,
+        i0: usize,
+        prev: i64,
+        size: (u32, u32),
+        out: IndexOut<'_>,
+        polarity: bool,
+    ) -> Checks {
+        index_converted(self, i0, prev, size, out, polarity)
+    }
+}
+
+/// [`EventSource::index_block`] by converting the block and indexing its events.
+fn index_converted<S: EventSource + ?Sized>(
+    src: &S,
+    i0: usize,
+    prev: i64,
+    (w, h): (u32, u32),
+    out: IndexOut<'_>,
+    polarity: bool,
+) -> Checks {
+    let n = out.idx.len().min(out.block.len());
+    let mut unfit = false;
+    src.for_blocks((i0, i0 + n), polarity, |b, u| {
+        if let Some(dst) = out.block.get_mut(..b.len()) {
+            dst.copy_from_slice(b);
+        }
+        unfit |= u;
+    });
+    let mut c = Checks {
+        last_t: prev,
+        unsorted: false,
+        outside: false,
+        unfit,
+    };
+    let last = (w * h).saturating_sub(1);
+    for (o, e) in out.idx.iter_mut().zip(out.block.iter()) {
+        c.unsorted |= e.t_us < c.last_t;
+        c.last_t = e.t_us;
+        let (x, y) = (e.x as u32, e.y as u32);
+        c.outside |= x >= w || y >= h;
+        *o = (y * w + x).min(last);
+    }
+    c
+}
+
+/// Where [`EventSource::index_block`] writes: pixel indices and events (their polarity).
+#[derive(Debug)]
+pub struct IndexOut<'a> {
+    /// One pixel index per event.
+    pub idx: &'a mut [u32],
+    /// As long as `idx`; only `p` is written.
+    pub block: &'a mut [Event],
+}
+
+/// The checks of a block of [`EventSource::index_block`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Checks {
+    /// Time of the block's last event (`prev` for an empty block).
+    pub last_t: i64,
+    /// An event is earlier than the one before it.
+    pub unsorted: bool,
+    /// An event lies outside the frame.
+    pub outside: bool,
+    /// A value does not fit its [`Event`] field.
+    pub unfit: bool,
 }
 
 impl EventSource for [Event] {
@@ -344,7 +423,7 @@ macro_rules! with_type {
     };
 }
 
-// The fused store of `Columns::fill_xy` writes x and y as one 4-byte word.
+// The fused store of `Columns::fill_txy` writes x and y as one 4-byte word.
 const _: () = assert!(
     std::mem::offset_of!(Event, x) == 8
         && std::mem::offset_of!(Event, y) == 10
@@ -385,19 +464,22 @@ impl<'a> Columns<'a> {
     }
 
     /// Converts events `i0..i0 + out.len()` (`<= len`) into `out` (`p` only with
-    /// `polarity`); whether a value did not fit. One pass over the block per column (x
-    /// and y in one pass when they have one type), each a loop over the column's own
-    /// type. Not inlined: one copy serves every binning mode.
+    /// `polarity`); whether a value did not fit. Loops over the columns' own types: t, x
+    /// and y in one pass when x and y have one type (as in every library's layout), else
+    /// one pass per column; then p. Not inlined: one copy serves every binning mode.
     #[inline(never)]
     fn fill(&self, i0: usize, out: &mut [Event], polarity: bool) -> bool {
-        let mut unfit = with_type!(self.t.ty, T => self.t.fill(i0, out, |e, v: T| {
-            let (t, bad) = v.time();
-            e.t_us = t;
-            bad
-        }));
+        let mut unfit;
         if self.x.ty == self.y.ty {
-            unfit |= with_type!(self.x.ty, T => self.fill_xy::<T>(i0, out));
+            unfit = with_type!(self.t.ty, T => with_type!(self.x.ty, C => {
+                self.fill_txy::<T, C>(i0, out)
+            }));
         } else {
+            unfit = with_type!(self.t.ty, T => self.t.fill(i0, out, |e, v: T| {
+                let (t, bad) = v.time();
+                e.t_us = t;
+                bad
+            }));
             unfit |= with_type!(self.x.ty, T => self.x.fill(i0, out, |e, v: T| {
                 let (x, bad) = v.coord();
                 e.x = x;
@@ -418,16 +500,23 @@ impl<'a> Columns<'a> {
         unfit
     }
 
-    /// x and y of one type in one pass, stored together.
+    /// t, and x and y of one type, in one pass; x and y stored together.
     #[inline(always)]
-    fn fill_xy<T: Convert>(&self, i0: usize, out: &mut [Event]) -> bool {
+    fn fill_txy<T: Convert, C: Convert>(&self, i0: usize, out: &mut [Event]) -> bool {
         let mut unfit = false;
         for (k, e) in out.iter_mut().enumerate() {
-            // SAFETY: `i0 + k < i0 + out.len() <= len`, and `T` is the type of both
-            // columns (the caller's dispatch).
-            let (x, y) = unsafe { (self.x.read::<T>(i0 + k), self.y.read::<T>(i0 + k)) };
-            let ((x, bx), (y, by)) = (x.coord(), y.coord());
-            unfit |= bx | by;
+            // SAFETY: `i0 + k < i0 + out.len() <= len`; `T` is the type of the t column
+            // and `C` that of both x and y (the caller's dispatch).
+            let (t, x, y) = unsafe {
+                (
+                    self.t.read::<T>(i0 + k),
+                    self.x.read::<C>(i0 + k),
+                    self.y.read::<C>(i0 + k),
+                )
+            };
+            let ((t, bt), (x, bx), (y, by)) = (t.time(), x.coord(), y.coord());
+            unfit |= bt | bx | by;
+            e.t_us = t;
             let [x0, x1] = x.to_ne_bytes();
             let [y0, y1] = y.to_ne_bytes();
             let word = u32::from_ne_bytes([x0, x1, y0, y1]);
@@ -446,9 +535,96 @@ impl<'a> Columns<'a> {
     }
 }
 
+impl Columns<'_> {
+    /// [`EventSource::index_block`] of columns with x and y of one type `C` and t of
+    /// type `T`: one pass that reads the three columns and writes the indices, as the
+    /// slice's indexing does after reading the events.
+    #[inline(always)]
+    fn index_txy<T: Convert, C: Convert>(
+        &self,
+        i0: usize,
+        prev: i64,
+        (w, h): (u32, u32),
+        idx: &mut [u32],
+    ) -> Checks {
+        let last = (w * h).saturating_sub(1);
+        let (mut prev, mut unsorted, mut outside, mut unfit) = (prev, 0u8, 0u8, 0u8);
+        for (k, o) in idx.iter_mut().enumerate() {
+            // SAFETY: `i0 + k < i0 + idx.len() <= len` (the callers); `T` is the type of
+            // the t column and `C` that of both x and y (the dispatch of `index_block`).
+            let (t, x, y) = unsafe {
+                (
+                    self.t.read::<T>(i0 + k),
+                    self.x.read::<C>(i0 + k),
+                    self.y.read::<C>(i0 + k),
+                )
+            };
+            let ((t, bt), (x, bx), (y, by)) = (t.time(), x.coord(), y.coord());
+            unfit |= (bt | bx | by) as u8;
+            unsorted |= (t < prev) as u8;
+            prev = t;
+            let (x, y) = (x as u32, y as u32);
+            outside |= ((x >= w) | (y >= h)) as u8;
+            *o = (y * w + x).min(last);
+        }
+        Checks {
+            last_t: prev,
+            unsorted: unsorted != 0,
+            outside: outside != 0,
+            unfit: unfit != 0,
+        }
+    }
+
+    /// [`EventSource::index_block`] of columns with x and y of one type.
+    #[inline(never)]
+    fn index_same_xy(
+        &self,
+        i0: usize,
+        prev: i64,
+        size: (u32, u32),
+        out: IndexOut<'_>,
+        polarity: bool,
+    ) -> Checks {
+        let n = out
+            .idx
+            .len()
+            .min(out.block.len())
+            .min(self.t.len - i0.min(self.t.len));
+        let c = with_type!(self.t.ty, T => with_type!(self.x.ty, C => {
+            self.index_txy::<T, C>(i0, prev, size, &mut out.idx[..n])
+        }));
+        if polarity {
+            with_type!(self.p.ty, T => self.p.fill(i0, &mut out.block[..n], |e, v: T| {
+                e.p = v.on();
+                false
+            }));
+        }
+        c
+    }
+}
+
 impl EventSource for Columns<'_> {
     fn len(&self) -> usize {
         self.t.len
+    }
+
+    fn indexes_directly(&self) -> bool {
+        self.x.ty == self.y.ty
+    }
+
+    fn index_block(
+        &self,
+        i0: usize,
+        prev: i64,
+        size: (u32, u32),
+        out: IndexOut<'_>,
+        polarity: bool,
+    ) -> Checks {
+        if self.x.ty == self.y.ty {
+            self.index_same_xy(i0, prev, size, out, polarity)
+        } else {
+            index_converted(self, i0, prev, size, out, polarity)
+        }
     }
 
     fn t_us(&self, i: usize) -> i64 {

@@ -312,3 +312,57 @@ fn cols_of<'a>(
         Column::from_slice(p),
     )
 }
+
+#[test]
+fn the_fused_indexing_of_one_type_coordinates_checks_like_the_slice() {
+    let mut events = many(3 * BLOCK);
+    events[2 * BLOCK + 1].t_us = events[2 * BLOCK].t_us - 1;
+    let t: Vec<i64> = events.iter().map(|e| e.t_us).collect();
+    let mut x: Vec<i32> = events.iter().map(|e| e.x as i32).collect();
+    let mut y: Vec<i32> = events.iter().map(|e| e.y as i32).collect();
+    let p: Vec<i8> = events.iter().map(|e| 2 * e.p as i8 - 1).collect();
+    let build = |x: &[i32], y: &[i32], mode| {
+        let cols = Columns::new(
+            Column::from_slice(&t),
+            Column::from_slice(x),
+            Column::from_slice(y),
+            Column::from_slice(&p),
+        )
+        .unwrap();
+        frames::build_from(&cols, &spec(mode, regular(), None))
+    };
+    let e = build(&x, &y, FrameMode::Polarity).unwrap_err();
+    assert!(
+        matches!(e, EventError::Unsorted { index, .. } if index == (2 * BLOCK + 1) as u64),
+        "{e:?}"
+    );
+    y[BLOCK + 3] = -2;
+    let e = build(&x, &y, FrameMode::Polarity).unwrap_err();
+    assert!(e.to_string().contains("has y = -2"), "{e}");
+    y[BLOCK + 3] = events[BLOCK + 3].y as i32;
+    x[5] = W as i32;
+    let e = build(&x, &y, FrameMode::Count { wide: true }).unwrap_err();
+    assert!(
+        matches!(e, EventError::OutOfBounds { index: 5, .. }),
+        "{e:?}"
+    );
+    // Sorted and inside: the slice's frames, polarity from -1/1.
+    let sorted = many(3 * BLOCK);
+    let t: Vec<i64> = sorted.iter().map(|e| e.t_us).collect();
+    let x: Vec<i32> = sorted.iter().map(|e| e.x as i32).collect();
+    let cols = Columns::new(
+        Column::from_slice(&t),
+        Column::from_slice(&x),
+        Column::from_slice(&y),
+        Column::from_slice(&p),
+    )
+    .unwrap();
+    for mode in MODES {
+        let s = spec(mode, regular(), None);
+        assert_eq!(
+            frames::build_from(&cols, &s).unwrap(),
+            frames::build(&sorted, &s).unwrap(),
+            "{mode:?}"
+        );
+    }
+}
