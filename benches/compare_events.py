@@ -6,6 +6,11 @@ own generator, so every library reads the same stream) turned into 300 count fra
   - fresh (all cores, and one core in a child process with RAYON_NUM_THREADS=1),
   - NumPy ``np.bincount`` per window,
   - dv-processing ``Accumulator`` and ``EdgeMapAccumulator`` (``sliceTime`` per window).
+Input layouts: the same count frames by fresh from the same events in the layouts other
+libraries hand over (fresh's 16-byte ``EVENT_DTYPE``, a packed 13-byte structured array, a
+padded 24-byte one with other field widths and an extra field, faery's ``EVENTS_DTYPE``,
+dv-processing's ``EventStore.numpy()``, separate columns, a strided view), against
+``np.bincount``; the target is every layout within 20 % of ``EVENT_DTYPE``.
 Decoding: EVT3 and EVT2 files written by faery (an independent encoder) from the same
 stream, decoded by fresh, faery and expelliarmus; a DAT file written by expelliarmus,
 decoded by fresh and expelliarmus.
@@ -15,8 +20,11 @@ allocator reuses the memory of the previous read) and cold (one read in a new pr
 median of three processes: what a script that reads one recording pays; on these VMs
 freshly reported memory is slow to map the first time).
 
-Prints events/s and the ratio fresh / peer. Run: ``python benches/compare_events.py
-[--events 50000000] [--repeat 3]``. Peers that are not installed are reported as skipped.
+Prints events/s and the ratio fresh / peer, with the CPU model (``/proc/cpuinfo``) and
+the load average; ``--json FILE`` also writes every result with the CPU model. Run:
+``python benches/compare_events.py [--events 50000000] [--repeat 3] [--only-layouts]``.
+Peers that are not installed are reported as skipped (without dv-processing the stream
+comes from NumPy's generator).
 """
 
 from __future__ import annotations
@@ -56,17 +64,130 @@ def best_time(fn: Callable[[], Any], repeat: int) -> float:
     return best
 
 
-def make_stream(n: int) -> tuple[Any, np.ndarray]:
-    import dv_processing as dv
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (or the platform's processor string)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
 
+    return platform.processor() or "unknown"
+
+
+def load_average() -> str:
+    try:
+        return " ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        return "unknown"
+
+
+def make_stream(n: int) -> tuple[Any, np.ndarray]:
+    import fresh.events as fe
+
+    try:
+        import dv_processing as dv
+    except ImportError:
+        print("dv-processing not installed: the stream comes from NumPy's generator")
+        rng = np.random.default_rng(7)
+        t = np.sort(rng.integers(0, DURATION_US, n))
+        xs, ys = rng.integers(0, WIDTH, n), rng.integers(0, HEIGHT, n)
+        return None, fe.make_events(t, xs, ys, rng.integers(0, 2, n))
     store = dv.data.generate.uniformEventsWithinTimeRange(
         0, datetime.timedelta(microseconds=DURATION_US), (WIDTH, HEIGHT), n, 7
     )
     arr = store.numpy()
-    import fresh.events as fe
-
     ev = fe.make_events(arr["timestamp"], arr["x"], arr["y"], arr["polarity"])
     return store, ev
+
+
+def layouts(ev: np.ndarray, store: Any) -> dict[str, Any]:
+    """The events of `ev` in other libraries' layouts: name -> events or column dict."""
+    out: dict[str, Any] = {"EVENT_DTYPE (16 B, native)": ev}
+    packed = np.empty(len(ev), dtype=[("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
+    padded = np.empty(
+        len(ev),
+        dtype=np.dtype(
+            {
+                "names": ["x", "y", "p", "extra", "t"],
+                "formats": ["<i4", "<i4", "i1", "<f4", "<i8"],
+                "offsets": [0, 4, 8, 12, 16],
+                "itemsize": 24,
+            }
+        ),
+    )
+    for arr in (packed, padded):
+        for k in "txyp":
+            arr[k] = ev[k]
+    out["packed 13 B (i8 u2 u2 u1)"] = packed
+    out["padded 24 B (i4 i4 i1 f4 i8)"] = padded
+    faery_dtype: Any
+    try:
+        import faery
+
+        faery_dtype = faery.EVENTS_DTYPE
+        name = "faery EVENTS_DTYPE (13 B)"
+    except ImportError:
+        faery_dtype = [("t", "<u8"), ("x", "<u2"), ("y", "<u2"), (("p", "on"), "?")]
+        name = "faery's dtype, made here (13 B)"
+    fa = np.empty(len(ev), dtype=faery_dtype)
+    fa["t"], fa["x"], fa["y"], fa["on"] = ev["t"], ev["x"], ev["y"], ev["p"] == 1
+    out[name] = fa
+    if store is not None:
+        out["dv-processing numpy() (16 B)"] = store.numpy()
+    out["columns i8 u2 u2 u1"] = {k: np.ascontiguousarray(ev[k]) for k in "txyp"}
+    out["columns i8 i4 i4 ?"] = {
+        "t": np.ascontiguousarray(ev["t"]),
+        "x": ev["x"].astype(np.int32),
+        "y": ev["y"].astype(np.int32),
+        "p": ev["p"] > 0,
+    }
+    out["field views of EVENT_DTYPE"] = {k: ev[k] for k in "txyp"}
+    return out
+
+
+COUNT_FRAMES: dict[str, Any] = {
+    "width": WIDTH,
+    "height": HEIGHT,
+    "mode": "count",
+    "window_us": WINDOW_US,
+    "count": DURATION_US // WINDOW_US,
+    "t0_us": 0,
+}
+
+
+def frames_of_layout(events: Any) -> Callable[[], Any]:
+    import fresh.events as fe
+
+    if isinstance(events, dict):
+        return lambda: fe.frames(**events, **COUNT_FRAMES)
+    return lambda: fe.frames(events, **COUNT_FRAMES)
+
+
+def layout_benches(ev: np.ndarray, store: Any, repeat: int) -> dict[str, float]:
+    """Events/s of fresh's count frames per input layout, and of NumPy bincount; the
+    layouts take turns in each of the ``repeat`` rounds (best round kept), so that a
+    change of the machine's load does not favour one of them."""
+    import fresh.events as fe
+
+    lay = layouts(ev, store)
+    runs = {name: frames_of_layout(arr) for name, arr in lay.items()}
+    packed = lay["packed 13 B (i8 u2 u2 u1)"]
+
+    def via_make_events() -> Any:
+        # The conversion in NumPy that frames() made for any other layout before.
+        ev13 = fe.make_events(packed["t"], packed["x"], packed["y"], packed["p"])
+        return fe.frames(ev13, **COUNT_FRAMES)
+
+    runs["packed 13 B via make_events (before)"] = via_make_events
+    runs["numpy bincount (EVENT_DTYPE)"] = lambda: bench_frames_numpy(ev, 1)
+    best = dict.fromkeys(runs, float("inf"))
+    for _ in range(repeat):
+        for name, run in runs.items():
+            best[name] = min(best[name], best_time(run, 1))
+    return {name: len(ev) / s for name, s in best.items()}
 
 
 def bench_frames_fresh(ev: np.ndarray, repeat: int) -> float:
@@ -209,6 +330,10 @@ def main() -> None:
     parser.add_argument("--child-one-core", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--child-read", nargs=3, help=argparse.SUPPRESS)
     parser.add_argument("--skip-decode", action="store_true")
+    parser.add_argument(
+        "--only-layouts", action="store_true", help="only the input-layout table of frames"
+    )
+    parser.add_argument("--json", type=Path, help="also write every result here")
     args = parser.parse_args()
     n = args.events
     if args.child_read:
@@ -222,11 +347,35 @@ def main() -> None:
         _, ev = make_stream(n)
         print(json.dumps({"seconds": bench_frames_fresh(ev, args.repeat)}))
         return
+    cpu = cpu_model()
+    print(f"cpu: {cpu}, {os.cpu_count()} logical CPUs; load average before: {load_average()}")
     print(
         f"stream: {n:,} uniform events, {WIDTH}x{HEIGHT}, {DURATION_US / 1e6:.0f} s, "
         f"{DURATION_US // WINDOW_US} windows of {WINDOW_US} us"
     )
     store, ev = make_stream(n)
+    results: list[dict[str, Any]] = []
+
+    def record(task: str, method: str, rate: float) -> None:
+        results.append(
+            {"cpu": cpu, "events": n, "task": task, "method": method, "M_ev_per_s": rate / 1e6}
+        )
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=1) + "\n")
+
+    lay = layout_benches(ev, store, args.repeat)
+    native = lay["EVENT_DTYPE (16 B, native)"]
+    print(f"\nevents -> count frames by input layout (fresh, all cores), cpu: {cpu}")
+    print(f"{'layout':36s} {'M events/s':>12s} {'/ native':>9s} {'/ bincount':>11s}")
+    for name, r in lay.items():
+        print(
+            f"{name:36s} {r / 1e6:12.1f} {r / native:9.2f}"
+            f" {r / lay['numpy bincount (EVENT_DTYPE)']:11.2f}"
+        )
+        record("count frames by layout", name, r)
+    print(f"load average after: {load_average()}")
+    if args.only_layouts:
+        return
     rates: dict[str, float] = {}
     rates["fresh (all cores)"] = n / bench_frames_fresh(ev, args.repeat)
     rates["fresh (one core)"] = n / one_core_child(n, args.repeat)
@@ -236,16 +385,20 @@ def main() -> None:
         rates["dv-processing EdgeMapAccumulator"] = n / bench_frames_dv(store, args.repeat, True)
     except Exception as e:
         print(f"dv-processing: skipped ({e})")
-    print("\nevents -> count frames")
+    print(f"\nevents -> count frames, cpu: {cpu}")
     print(f"{'method':36s} {'M events/s':>12s} {'fresh all / it':>16s} {'fresh one / it':>16s}")
     for name, r in rates.items():
+        record("count frames", name, r)
         print(
             f"{name:36s} {r / 1e6:12.1f} {rates['fresh (all cores)'] / r:16.2f}"
             f" {rates['fresh (one core)'] / r:16.2f}"
         )
     if args.skip_decode:
         return
-    print("\ndecoding (EVT files written by faery, DAT by expelliarmus, from the same stream)")
+    print(
+        "\ndecoding (EVT files written by faery, DAT by expelliarmus, from the same stream),"
+        f" cpu: {cpu}"
+    )
     del store
     rows = decode_benches(ev, args.repeat)
     warm_s = {fmt: w for fmt, lib, w, _ in rows if lib == "fresh"}
@@ -255,6 +408,8 @@ def main() -> None:
         f" {'cold M ev/s':>12s} {'fresh / it':>11s}"
     )
     for fmt, lib, w, c in rows:
+        record(f"{fmt} read warm", lib, n / w)
+        record(f"{fmt} read cold", lib, n / c)
         print(
             f"{fmt:8s} {lib:14s} {n / w / 1e6:12.1f} {w / warm_s[fmt]:11.2f}"
             f" {n / c / 1e6:12.1f} {c / cold_s[fmt]:11.2f}"
