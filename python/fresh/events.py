@@ -401,7 +401,8 @@ def frames(
         :data:`EVENT_DTYPE` array, or any structured array with the fields of
         :data:`FIELD_NAMES` (any layout, integer widths and strides), or pass the columns
         ``t=, x=, y=, p=`` (1-D integers of any width, ``p`` also bool; ``p > 0`` is ON).
-        Other layouts are read in place, as fast as :data:`EVENT_DTYPE`.
+        Other layouts are read in place by Rust (no conversion in NumPy); their rates
+        against :data:`EVENT_DTYPE` are in ``benches/README.md``.
     width, height:
         Frame size in pixels. Without a warp, events outside it raise an error.
     mode:
