@@ -36,7 +36,10 @@ from typing import Any
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "python"))
+try:  # the installed package (a wheel, pip install .) has the compiled extension
+    import fresh  # noqa: F401
+except ImportError:  # not installed: the source tree's python/, extension built in place
+    sys.path.insert(0, str(REPO / "python"))
 
 from fresh import models as fm  # noqa: E402
 from fresh.dataset import Sequence  # noqa: E402
