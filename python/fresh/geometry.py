@@ -113,8 +113,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 _CHANNEL_NAMES = {"rgb": 0, "event": 1}
 
 
-def _array(name: str, value: ArrayLike, shape: tuple[int | None, ...]) -> np.ndarray:
-    """``value`` as a C-contiguous float64 array of the given shape (``None`` = any)."""
+def _array(
+    name: str, value: ArrayLike, shape: tuple[int | None, ...], *, finite: bool = True
+) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array of the given shape (``None`` = any),
+    every element finite unless ``finite=False`` (keypoints a network could not place)."""
     # The checks run per call of the per-frame solvers, so the common case (a float64
     # C-contiguous array) takes no conversion and two cheap tests; the messages are
     # built only on failure.
@@ -130,7 +133,7 @@ def _array(name: str, value: ArrayLike, shape: tuple[int | None, ...]) -> np.nda
     ):
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise FreshValueError(f"{name}: shape {a.shape}, expected {want}")
-    if not np.isfinite(a).all():
+    if finite and not np.isfinite(a).all():
         idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
         raise FreshValueError(f"{name}: element {idx} is not finite ({a[idx]})")
     return a

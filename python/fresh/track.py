@@ -34,6 +34,7 @@ import numpy.typing as npt
 
 from fresh import _fresh
 from fresh.exceptions import FreshValueError
+from fresh.geometry import _array
 
 __all__ = [
     "Measurement",
@@ -135,25 +136,15 @@ def _state(raw: Any) -> TrackState | None:
     return TrackState(int(t), r, tr, w, v, c)
 
 
-def _f64(name: str, a: npt.ArrayLike, shape: tuple[int | None, ...]) -> F64:
-    arr = np.ascontiguousarray(a, dtype=np.float64)
-    if arr.ndim != len(shape) or any(
-        s is not None and s != d for s, d in zip(shape, arr.shape, strict=False)
-    ):
-        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-        raise FreshValueError(f"{name} must have shape {want}, got {arr.shape}")
-    return arr
-
-
 def _stack(candidates: Sequence[Measurement]) -> tuple[F64, F64, F64]:
     """Candidates as the core takes them: rotations (C×3×3), translations (C×3),
     covariances (C×6×6)."""
     n = len(candidates)
     r, t, c = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 6, 6))
     for i, m in enumerate(candidates):
-        r[i] = _f64("rotation", m.rotation, (3, 3))
-        t[i] = _f64("translation", m.translation, (3,)).reshape(3)
-        c[i] = _f64("covariance", m.covariance, (6, 6))
+        r[i] = _array("rotation", m.rotation, (3, 3))
+        t[i] = _array("translation", m.translation, (3,)).reshape(3)
+        c[i] = _array("covariance", m.covariance, (6, 6))
     return r, t, c
 
 
@@ -225,10 +216,10 @@ def pose_covariance(
     pose, ``σ`` the keypoints' pixel noise per coordinate."""
     d = None if distortion is None else np.ascontiguousarray(distortion, dtype=np.float64)
     out: F64 = _fresh.geometry_pose_covariance(
-        _f64("rotation", rotation, (3, 3)),
-        _f64("translation", translation, (3,)),
-        _f64("K", K, (3, 3)),
-        _f64("points_3d", points_3d, (None, 3)),
+        _array("rotation", rotation, (3, 3)),
+        _array("translation", translation, (3,)),
+        _array("K", K, (3, 3)),
+        _array("points_3d", points_3d, (None, 3)),
         float(sigma_px),
         d,
     )
@@ -247,11 +238,11 @@ def project_with_covariance(
     projection's covariance (N×2×2, px², first order)."""
     d = None if distortion is None else np.ascontiguousarray(distortion, dtype=np.float64)
     uv, cov = _fresh.geometry_project_with_covariance(
-        _f64("rotation", rotation, (3, 3)),
-        _f64("translation", translation, (3,)),
-        _f64("pose_cov", pose_cov, (6, 6)),
-        _f64("K", K, (3, 3)),
-        _f64("points_3d", points_3d, (None, 3)),
+        _array("rotation", rotation, (3, 3)),
+        _array("translation", translation, (3,)),
+        _array("pose_cov", pose_cov, (6, 6)),
+        _array("K", K, (3, 3)),
+        _array("points_3d", points_3d, (None, 3)),
         d,
     )
     return uv, cov
@@ -290,9 +281,9 @@ def prior_keypoint_mask(
     ``threshold_px + n_sigma · σ_max`` of the predicted projection, ``σ_max`` the larger
     standard deviation of the projection's 2×2 covariance. Non-finite keypoints are
     left out."""
-    kp = _f64("keypoints_px", keypoints_px, (None, 2))
-    uv = _f64("predicted_px", predicted_px, (len(kp), 2))
-    cov = _f64("predicted_cov_px2", predicted_cov_px2, (len(kp), 2, 2))
+    kp = _array("keypoints_px", keypoints_px, (None, 2), finite=False)
+    uv = _array("predicted_px", predicted_px, (len(kp), 2))
+    cov = _array("predicted_cov_px2", predicted_cov_px2, (len(kp), 2, 2))
     sigma = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
     radius = float(threshold_px) + float(n_sigma) * sigma
     d = np.linalg.norm(kp - uv, axis=1)
@@ -311,8 +302,8 @@ def closest_relabelling(
     ``p[i]``'s. Returns the keypoints in the chosen labelling and its index (0 the
     identity, ``k`` the k-th symmetry + 1), chosen by the median distance to the
     predicted projections."""
-    kp = _f64("keypoints_px", keypoints_px, (None, 2))
-    uv = _f64("predicted_px", predicted_px, (len(kp), 2))
+    kp = _array("keypoints_px", keypoints_px, (None, 2), finite=False)
+    uv = _array("predicted_px", predicted_px, (len(kp), 2))
     best, best_k, best_d = kp, 0, float(np.nanmedian(np.linalg.norm(kp - uv, axis=1)))
     for k, perm in enumerate(symmetries, start=1):
         p = np.asarray(perm, dtype=np.int64)

@@ -18,7 +18,7 @@ use pyo3::types::PyDict;
 
 use crate::errors::{PyFreshResult, detach};
 
-fn bad(argument: &'static str, value: String, reason: &str) -> GeometryError {
+pub(crate) fn bad(argument: &'static str, value: String, reason: &str) -> GeometryError {
     GeometryError::InvalidArgument {
         argument,
         value,
@@ -27,7 +27,7 @@ fn bad(argument: &'static str, value: String, reason: &str) -> GeometryError {
 }
 
 /// Rows of an `N×C` array as fixed-size arrays, checking the column count.
-fn rows<const C: usize>(
+pub(crate) fn rows<const C: usize>(
     name: &'static str,
     a: &PyReadonlyArray2<'_, f64>,
 ) -> Result<Vec<[f64; C]>, GeometryError> {
@@ -45,7 +45,8 @@ fn rows<const C: usize>(
         .collect())
 }
 
-fn camera(
+/// The camera of `K` (3×3) and OpenCV's distortion coefficients, checking the shape.
+pub(crate) fn camera(
     k: &PyReadonlyArray2<'_, f64>,
     distortion: Option<&PyReadonlyArray1<'_, f64>>,
 ) -> Result<PinholeCamera, GeometryError> {

@@ -2,11 +2,10 @@
 //! and projections with their covariance. Arrays in and out; the user-facing API
 //! (dataclasses, docstrings) is `python/fresh/track.py`.
 
-use fresh_geometry::nalgebra::{Matrix3, Matrix6, Vector3};
+use fresh_geometry::nalgebra::{Matrix3, Matrix6, SMatrix, Vector3};
 use fresh_geometry::{
-    BrownConrady, CameraFromModel, GeometryError, PinholeCamera, PoseMeasurement,
-    PoseTracker as CoreTracker, TrackState, TrackStep, TrackerOptions, pose_covariance,
-    project_with_covariance, smooth,
+    CameraFromModel, GeometryError, PoseMeasurement, PoseTracker as CoreTracker, TrackState,
+    TrackStep, TrackerOptions, pose_covariance, project_with_covariance, smooth,
 };
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{
@@ -16,28 +15,22 @@ use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 
 use crate::errors::{PyFreshResult, detach};
+use crate::geometry::{bad, camera, rows};
 
-fn bad(argument: &'static str, value: String, reason: &str) -> GeometryError {
-    GeometryError::InvalidArgument {
-        argument,
-        value,
-        reason: reason.to_string(),
-    }
-}
-
-fn matrix3(
+/// A fixed-size `R×C` matrix from a 2-D array, checking the shape.
+fn matrix<const R: usize, const C: usize>(
     name: &'static str,
     a: &PyReadonlyArray2<'_, f64>,
-) -> Result<Matrix3<f64>, GeometryError> {
+) -> Result<SMatrix<f64, R, C>, GeometryError> {
     let v = a.as_array();
-    if v.shape() != [3, 3] {
+    if v.shape() != [R, C] {
         return Err(bad(
             name,
             format!("shape {:?}", v.shape()),
-            "must have shape (3, 3)",
+            &format!("must have shape ({R}, {C})"),
         ));
     }
-    Ok(Matrix3::from_fn(|r, c| v[(r, c)]))
+    Ok(SMatrix::from_fn(|r, c| v[(r, c)]))
 }
 
 fn vector3(
@@ -55,44 +48,10 @@ fn vector3(
     Ok(Vector3::new(v[0], v[1], v[2]))
 }
 
-fn matrix6(
-    name: &'static str,
-    a: &PyReadonlyArray2<'_, f64>,
-) -> Result<Matrix6<f64>, GeometryError> {
-    let v = a.as_array();
-    if v.shape() != [6, 6] {
-        return Err(bad(
-            name,
-            format!("shape {:?}", v.shape()),
-            "must have shape (6, 6)",
-        ));
-    }
-    Ok(Matrix6::from_fn(|r, c| v[(r, c)]))
-}
-
-fn camera(
-    k: &PyReadonlyArray2<'_, f64>,
-    distortion: Option<&PyReadonlyArray1<'_, f64>>,
-) -> Result<PinholeCamera, GeometryError> {
-    let d = match distortion {
-        Some(d) => BrownConrady::from_opencv(&d.as_array().to_vec())?,
-        None => BrownConrady::default(),
-    };
-    PinholeCamera::with_distortion(matrix3("K", k)?, d)
-}
-
 fn points3(a: &PyReadonlyArray2<'_, f64>) -> Result<Vec<Vector3<f64>>, GeometryError> {
-    let v = a.as_array();
-    if v.ncols() != 3 {
-        return Err(bad(
-            "points_3d",
-            format!("shape {:?}", v.shape()),
-            "must have shape (N, 3)",
-        ));
-    }
-    Ok(v.rows()
+    Ok(rows::<3>("points_3d", a)?
         .into_iter()
-        .map(|r| Vector3::new(r[0], r[1], r[2]))
+        .map(Vector3::from)
         .collect())
 }
 
@@ -298,7 +257,7 @@ fn geometry_pose_covariance<'py>(
     distortion: Option<PyReadonlyArray1<'py, f64>>,
 ) -> PyFreshResult<Bound<'py, PyArray2<f64>>> {
     let pose = CameraFromModel::new(
-        matrix3("rotation", &rotation)?,
+        matrix::<3, 3>("rotation", &rotation)?,
         vector3("translation", &translation)?,
     );
     let cam = camera(&k, distortion.as_ref())?;
@@ -324,10 +283,10 @@ fn geometry_project_with_covariance<'py>(
     distortion: Option<PyReadonlyArray1<'py, f64>>,
 ) -> PyFreshResult<Projections<'py>> {
     let pose = CameraFromModel::new(
-        matrix3("rotation", &rotation)?,
+        matrix::<3, 3>("rotation", &rotation)?,
         vector3("translation", &translation)?,
     );
-    let cov = matrix6("pose_covariance", &pose_covariance)?;
+    let cov = matrix::<6, 6>("pose_covariance", &pose_covariance)?;
     let cam = camera(&k, distortion.as_ref())?;
     let p = points3(&points_3d)?;
     let out = detach(py, || project_with_covariance(&pose, &cov, &cam, &p))??;
