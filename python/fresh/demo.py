@@ -45,14 +45,11 @@ def make_demo_data(
     out = []
     for trajectory, distance in DEMO_SEQUENCES:
         spec = synth.plan_test(DEMO_TARGET, trajectory, distance, frames=frames, seed=seed)
-        path = root / f"{DEMO_TARGET}-{trajectory}-{distance}"
-        done = path / ".complete"
-        stamp = f"frames={frames} seed={seed} spec={synth.spec_fingerprint(spec)}\n"
-        if not done.is_file() or done.read_text() != stamp:
+        if not synth.is_made(root, spec):
             # made anew when the plan, the target or the generator changed
             synth.make_sequence(root, spec, progress=progress)
-            done.write_text(stamp)
-        out.append(path)
+            synth.mark_made(root, spec)
+        out.append(root / spec.name)
     return out
 
 

@@ -11,16 +11,31 @@ import json
 import os
 import platform
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from fresh.exceptions import DatasetError, FreshValueError
-from fresh.pipeline import ALL_METHODS, FrameInputs, Pipeline, PipelineModels, PipelineOptions
+from fresh.pipeline import (
+    ALL_METHODS,
+    FrameInputs,
+    FrameRecord,
+    Pipeline,
+    PipelineModels,
+    PipelineOptions,
+)
 from fresh.targets import BUILTIN as TARGETS
 
-__all__ = ["guess_target", "run_sequence"]
+__all__ = [
+    "checked_frames",
+    "guess_target",
+    "run_fingerprint",
+    "run_manifest",
+    "run_sequence",
+    "write_manifest",
+    "write_predictions",
+]
 
 
 def target_symmetries(target: str) -> tuple[tuple[int, ...], ...]:
@@ -128,17 +143,7 @@ def run_sequence(
         symmetries=target_symmetries(target),
         keep_track_log=smooth,
     )
-    n = len(seq) if max_frames is None else min(len(seq), max_frames)
-    if n == 0:
-        raise DatasetError(f"{sequence}: the labels list no frames")
-    missing = [p for i in range(n) for p in seq.frame_paths(i) if not p.is_file()]
-    if missing:
-        raise DatasetError(
-            f"{sequence}: {len(missing)} of the {2 * n} frame files are missing "
-            f"(the first: {missing[0]})"
-        )
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
+    n = checked_frames(seq, max_frames)
     started = time.time()
     frames = (FrameInputs(seq.rgb(i), seq.event(i), index=i) for i in range(n))
     results: Any = pipe.run(frames, workers=workers)
@@ -146,6 +151,47 @@ def run_sequence(
         from tqdm import tqdm
 
         results = tqdm(results, total=n, desc=f"running {Path(sequence).name}", unit="frame")
+    write_predictions(out, pipe, results, smooth=smooth)
+    manifest = run_manifest(
+        sequence,
+        target=target,
+        frames=n,
+        methods=methods,
+        options=options,
+        models=models,
+        labels_override=labels_override,
+        labels_unit=labels_unit,
+        check_landmarks=check_landmarks,
+        smooth=smooth,
+    )
+    manifest.update(workers=workers, wall_time_s=time.time() - started)
+    write_manifest(out, manifest)
+    return out
+
+
+def checked_frames(seq: Any, max_frames: int | None) -> int:
+    """The frames a run of ``seq`` (a :class:`fresh.dataset.Sequence`) covers, after
+    checking that the labels list some and that every frame file is there."""
+    n = len(seq) if max_frames is None else min(len(seq), max_frames)
+    if n == 0:
+        raise DatasetError(f"{seq.path}: the labels list no frames")
+    missing = [p for i in range(n) for p in seq.frame_paths(i) if not p.is_file()]
+    if missing:
+        raise DatasetError(
+            f"{seq.path}: {len(missing)} of the {2 * n} frame files are missing "
+            f"(the first: {missing[0]})"
+        )
+    return n
+
+
+def write_predictions(
+    out: Path, pipe: Pipeline, results: Iterable[dict[str, FrameRecord]], *, smooth: bool
+) -> Path:
+    """Writes ``predictions.jsonl`` from the per-frame records of ``pipe`` (in frame
+    order), through a partial file renamed at the end; with ``smooth`` the tracked
+    methods' records get the smoother's poses, written once every frame is in."""
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
     preds = out / "predictions.jsonl"
     partial = out / "predictions.jsonl.partial"
     try:
@@ -175,21 +221,72 @@ def run_sequence(
             out.rmdir()
         raise
     partial.replace(preds)
-    manifest = {
+    return preds
+
+
+def run_manifest(
+    sequence: Path,
+    *,
+    target: str,
+    frames: int,
+    methods: Sequence[str],
+    options: PipelineOptions,
+    models: PipelineModels,
+    labels_override: Path | None,
+    labels_unit: str,
+    check_landmarks: bool,
+    smooth: bool,
+) -> dict[str, Any]:
+    """A run directory's ``manifest.json``, without the fields of how it ran (workers,
+    wall time); ``job`` is the digest of what decides the records
+    (:func:`run_fingerprint`), by which a rerun of a job recognises a finished run."""
+    manifest: dict[str, Any] = {
         "sequence": str(Path(sequence).resolve()),
         "labels_override": None if labels_override is None else str(labels_override),
         "labels_unit": labels_unit,
         "target": target,
-        "frames": n,
+        "frames": frames,
         "methods": list(methods),
         "options": options.to_dict(),
         "models": models.describe(),
         "versions": _versions(),
         "seed": options.seed,
-        "workers": workers,
         "check_landmarks": check_landmarks,
         "smooth": smooth,
-        "wall_time_s": time.time() - started,
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    return out
+    manifest["job"] = run_fingerprint(manifest)
+    return manifest
+
+
+def run_fingerprint(manifest: dict[str, Any]) -> str:
+    """A digest of what decides a run's records: the sequence (its label file's and
+    periods' bytes), the target, frames, methods, options, the model files' bytes, the
+    landmark check, smoothing and the fresh version."""
+    import hashlib
+
+    h = hashlib.sha256()
+    keys = ["sequence", "labels_override", "labels_unit", "target", "frames", "methods"]
+    keys += ["options", "check_landmarks", "smooth"]
+    h.update(json.dumps({k: manifest.get(k) for k in keys}, sort_keys=True).encode())
+    h.update(str(manifest.get("versions", {}).get("fresh")).encode())
+    seq = Path(manifest["sequence"])
+    extra = manifest.get("labels_override")
+    for p in (seq / "test.json", seq / "periods.json", *([Path(extra)] if extra else [])):
+        h.update(p.name.encode())
+        if p.is_file():
+            h.update(hashlib.sha256(p.read_bytes()).digest())
+    for name, path in sorted(manifest.get("models", {}).items()):
+        h.update(name.encode())
+        if path and Path(path).is_file():
+            h.update(hashlib.sha256(Path(path).read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
+def write_manifest(out: Path, manifest: dict[str, Any]) -> Path:
+    """Writes ``manifest.json`` (the last file of a run directory: a run with one is
+    complete)."""
+    path = out / "manifest.json"
+    tmp = out / "manifest.json.partial"
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp.replace(path)
+    return path

@@ -64,8 +64,10 @@ __all__ = [
     "TargetLike",
     "distances_mm",
     "get_target",
+    "is_made",
     "load_target",
     "make_sequence",
+    "mark_made",
     "plan_test",
     "plan_train",
     "ranges_from_mask",
@@ -73,6 +75,7 @@ __all__ = [
     "rotation_matrix",
     "run_sequence",
     "spec_fingerprint",
+    "unmark_made",
 ]
 
 TargetLike = Union[str, "_fresh.SynthTarget", "targets_data.Target"]
@@ -1085,3 +1088,26 @@ def make_sequence(
     res = run_sequence(spec, progress=progress, sink=sink, **options)
     _write_meta(res, seq)
     return res
+
+
+def _made_stamp(out: os.PathLike[str] | str, spec: SequenceSpec) -> Path:
+    return Path(out) / spec.name / ".complete"
+
+
+def is_made(out: os.PathLike[str] | str, spec: SequenceSpec) -> bool:
+    """Whether ``out / spec.name`` holds this very sequence, complete: it was stamped by
+    :func:`mark_made` with the same :func:`spec_fingerprint` (another plan, target or
+    generator version, or a sequence cut off while it was written, is not made)."""
+    stamp = _made_stamp(out, spec)
+    return stamp.is_file() and stamp.read_text() == f"spec={spec_fingerprint(spec)}\n"
+
+
+def mark_made(out: os.PathLike[str] | str, spec: SequenceSpec) -> None:
+    """Stamps ``out / spec.name`` as a complete rendering of ``spec`` (after
+    :func:`make_sequence`)."""
+    _made_stamp(out, spec).write_text(f"spec={spec_fingerprint(spec)}\n")
+
+
+def unmark_made(out: os.PathLike[str] | str, spec: SequenceSpec) -> None:
+    """Removes the stamp of :func:`mark_made` (the sequence is made again)."""
+    _made_stamp(out, spec).unlink(missing_ok=True)

@@ -9,15 +9,72 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from fresh.pipeline import PipelineOptions
 
+from fresh.commands import add_executor_arguments
+
 NAME = "run"
-HELP = "run the pose pipeline (every method by default) on a FRESH-layout sequence"
+HELP = "run the pose pipeline (every method by default) on FRESH-layout sequences"
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("sequence", type=Path, help="sequence folder (frames/, test.json)")
-    parser.add_argument("--out", type=Path, required=True, help="run directory to write")
+    parser.add_argument(
+        "sequence", type=Path, nargs="+", help="sequence folders (frames/, test.json)"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="run directory to write (several sequences: one run directory per sequence "
+        "under it, named as the sequence)",
+    )
     parser.add_argument("--models", type=Path, help="folder of models with an index.json")
     parser.add_argument("--target", help="target name (default: from the sequence name)")
+    add_method_arguments(parser)
+    parser.add_argument(
+        "--labels-unit",
+        choices=["auto", "mm", "m"],
+        default="auto",
+        help="length unit of the label file (default auto: its 'unit' field, else mm)",
+    )
+    parser.add_argument(
+        "--threads", type=int, help="ONNX Runtime threads per model (default 1 with --workers > 1)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        help="cores used (default: the usable cores): one sequence here, frames processed "
+        "in parallel after detection; several sequences or --executor ray, tasks in "
+        "parallel (local processes, or the CPUs of a Ray cluster started for the job)",
+    )
+    parser.add_argument(
+        "--range-frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help="frames per task of a job (several sequences or --executor ray; default "
+        "1000): longer sequences are split into frame ranges",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="run again what a run of the same inputs, models and options finished before "
+        "(default: kept)",
+    )
+    add_executor_arguments(parser, default_workers=None, workers=False)
+    parser.add_argument("--override", type=Path, help="label file replacing the sequence's")
+    parser.add_argument("--max-frames", type=int, help="only the first N frames")
+    parser.add_argument(
+        "--allow-landmark-mismatch",
+        action="store_true",
+        help="run models trained for other landmarks than the labels' (refused by default: "
+        "keypoints of other points give wrong poses)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--method`` and the method's choices (``--paper``, ``--preset``, ...), shared by
+    ``fresh run`` and ``fresh benchmark``; :func:`options_from_args` reads them."""
     parser.add_argument(
         "--method",
         action="append",
@@ -94,30 +151,6 @@ def register(parser: argparse.ArgumentParser) -> None:
         "--threshold-px", type=float, help="RANSAC reprojection threshold (default 20 px)"
     )
     method.add_argument("--seed", type=int, help="RANSAC seed (default 0)")
-    parser.add_argument(
-        "--labels-unit",
-        choices=["auto", "mm", "m"],
-        default="auto",
-        help="length unit of the label file (default auto: its 'unit' field, else mm)",
-    )
-    parser.add_argument(
-        "--threads", type=int, help="ONNX Runtime threads per model (default 1 with --workers > 1)"
-    )
-    parser.add_argument(
-        "--workers",
-        type=int,
-        help="frames processed in parallel after detection (default: the usable cores)",
-    )
-    parser.add_argument("--override", type=Path, help="label file replacing the sequence's")
-    parser.add_argument("--max-frames", type=int, help="only the first N frames")
-    parser.add_argument(
-        "--allow-landmark-mismatch",
-        action="store_true",
-        help="run models trained for other landmarks than the labels' (refused by default: "
-        "keypoints of other points give wrong poses)",
-    )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.set_defaults(func=run)
 
 
 def options_from_args(args: argparse.Namespace) -> PipelineOptions:
@@ -149,33 +182,76 @@ def options_from_args(args: argparse.Namespace) -> PipelineOptions:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fresh import jobs
+    from fresh.exceptions import FreshValueError
     from fresh.pipeline import ALL_METHODS, PipelineModels
     from fresh.runner import default_workers, guess_target, model_threads, run_sequence
 
     methods = list(ALL_METHODS) if not args.method or "all" in args.method else args.method
     options = options_from_args(args)
-    target = args.target or guess_target(args.sequence)
     workers = args.workers or default_workers()
-    threads = model_threads(workers, args.threads)
-    models = (
-        PipelineModels.from_dir(args.models, target, threads=threads)
-        if args.models
-        else PipelineModels.default(target, threads=threads)
-    )
-    out = run_sequence(
-        args.sequence,
-        args.out,
-        models=models,
-        target=target,
-        methods=methods,
-        options=options,
-        labels_override=args.override,
-        progress=not args.quiet,
-        max_frames=args.max_frames,
-        workers=workers,
-        check_landmarks=not args.allow_landmark_mismatch,
-        labels_unit=args.labels_unit,
-        smooth=args.smooth,
-    )
-    print(f"fresh run: wrote {out / 'predictions.jsonl'} and {out / 'manifest.json'}")
+    if workers < 1:
+        raise FreshValueError(f"--workers must be >= 1, got {workers}")
+    several = len(args.sequence) > 1
+    names = [s.name for s in args.sequence]
+    if len(set(names)) != len(names):
+        raise FreshValueError("fresh run: two of the sequences have the same folder name")
+    todo = [
+        jobs.RunJob(
+            sequence=seq,
+            out=args.out / seq.name if several else args.out,
+            target=args.target or guess_target(seq),
+            methods=tuple(methods),
+            options=options,
+            models_dir=args.models,
+            labels_override=args.override,
+            labels_unit=args.labels_unit,
+            max_frames=args.max_frames,
+            check_landmarks=not args.allow_landmark_mismatch,
+            smooth=args.smooth,
+        )
+        for seq in args.sequence
+    ]
+    range_frames = args.range_frames or jobs.DEFAULT_RANGE_FRAMES
+    tasks: list[jobs.Task] = []
+    kept = []
+    for job in todo:
+        planned = jobs.plan_run(
+            job, range_frames=range_frames, executor=args.executor, force=args.force
+        )
+        if not planned:
+            kept.append(job.sequence.name)
+            print(f"fresh run: {job.out}: kept (finished before with the same inputs; --force)")
+        tasks += planned
+    if not tasks:
+        return 0
+    if args.executor == "local" and not several:
+        # one sequence on this machine: frames in parallel on threads, streamed
+        job = todo[0]
+        threads = model_threads(workers, args.threads)
+        models = (
+            PipelineModels.from_dir(job.models_dir, job.target, threads=threads)
+            if job.models_dir
+            else PipelineModels.default(job.target, threads=threads)
+        )
+        out = run_sequence(
+            job.sequence,
+            job.out,
+            models=models,
+            target=job.target,
+            methods=methods,
+            options=options,
+            labels_override=job.labels_override,
+            progress=not args.quiet,
+            max_frames=job.max_frames,
+            workers=workers,
+            check_landmarks=job.check_landmarks,
+            labels_unit=job.labels_unit,
+            smooth=job.smooth,
+        )
+        print(f"fresh run: wrote {out / 'predictions.jsonl'} and {out / 'manifest.json'}")
+        return 0
+    with jobs.make_executor(args.executor, workers=workers, address=args.address) as ex:
+        jobs.run_tasks(ex, tasks, progress=not args.quiet, desc="fresh run", groups=kept)
+    print(f"fresh run: wrote {len(todo) - len(kept)} run directories under {args.out}")
     return 0

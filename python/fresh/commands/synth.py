@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fresh.commands import add_executor_arguments
+
 # The choices, without importing fresh.synth (and the native module) at parse time.
 MOTIONS = ("routine", "tumble", "random")
 
@@ -119,73 +121,86 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="material of the whole mesh (default plastic)",
     )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="RNG seed (default 0)")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="make every sequence again (default: a sequence made before from the same "
+        "plan, target and generator is kept)",
+    )
+    add_executor_arguments(parser, default_workers=1)
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from fresh import synth
+    from fresh import jobs
     from fresh.exceptions import FreshValueError
 
-    targets: list[synth.TargetLike]
+    mesh = None
+    target_names: list[str]
     if args.mesh is not None:
         if args.landmarks is None and args.labels is None:
             raise FreshValueError("--mesh needs --landmarks or --labels")
-        targets = [
-            synth.load_target(
-                args.mesh,
-                landmarks=args.landmarks,
-                name=args.name,
-                scale_to_mm=args.scale_to_mm,
-                labels=args.labels,
-                material=args.material,
-            )
-        ]
+        mesh = {
+            "mesh_path": args.mesh,
+            "landmarks": args.landmarks,
+            "name": args.name,
+            "scale_to_mm": args.scale_to_mm,
+            "labels": args.labels,
+            "material": args.material,
+        }
+        target_names = [args.name or args.mesh.stem]
     elif args.landmarks is not None or args.labels is not None or args.name is not None:
         raise FreshValueError("--landmarks, --labels and --name need --mesh")
     else:
-        targets = list(synth.TARGETS) if args.target == "all" else [args.target]
+        from fresh.targets import BUILTIN
+
+        target_names = list(BUILTIN) if args.target == "all" else [args.target]
     distances = ["close", "far"] if args.distance == "all" else [args.distance]
     trajectories = [1, 2, 3, 4] if args.trajectory == "all" else [int(args.trajectory)]
-    specs = []
-    for target in targets:
+    if args.kind == "train" and args.lighting is not None:
+        raise FreshValueError("--lighting is for --kind test (the training routine has its own)")
+    if args.kind == "test" and args.motion is not None:
+        raise FreshValueError("--motion is for --kind train (test trajectories have their own)")
+    todo: list[jobs.SynthJob] = []
+    for target in target_names:
         for distance in distances:
             if args.kind == "train":
-                if args.lighting is not None:
-                    raise FreshValueError(
-                        "--lighting is for --kind test (the training routine has its own)"
-                    )
-                specs.append(
-                    synth.plan_train(
-                        target,
-                        distance,
-                        frames=args.frames,
-                        seed=args.seed,
-                        motion=args.motion or "routine",
-                    )
-                )
-            else:
-                if args.motion is not None:
-                    raise FreshValueError(
-                        "--motion is for --kind train (test trajectories have their own)"
-                    )
-                for traj in trajectories:
-                    specs.append(
-                        synth.plan_test(
-                            target,
-                            traj,
-                            distance,
-                            frames=args.frames or 60,
-                            substeps=args.substeps,
-                            seed=args.seed,
-                            lighting=args.lighting or "sun",
-                        )
-                    )
-    for spec in specs:
-        res = synth.make_sequence(args.out, spec, progress=not args.no_progress)
-        p = res.periods
+                plan = {
+                    "distance": distance,
+                    "frames": args.frames,
+                    "seed": args.seed,
+                    "motion": args.motion or "routine",
+                }
+                todo.append(jobs.SynthJob(args.out, target, "train", plan, mesh))
+                continue
+            for traj in trajectories:
+                plan = {
+                    "trajectory": traj,
+                    "distance": distance,
+                    "frames": args.frames or 60,
+                    "substeps": args.substeps,
+                    "seed": args.seed,
+                    "lighting": args.lighting or "sun",
+                }
+                todo.append(jobs.SynthJob(args.out, target, "test", plan, mesh))
+    tasks, kept = jobs.plan_synth(todo, force=args.force)
+    for name in kept:
+        print(f"{args.out / name}: kept (made before from the same plan; --force makes it again)")
+    if not tasks:
+        return 0
+    if args.executor == "local" and (args.workers or 1) == 1 and len(tasks) == 1:
+        # one sequence here: rendered in this process, with its own progress bar
+        results = {t.key: jobs.synth_task(t.args[0], progress=not args.no_progress) for t in tasks}
+    else:
+        with jobs.make_executor(args.executor, workers=args.workers, address=args.address) as ex:
+            results = jobs.run_tasks(
+                ex, tasks, progress=not args.no_progress, desc="fresh synth", groups=kept
+            )
+    for t in tasks:
+        r = results[t.key]
         print(
-            f"{args.out / spec.name}: {spec.frames} frames, {len(res.events)} events, "
-            f"harsh_lighting {p.harsh_lighting}, low_motion {p.low_motion}"
+            f"{args.out / r['name']}: {r['frames']} frames, {r['events']} events, "
+            f"harsh_lighting {r['harsh_lighting']}, low_motion {r['low_motion']}"
         )
     return 0
