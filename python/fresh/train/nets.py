@@ -172,7 +172,7 @@ class CenterNet(nn.Module):
         self.hm = nn.Sequential(conv_bn(c, c), nn.Conv2d(c, 1, 1))
         self.wh = nn.Sequential(conv_bn(c, c), nn.Conv2d(c, 2, 1))
         self.off = nn.Sequential(conv_bn(c, c), nn.Conv2d(c, 2, 1))
-        nn.init.constant_(self.hm[-1].bias, -2.19)  # prior 0.1, as CenterNet
+        nn.init.constant_(self.hm[-1].bias, -2.19)  # type: ignore[arg-type]  # prior 0.1, as CenterNet
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         f = self.backbone(x)
