@@ -3,7 +3,8 @@
 ``fresh train landmarks --data DIR... --val DIR... --target satty --channel rgb --out DIR
 [--stages 128:2.5:3000,256:2:2000] [--batch 16] [--seed 0] [--device auto] [--threads 1]
 [--precision fp32|bf16|auto] [--heatmap-stride 4|2] [--antialias] [--init CKPT|MODEL.onnx] [--resume]
-[--max-minutes M]`` trains a landmark regressor with the curriculum; ``fresh train
+[--max-minutes M] [--nproc N]`` trains a landmark regressor with the curriculum (``--nproc``,
+or ``torchrun``: data-parallel, see :func:`fresh.train.trainer.train`); ``fresh train
 detector ...`` a CenterNet-style detector (default stage 256:0:4000); ``fresh train
 export CKPT OUT.onnx [--mc]`` writes the ONNX model with its metadata (``--mc``: the
 explicit-mask MC-dropout variant of the same weights). Training reads only FRESH-layout
@@ -60,7 +61,18 @@ def register(parser: argparse.ArgumentParser) -> None:
             default=_DEFAULT_STAGES[kind],
             help="curriculum size:sigma:steps[:lr],... (default %(default)s)",
         )
-        p.add_argument("--batch", type=int, default=16)
+        p.add_argument(
+            "--batch", type=int, default=16, help="samples a step, per process (default 16)"
+        )
+        p.add_argument(
+            "--nproc",
+            type=int,
+            default=1,
+            metavar="N",
+            help="data-parallel processes on this machine, one per GPU on CUDA (gloo on "
+            "the CPU); each takes --batch samples a step, N x batch in all (default 1; "
+            "under torchrun, leave it out: the run joins torchrun's processes)",
+        )
         p.add_argument("--seed", type=int, default=0)
         p.add_argument(
             "--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1, ..."
@@ -169,6 +181,7 @@ def _run_train(args: argparse.Namespace) -> int:
         out=str(args.out),
         stages=parse_stages(args.stages),
         batch=args.batch,
+        nproc=args.nproc,
         seed=args.seed,
         device=args.device,
         threads=args.threads,

@@ -52,6 +52,14 @@ from fresh.models import (
     transform_points,
 )
 from fresh.train.data import DetectorSamples, FrameCache, LandmarkSamples, find_sequences
+from fresh.train.distributed import (
+    World,
+    check_processes,
+    process_group,
+    rank_device,
+    spawn,
+    torchrun_world,
+)
 from fresh.train.nets import (
     CenterNet,
     DetectorExport,
@@ -101,6 +109,7 @@ class TrainConfig:
     antialias: bool = False  # low-pass inputs that shrink the image (fresh.models.warp_crop)
     init: str | None = None  # a checkpoint or exported .onnx whose matching weights start the run
     ema: float = 0.0  # decay of a moving average of the weights, per step (0: off); see train()
+    nproc: int = 1  # data-parallel processes, each with `batch` samples a step; see train()
     log_every: int = 25
     recipe: str = RECIPE
 
@@ -324,9 +333,17 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 def detector_loss(
-    net: CenterNet, x: torch.Tensor, hm: torch.Tensor, wh: torch.Tensor, centre: torch.Tensor
+    net: CenterNet,
+    x: torch.Tensor,
+    hm: torch.Tensor,
+    wh: torch.Tensor,
+    centre: torch.Tensor,
+    forward: torch.nn.Module | None = None,
 ) -> torch.Tensor:
-    out_hm, out_wh, out_off = (o.float() for o in net(x))  # losses in float32 under autocast
+    """The loss of ``net`` (run through ``forward``, e.g. its data-parallel wrapper,
+    where given)."""
+    run = net if forward is None else forward
+    out_hm, out_wh, out_off = (o.float() for o in run(x))  # losses in float32 under autocast
     n, _, h, w = out_hm.shape
     c = centre / net.stride
     cell = c.round().clamp(0, w - 1).long()
@@ -453,14 +470,68 @@ def train(
     and BatchNorm statistics, updated after each step (``w ← ema·w + (1 − ema)·w_step``;
     0.999 averages over about the last 1,000 steps). Validation, export and ``--init``
     from the checkpoint use the average: it smooths the step-to-step noise of small-batch
-    training, while the optimiser goes on from the raw weights."""
+    training, while the optimiser goes on from the raw weights.
+
+    With ``cfg.nproc`` N > 1 the run is data-parallel over N processes of this machine
+    (PyTorch's DistributedDataParallel; one per GPU on CUDA, gloo on the CPU), each
+    with ``cfg.batch`` samples a step: rank r takes samples r·batch … (r+1)·batch − 1 of
+    the batch of N·batch that one process would draw at that step, and the gradients
+    are averaged, so the run follows a one-process run with batch N·batch except for
+    BatchNorm, whose batch statistics are each process's own, and dropout masks. Under
+    ``torchrun`` the run joins its group instead (``cfg.nproc`` 1 or its world size).
+    Rank 0 alone validates and writes the checkpoints (the same as a one-process
+    run's, with every rank's generator state) and logs."""
+    joined = torchrun_world()
+    if joined is not None:  # started by torchrun: join its group
+        if cfg.nproc not in (1, joined.size):
+            raise FreshValueError(
+                f"nproc {cfg.nproc}: torchrun started {joined.size} processes; leave "
+                "--nproc out under torchrun"
+            )
+        cfg = replace(cfg, nproc=joined.size)
+        if joined.size == 1:
+            return _train(cfg, World(), resume, max_minutes, stop_after)
+        device = rank_device(pick_device(cfg.device), joined)
+        with process_group(joined, device):
+            return _train(cfg, joined, resume, max_minutes, stop_after)
+    check_processes(cfg.nproc, pick_device(cfg.device))
+    if cfg.nproc == 1:
+        return _train(cfg, World(), resume, max_minutes, stop_after)
+    spawn(_train_rank, cfg.nproc, (cfg, resume, max_minutes, stop_after))
+    return Path(cfg.out) / "last.pt"
+
+
+def _train_rank(
+    world: World,
+    store: str,
+    cfg: TrainConfig,
+    resume: bool,
+    max_minutes: float | None,
+    stop_after: int | None,
+) -> None:
+    """One process of a ``--nproc`` run (:func:`fresh.train.distributed.spawn`)."""
+    device = rank_device(pick_device(cfg.device), world)
+    with process_group(world, device, store):
+        _train(cfg, world, resume, max_minutes, stop_after)
+
+
+def _train(
+    cfg: TrainConfig,
+    world: World,
+    resume: bool,
+    max_minutes: float | None,
+    stop_after: int | None,
+) -> Path:
+    """:func:`train` in process ``world.rank`` of ``world.size``."""
+    from torch.nn.parallel import DistributedDataParallel
+
     torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    device = pick_device(cfg.device)
+    device = rank_device(pick_device(cfg.device), world)
     precision, precision_warning = resolve_precision(cfg.precision, device)
-    if precision_warning is not None:
-        warnings.warn(precision_warning, stacklevel=2)
+    if precision_warning is not None and world.main:
+        warnings.warn(precision_warning, stacklevel=3)
     cfg = replace(cfg, precision=precision)  # config.json and checkpoints: what ran
     if cfg.kind == "landmarks" and cfg.heatmap_stride not in (2, 4):
         raise FreshValueError(f"heatmap stride must be 2 or 4, got {cfg.heatmap_stride}")
@@ -476,10 +547,15 @@ def train(
         )
     check_same_landmarks(train_seqs + val_seqs)
     z = train_seqs[0].labels.num_landmarks
-    model = build_model(cfg, z).to(device, memory_format=torch.channels_last)
+    model = build_model(cfg, z).to(device).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.stages[0].lr, weight_decay=1e-4)
     ema = make_ema(model, cfg.ema)
+    if world.rank > 0:  # dropout masks of its own (rank 0 draws a one-process run's)
+        torch.manual_seed(
+            int(np.random.SeedSequence([cfg.seed, 13, world.rank]).generate_state(1)[0])
+        )
     stage_i, step_in_stage, step, history = 0, 0, 0, []
+    batch_total = cfg.batch * world.size  # the batch of a step, over the ranks
     lineage: list[dict[str, Any]] = []  # the runs this one was --init'ed from
     init_note: dict[str, Any] | None = None
     calibrate: list[str] = []  # BatchNorms unfolded from an ONNX --init, to calibrate
@@ -494,7 +570,11 @@ def train(
             ck["step"],
             ck["history"],
         )
-        torch.set_rng_state(ck["torch_rng"])
+        ranks = ck.get("torch_rng_ranks")
+        if world.main:
+            torch.set_rng_state(ck["torch_rng"])
+        elif ranks is not None and len(ranks) == world.size:
+            torch.set_rng_state(ranks[world.rank])
         lineage = ck.get("lineage", [])
         if ema is not None:
             if "ema" not in ck:
@@ -516,15 +596,32 @@ def train(
         else:
             loaded, new, lineage = init_from(model, cfg.init, device)
         init_note = {"event": "init", "from": cfg.init, "loaded": loaded, "new": new}
-    (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
-    log = (out / "log.jsonl").open("a")
+    # the network the steps run: the data-parallel wrapper of a run of several
+    # processes (it averages the gradients; it starts every rank from rank 0's weights)
+    net: torch.nn.Module = model
+    if world.size > 1:
+        net = DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    log = None
+    if world.main:  # rank 0 alone writes the run's files
+        (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
+        log = (out / "log.jsonl").open("a")
 
     def record(entry: dict[str, Any]) -> None:
+        if log is None:
+            return
         history.append(entry)
         log.write(json.dumps(entry) + "\n")
         log.flush()
 
-    def save(path: Path) -> None:
+    def close() -> None:
+        if log is not None:
+            log.close()
+            _write_csv(history, out / "curves.csv")
+
+    def save(path: Path, rank_rngs: list[torch.Tensor] | None = None) -> None:
+        """Writes the checkpoint (rank 0; ``rank_rngs``: every rank's generator state)."""
         ck = {
             "model": model.state_dict(),
             "opt": opt.state_dict(),
@@ -534,6 +631,7 @@ def train(
             "history": history,
             "lineage": lineage,
             "torch_rng": torch.get_rng_state(),
+            **({"torch_rng_ranks": rank_rngs} if rank_rngs is not None else {}),
             **(
                 {"ema": ema.module.state_dict(), "ema_n": int(ema.n_averaged)}
                 if ema is not None
@@ -547,6 +645,12 @@ def train(
         torch.save(ck, tmp)
         tmp.replace(path)
 
+    def checkpoint(path: Path) -> None:
+        """:func:`save` from every rank (they all call it, at the same step)."""
+        rngs = world.rng_states()
+        if world.main:
+            save(path, rngs)
+
     # the best validation so far: a resumed run goes on from its history's
     best = min((sc for sc in map(validation_score, history) if sc is not None), default=None)
     if step == 0:
@@ -555,6 +659,11 @@ def train(
                 "event": "start",
                 "params": count_parameters(model),
                 "device": str(device),
+                **(
+                    {"processes": world.size, "batch_total": cfg.batch * world.size}
+                    if world.size > 1
+                    else {}
+                ),
                 "train_frames": sum(len(s) for s in train_seqs),
                 "precision": precision,
             }
@@ -589,22 +698,25 @@ def train(
                 antialias=cfg.antialias,
             )
         if calibrate:  # before the first step: batch statistics where the model's were
-            g = np.random.default_rng([cfg.seed, 11])
-            xs = []
-            for _ in range(CALIBRATION_BATCHES):
-                idx = g.choice(len(ds), cfg.batch, replace=len(ds) < cfg.batch)
-                x = torch.from_numpy(np.stack([ds[int(i)][0] for i in idx])).to(device)
-                xs.append(x.contiguous(memory_format=torch.channels_last))
-            n = calibrate_batchnorm(model, xs, calibrate)
-            record({"event": "calibrate", "batchnorms": len(calibrate), "samples": n})
+            if world.main:  # on the batches of one process (of the whole batch)
+                g = np.random.default_rng([cfg.seed, 11])
+                xs = []
+                for _ in range(CALIBRATION_BATCHES):
+                    idx = g.choice(len(ds), batch_total, replace=len(ds) < batch_total)
+                    x = torch.from_numpy(np.stack([ds[int(i)][0] for i in idx])).to(device)
+                    xs.append(x.contiguous(memory_format=torch.channels_last))
+                n = calibrate_batchnorm(model, xs, calibrate)
+                record({"event": "calibrate", "batchnorms": len(calibrate), "samples": n})
+            world.broadcast_state(model)
             calibrate = []
         t0, seen = time.time(), 0
         while step_in_stage < st.steps:
             # batches drawn from (seed, step): resuming continues the same sequence
             g = np.random.default_rng([cfg.seed, 7, step])
             ds.epoch = step
-            idx = g.choice(len(ds), cfg.batch, replace=len(ds) < cfg.batch)
-            items = [ds[int(i)] for i in idx]
+            idx = g.choice(len(ds), batch_total, replace=len(ds) < batch_total)
+            mine = idx[world.rank * cfg.batch : (world.rank + 1) * cfg.batch]  # this rank's
+            items = [ds[int(i)] for i in mine]
             cols = [torch.from_numpy(np.stack(c)).to(device) for c in zip(*items, strict=True)]
             cols[0] = cols[0].contiguous(memory_format=torch.channels_last)
             warm = min(1.0, (step_in_stage + 1) / 100)
@@ -613,11 +725,12 @@ def train(
                 grp["lr"] = st.lr * warm * (0.05 + 0.95 * cos)
             with torch.autocast(device.type, torch.bfloat16, enabled=cfg.precision == "bf16"):
                 if cfg.kind == "landmarks":
-                    logits = model(cols[0]).float()  # the loss in float32
+                    logits = net(cols[0]).float()  # the loss in float32
                     kp_cells = cols[2] / cfg.heatmap_stride
                     loss = landmark_loss(logits, cols[1], kp_cells, cfg.loss)
                 else:
-                    loss = detector_loss(model, *cols)  # type: ignore[arg-type]
+                    x, hm, wh, centre = cols
+                    loss = detector_loss(model, x, hm, wh, centre, forward=net)  # type: ignore[arg-type]
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -627,17 +740,19 @@ def train(
             step_in_stage += 1
             seen += 1
             if step % cfg.log_every == 0:
+                mean_loss = world.mean(loss.detach())  # over the ranks: the whole batch's
                 record(
                     {
                         "step": step,
                         "stage": stage_i,
                         "size": st.size,
-                        "loss": float(loss.detach()),
+                        "loss": mean_loss,
                         "it_per_s": seen / (time.time() - t0),
                         "lr": opt.param_groups[0]["lr"],
                     }
                 )
-            if val_seqs and (step % cfg.val_every == 0 or step_in_stage == st.steps):
+            validating = step % cfg.val_every == 0 or step_in_stage == st.steps
+            if val_seqs and validating and world.main:  # the others go on to the next step
                 entry = {
                     "step": step,
                     "stage": stage_i,
@@ -655,28 +770,31 @@ def train(
                     save(out / "best.pt")
                 _plot(history, out / "curves.png")
             if step % cfg.ckpt_every == 0:
-                save(last)
+                checkpoint(last)
             if stop_after is not None and step >= stop_after:
                 # deterministic pause: a later --resume goes on as if never stopped
-                save(last)
+                checkpoint(last)
                 record({"event": "stopped", "step": step})
-                log.close()
-                _write_csv(history, out / "curves.csv")
+                close()
+                world.barrier()
                 return last
-            if max_minutes is not None and time.time() - t_start > 60 * max_minutes:
-                save(last)
+            if max_minutes is not None and world.agree(
+                time.time() - t_start > 60 * max_minutes, device
+            ):  # rank 0's clock decides for all
+                checkpoint(last)
                 record({"event": "time limit", "step": step})
-                log.close()
-                _write_csv(history, out / "curves.csv")
+                close()
+                world.barrier()
                 return last
-        save(out / f"stage{stage_i}.pt")
+        checkpoint(out / f"stage{stage_i}.pt")
         stage_i += 1
         step_in_stage = 0
-        save(last)
+        checkpoint(last)
     record({"event": "done", "step": step})
-    log.close()
-    _write_csv(history, out / "curves.csv")
-    _plot(history, out / "curves.png")
+    close()
+    if world.main:
+        _plot(history, out / "curves.png")
+    world.barrier()
     return last
 
 
