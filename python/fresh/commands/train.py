@@ -14,6 +14,7 @@ folders with ``train.json`` (``fresh synth`` training sets); validation reads ``
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from fresh.exceptions import FreshError
@@ -202,7 +203,8 @@ def _run_train(args: argparse.Namespace) -> int:
     elif args.kind == "detector":
         cfg.widths = [8, 16, 24, 32, 48]
     last = train(cfg, resume=args.resume, max_minutes=args.max_minutes, stop_after=args.stop_after)
-    print(f"checkpoint: {last}")
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 says it
+        print(f"checkpoint: {last}")
     return 0
 
 
