@@ -382,6 +382,38 @@ def test_the_tracker_carries_the_pose_through_frames_whose_keypoints_are_garbage
     assert max(errors[30:45]) < 10.0 and np.median(errors[5:30]) < 3.0
 
 
+def test_a_track_coasting_behind_the_camera_does_not_stop_the_run(
+    models: PipelineModels,
+) -> None:
+    """The target approaches at 360 mm/s, then its keypoints turn to garbage: the
+    tracker coasts on that velocity until its prediction puts landmarks behind the
+    camera. That is no track: it is dropped (no pose) instead of raising, and the
+    next good measurement starts a new one."""
+    from fresh import geometry
+    from fresh.dataset import project
+
+    rng = np.random.default_rng(1)
+    K = np.array([[1000.0, 0, 400], [0, 1000.0, 360], [0, 0, 1]])
+    lm = synth_landmarks()
+    p = Pipeline(models, lm, K, methods=["event-only", "event-only-track"])
+    r0, _ = cv2.Rodrigues(np.array([0.3, -0.4, 0.2]))
+    z, events = [], []
+    for i in range(80):
+        if i < 35 or i >= 75:
+            kp = project(lm, np.column_stack([r0, [0.0, 0.0, 650.0 - 12 * min(i, 35)]]), K)
+        else:
+            kp = rng.uniform([0, 0], [800, 720], (len(lm), 2))
+        pnp = geometry.ransac_pnp(kp, lm, K, preset="fast", seed=i)
+        rec = p.track({"event-only": _event_record(i, kp, pnp)})["event-only-track"]
+        z.append(np.nan if rec.translation is None else rec.translation[2])
+        events.append(rec.track_event)
+    lost = [i for i in range(35, 75) if np.isnan(z[i])]
+    assert lost, "the track coasting behind the camera is dropped"
+    assert np.nanmin(z) > 0.0  # no pose ever behind the camera
+    assert np.all(np.isnan(z[lost[0] : 75]))  # no track without a measurement
+    assert events[75] == "initialised" and abs(z[75] - 230.0) < 1.0
+
+
 def test_smooth_reports_the_smoothers_poses_and_keeps_the_last_frames(
     tiny_sequence: Path, models: PipelineModels, tmp_path: Path
 ) -> None:

@@ -759,14 +759,23 @@ class Pipeline:
                 kp[c] = np.reshape(np.asarray(key, dtype=np.float64), (z, 2))
         if kp:
             keep = {c: np.ones(z, dtype=bool) for c in kp}
+            projected = None
             if prior is not None:
-                uv, cov = ftrack.project_with_covariance(
-                    prior.rotation,
-                    prior.translation,
-                    prior.pose_covariance,
-                    self.K,
-                    self.landmarks_3d,
-                )
+                try:
+                    projected = ftrack.project_with_covariance(
+                        prior.rotation,
+                        prior.translation,
+                        prior.pose_covariance,
+                        self.K,
+                        self.landmarks_3d,
+                    )
+                except FreshValueError:
+                    # the prediction puts landmarks behind the camera (a track coasting
+                    # on a wrong velocity): no track, and no prior for this frame
+                    tracker.reset()
+                    projected = None
+            if projected is not None:
+                uv, cov = projected
                 for c in kp:
                     if self.symmetries:
                         kp[c], relabelling = ftrack.closest_relabelling(kp[c], uv, self.symmetries)
