@@ -1,14 +1,36 @@
-"""``fresh bench``: time per stage and per method, and frames per second, on the demo data."""
+"""``fresh bench``: time per stage and per method, and frames per second, on the demo data.
+
+Each ``--threads`` value (ONNX Runtime's intra-op threads per model) runs the pipeline
+over the demo sequence and reports the median and mean of every stage (detection, both
+landmark nets, MC sampling of both channels, each method's fusion, each tracker) and
+each method's cost per frame. ``--anchor`` times the paper's landmark configuration
+(HRNet-W32 on 512² crops, 128² heatmaps, Q MC samples; :mod:`fresh.anchor`, random
+weights) through the same code path (:class:`fresh.models.LandmarkRegressor` on the
+same frames and boxes, the same MC seeding) and gives fresh / anchor for the landmark and
+MC stages and the whole method. ``--json FILE`` writes everything with the CPU model.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 NAME = "bench"
 HELP = "time each pipeline stage and method on the demo data (frames per second)"
+
+
+def _threads(text: str) -> list[int]:
+    try:
+        out = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected thread counts like 1,2, got {text!r}") from None
+    if not out or min(out) < 1:
+        raise argparse.ArgumentTypeError(f"thread counts must be >= 1, got {text!r}")
+    return out
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -23,20 +45,44 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="frames in parallel after detection (default 1: per-frame latency; the "
         "demo and fresh run use all cores)",
     )
+    parser.add_argument(
+        "--threads",
+        type=_threads,
+        default=None,
+        metavar="N[,N...]",
+        help="ONNX Runtime threads per model, one timing run each (e.g. 1,2: the thread "
+        "scaling; default: ONNX Runtime's own choice with --workers 1, else 1)",
+    )
+    parser.add_argument(
+        "--anchor",
+        action="store_true",
+        help="also time the paper's configuration (HRNet-W32, 512² crops, 128² heatmaps, "
+        "Q MC samples, random weights; needs onnx) on the same frames and boxes",
+    )
+    parser.add_argument(
+        "--anchor-frames", type=int, default=2, help="frames the anchor is timed on (default 2)"
+    )
+    parser.add_argument("--json", type=Path, help="write every result to this JSON file")
     parser.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def _stats(values: list[float]) -> dict[str, float]:
     import numpy as np
 
-    from fresh.demo import DEMO_TARGET, cache_dir, make_demo_data
+    if not values:
+        return {"median_ms": float("nan"), "mean_ms": float("nan")}
+    return {"median_ms": 1e3 * float(np.median(values)), "mean_ms": 1e3 * float(np.mean(values))}
+
+
+def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[str, Any]:
+    """One timing run of the pipeline: per-stage statistics and per-method cost."""
+    import numpy as np
+
+    from fresh.demo import DEMO_TARGET
     from fresh.evaluation import load_run
     from fresh.pipeline import ALL_METHODS, TRACKED, PipelineModels, PipelineOptions
-    from fresh.runner import model_threads, run_sequence
+    from fresh.runner import run_sequence
 
-    root = cache_dir() / "demo" / f"{DEMO_TARGET}-{args.frames}"
-    seq = make_demo_data(root, frames=args.frames)[0]
-    threads = model_threads(args.workers, None)
     models = (
         PipelineModels.from_dir(args.models, DEMO_TARGET, threads=threads)
         if args.models
@@ -60,40 +106,183 @@ def run(args: argparse.Namespace) -> int:
     shared: dict[str, list[float]] = {k: [] for k in ("detection", "landmarks", "mc_sampling")}
     fusion: dict[str, list[float]] = {m: [] for m in ALL_METHODS}
     tracking: dict[str, list[float]] = {m: [] for m in TRACKED}
+    boxes: dict[int, list[float]] = {}
     for r in records:
         if r["method"] == ALL_METHODS[0]:
             for k in shared:
                 shared[k].append(r["times_s"].get(k, 0.0))
+            boxes[r["frame"]] = r["bbox"]
         fusion[r["method"]].append(r["times_s"].get("fusion", 0.0))
         if r["method"] in TRACKED:
             tracking[r["method"]].append(r["times_s"].get("tracking", 0.0))
-    print(f"fresh bench: {n} frames of {seq.name}, preset {args.preset}, workers {args.workers}")
-    print(f"{'stage':28s} {'median ms':>10s} {'mean ms':>10s}")
-    for k, v in shared.items():
-        print(f"{k:28s} {1e3 * np.median(v):10.2f} {1e3 * np.mean(v):10.2f}")
-    for m, v in fusion.items():
-        if m not in TRACKED:
-            print(f"{'fusion ' + m:28s} {1e3 * np.median(v):10.2f} {1e3 * np.mean(v):10.2f}")
-    for m, v in tracking.items():  # prior, prior-filtered RANSAC, covariance, filter step
-        if v:
-            print(f"{'tracking ' + m:28s} {1e3 * np.median(v):10.2f} {1e3 * np.mean(v):10.2f}")
-    base = sum(float(np.mean(v)) for v in shared.values())
-    print(f"\n{'method':28s} {'ms/frame':>10s} {'frames/s':>10s}")
+    mean = {k: float(np.mean(v)) for k, v in shared.items()}
+    methods = {}
     for m in fusion:
         if not fusion[m]:
             continue
         base_m = TRACKED.get(m, m)  # a tracked method costs its per-frame method + tracking
         single = base_m in ("rgb-only", "event-only")
         per = (
-            float(np.mean(shared["detection"]))
-            + float(np.mean(shared["landmarks"])) / (2 if single else 1)
-            + (float(np.mean(shared["mc_sampling"])) if base_m == "ransac-fusion" else 0.0)
+            mean["detection"]
+            + mean["landmarks"] / (2 if single else 1)
+            + (mean["mc_sampling"] if base_m == "ransac-fusion" else 0.0)
             + float(np.mean(fusion[base_m]))
             + (float(np.mean(tracking[m])) if tracking.get(m) else 0.0)
         )
-        print(f"{m:28s} {1e3 * per:10.2f} {1.0 / per:10.2f}")
-    print(
-        f"\nall methods from one inference pass: {1e3 * wall / n:.1f} ms/frame "
-        f"({n / wall:.2f} frames/s, shared stages {1e3 * base:.1f} ms)"
+        methods[m] = {"ms_per_frame": 1e3 * per, "frames_per_s": 1.0 / per}
+    stages = {k: _stats(v) for k, v in shared.items()}
+    stages.update({f"fusion {m}": _stats(v) for m, v in fusion.items() if m not in TRACKED})
+    stages.update({f"tracking {m}": _stats(v) for m, v in tracking.items() if v})
+    return {
+        "threads": threads,
+        "frames": n,
+        "stages": stages,
+        "methods": methods,
+        "one_pass_ms_per_frame": 1e3 * wall / n,
+        "boxes": boxes,
+        "mean_s": mean,
+        "fusion_mean_s": float(np.mean(fusion["ransac-fusion"]))
+        if fusion["ransac-fusion"]
+        else 0.0,
+    }
+
+
+def _time_anchor(
+    seq: Path, boxes: dict[int, list[float]], threads: int | None, frames: int, q: int
+) -> dict[str, Any]:
+    """The anchor's landmark and MC stages on the first ``frames`` frames with a box, as
+    :meth:`fresh.pipeline.Pipeline.estimate` runs them (both channels, seeded masks)."""
+    import numpy as np
+
+    from fresh.anchor import write_hrnet_w32
+    from fresh.dataset import Sequence as FreshSequence
+    from fresh.demo import cache_dir
+    from fresh.models import LandmarkRegressor
+
+    root = cache_dir() / "anchor"
+    det = LandmarkRegressor(write_hrnet_w32(root / "hrnet-w32-512.onnx"), threads=threads)
+    mc = LandmarkRegressor(
+        write_hrnet_w32(root / "hrnet-w32-512-mc.onnx", mc=True), threads=threads
     )
+    s = FreshSequence(seq)
+    lm, mcs = [], []
+    for i in [f for f in sorted(boxes) if len(boxes[f]) == 4][:frames]:
+        rgb, ev = s.rgb(i), np.repeat(s.event(i)[..., None], 3, axis=2)
+        box = boxes[i]
+        t0 = time.perf_counter()
+        det.predict(rgb, box)
+        det.predict(ev, box)
+        lm.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        mc.predict_mc(rgb, box, q, seed=2 * i)
+        mc.predict_mc(ev, box, q, seed=2 * i + 1)
+        mcs.append(time.perf_counter() - t0)
+    return {
+        "threads": threads,
+        "frames": len(lm),
+        "landmarks": _stats(lm),
+        "mc_sampling": _stats(mcs),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from fresh.demo import DEMO_TARGET, cache_dir, make_demo_data
+    from fresh.runner import model_threads
+
+    root = cache_dir() / "demo" / f"{DEMO_TARGET}-{args.frames}"
+    seq = make_demo_data(root, frames=args.frames)[0]
+    thread_list: list[int | None] = (
+        list(args.threads) if args.threads else [model_threads(args.workers, None)]
+    )
+    runs = [_time_run(args, seq, t) for t in thread_list]
+    print(
+        f"fresh bench: {runs[0]['frames']} frames of {seq.name}, preset {args.preset}, "
+        f"workers {args.workers}; ONNX Runtime threads per model: "
+        f"{', '.join('default' if t is None else str(t) for t in thread_list)}"
+    )
+    head = " ".join(f"{'median ms':>10s} {'mean ms':>9s}" for _ in runs)
+    print(f"\n{'stage':28s} {head}")
+    for k in runs[0]["stages"]:
+        vals = " ".join(
+            f"{r['stages'][k]['median_ms']:10.2f} {r['stages'][k]['mean_ms']:9.2f}" for r in runs
+        )
+        print(f"{k:28s} {vals}")
+    head = " ".join(f"{'ms/frame':>10s} {'frames/s':>9s}" for _ in runs)
+    print(f"\n{'method':28s} {head}")
+    for m in runs[0]["methods"]:
+        vals = " ".join(
+            f"{r['methods'][m]['ms_per_frame']:10.2f} {r['methods'][m]['frames_per_s']:9.2f}"
+            for r in runs
+        )
+        print(f"{m:28s} {vals}")
+    for r in runs:
+        print(
+            f"all methods from one inference pass, threads {r['threads'] or 'default'}: "
+            f"{r['one_pass_ms_per_frame']:.1f} ms/frame"
+        )
+    anchors = []
+    if args.anchor:
+        from fresh.pipeline import PipelineOptions
+
+        q = PipelineOptions().mc_samples
+        for r in runs:
+            a = _time_anchor(seq, r["boxes"], r["threads"], args.anchor_frames, q)
+            mean = r["mean_s"]
+            a_lm, a_mc = a["landmarks"]["mean_ms"] / 1e3, a["mc_sampling"]["mean_ms"] / 1e3
+            anchor_frame = mean["detection"] + a_lm + a_mc + r["fusion_mean_s"]
+            fresh_frame = 1e-3 * r["methods"]["ransac-fusion"]["ms_per_frame"]
+            a.update(
+                fresh_over_anchor={
+                    "landmarks": mean["landmarks"] / a_lm,
+                    "mc_sampling": mean["mc_sampling"] / a_mc,
+                    "ransac-fusion": fresh_frame / anchor_frame,
+                },
+                anchor_ransac_fusion_frames_per_s=1.0 / anchor_frame,
+            )
+            anchors.append(a)
+        print(
+            f"\nthe paper's configuration (HRNet-W32, 512² crops, 128² heatmaps, Q = {q}, "
+            f"random weights; fresh.anchor), {anchors[0]['frames']} frames, the same boxes:"
+        )
+        print(
+            f"{'threads':>8s} {'stage':14s} {'anchor ms':>10s} {'fresh ms':>9s} {'fresh/anchor':>13s}"
+        )
+        for r, a in zip(runs, anchors, strict=True):
+            for stage in ("landmarks", "mc_sampling"):
+                print(
+                    f"{r['threads'] or 'default'!s:>8s} {stage:14s} "
+                    f"{a[stage]['mean_ms']:10.1f} {1e3 * r['mean_s'][stage]:9.1f} "
+                    f"{a['fresh_over_anchor'][stage]:13.4f}"
+                )
+            print(
+                f"{r['threads'] or 'default'!s:>8s} {'ransac-fusion':14s} "
+                f"{1e3 / a['anchor_ransac_fusion_frames_per_s']:10.1f} "
+                f"{r['methods']['ransac-fusion']['ms_per_frame']:9.1f} "
+                f"{a['fresh_over_anchor']['ransac-fusion']:13.4f}"
+            )
+    if args.json:
+        import datetime
+        import os
+        import platform
+
+        cpu = platform.processor() or "unknown"
+        try:
+            for line in Path("/proc/cpuinfo").read_text().splitlines():
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+        except OSError:
+            pass
+        out = {
+            "date": datetime.date.today().isoformat(),
+            "cpu": cpu,
+            "cores": os.cpu_count(),
+            "sequence": seq.name,
+            "preset": args.preset,
+            "workers": args.workers,
+            "runs": [{k: v for k, v in r.items() if k not in ("boxes", "mean_s")} for r in runs],
+            "anchor": anchors,
+        }
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
+        print(f"\nfresh bench: wrote {args.json}")
     return 0
