@@ -140,7 +140,18 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     for channel in ("event", "rgb"):
         det_i = find_model(models, args.target, channel, "detector")
         lm_i = find_model(models, args.target, channel, "landmarks")
-        mc_i = find_model(models, args.target, channel, "landmarks", mc=True)
+        # every MC twin of the channel, the pipeline's default pick first
+        mc_all = fm.pick_mc(
+            [
+                m
+                for m in models
+                if m.target == args.target
+                and m.channel == channel
+                and m.kind == "landmarks"
+                and m.mc_dropout
+            ],
+            "head",
+        )
         if det_i is None and lm_i is None:
             continue
         det = fm.Detector(det_i.path, threads=1) if det_i and det_i.path else None
@@ -260,8 +271,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 ),
                 "latency_ms_per_crop": round(1000 * float(np.median(t_lm)), 2),
             }
-        if mc_i is not None and mc_i.path is not None and seqs:
-            mc = fm.LandmarkRegressor(mc_i.path, threads=1)
+        for k, info in enumerate(mc_all):
+            if info.path is None or not seqs:
+                continue
+            mc = fm.LandmarkRegressor(info.path, threads=1)
             seq = seqs[0]
             img = seq.rgb(0) if channel == "rgb" else seq.event(0)
             times = []
@@ -269,12 +282,16 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                 t0 = time.perf_counter()
                 s = mc.predict_mc(img, seq.labels.bbox[0])
                 times.append(time.perf_counter() - t0)
-            r["mc"] = {
-                "file": mc_i.path.name,
+            entry = {
+                "file": info.path.name,
+                "mc_mask": info.mc_mask,
                 "q": int(s.samples.shape[0]),
                 "batch_latency_s": round(float(np.median(times)), 3),
                 "uncertainty_px_factor3_frame0": round(s.uncertainty(3.0, "mean"), 3),
             }
+            r.setdefault("mc_files", {})[info.path.name] = entry
+            if k == 0:
+                r["mc"] = entry
         res["channels"][channel] = r
     return res
 
@@ -303,7 +320,7 @@ def update_defaults(res: dict[str, Any], directory: Path) -> None:
             continue
         ch = res["channels"].get(info.channel, {})
         part = "detector" if info.kind == "detector" else ("mc" if info.mc_dropout else "landmarks")
-        acc = dict(ch.get(part, {}))
+        acc = dict(ch.get("mc_files", {}).get(p.name, {}) if part == "mc" else ch.get(part, {}))
         if info.kind == "landmarks" and info.mc_dropout:
             acc["landmarks_of_deterministic_twin"] = ch.get("landmarks", {})
         acc["sequences"] = res["sequences"]

@@ -62,11 +62,13 @@ def run_demo(
     video: bool = True,
     models_dir: Path | None = None,
     workers: int | None = None,
+    mc_dropout: str = "head",
 ) -> dict[str, Any]:
     """Runs the demo; returns the report paths and timings. ``workers``: frames in
     parallel after detection (default: the usable cores; models get one thread each).
     ``video=False`` leaves out only the overlay video (the frames and the MCAP stay);
-    with ``video`` and no encoder for it, the error comes before any work."""
+    with ``video`` and no encoder for it, the error comes before any work.
+    ``mc_dropout``: the MC twins (:data:`fresh.models.MC_DROPOUT_CHOICES`)."""
     from fresh.evaluation import evaluate_run, load_run, write_report
     from fresh.overlays import video_encoder, write_overlays
     from fresh.pipeline import PipelineModels, PipelineOptions
@@ -81,9 +83,9 @@ def run_demo(
     workers = workers or default_workers()
     threads = model_threads(workers, None)
     models = (
-        PipelineModels.from_dir(models_dir, DEMO_TARGET, threads=threads)
+        PipelineModels.from_dir(models_dir, DEMO_TARGET, threads=threads, mc_dropout=mc_dropout)
         if models_dir
-        else PipelineModels.default(DEMO_TARGET, threads=threads)
+        else PipelineModels.default(DEMO_TARGET, threads=threads, mc_dropout=mc_dropout)
     )
     options = PipelineOptions(preset=preset)
     results = []

@@ -357,6 +357,8 @@ class RunJob:
     max_frames: int | None = None
     check_landmarks: bool = True
     smooth: bool = False
+    mc_dropout: str = "head"
+    """Which MC twins (:data:`fresh.models.MC_DROPOUT_CHOICES`)."""
 
 
 _MODELS: dict[tuple[Any, ...], Any] = {}
@@ -374,13 +376,15 @@ def _setup(job: RunJob) -> tuple[Any, Any, Any]:
         labels_override=job.labels_override,
         labels_unit=job.labels_unit,  # type: ignore[arg-type]
     )
-    mkey = (job.models_dir, job.target)
+    mkey = (job.models_dir, job.target, job.mc_dropout)
     models = _MODELS.get(mkey)
     if models is None:
         models = (
-            PipelineModels.from_dir(job.models_dir, job.target, threads=1)
+            PipelineModels.from_dir(
+                job.models_dir, job.target, threads=1, mc_dropout=job.mc_dropout
+            )
             if job.models_dir is not None
-            else PipelineModels.default(job.target, threads=1)
+            else PipelineModels.default(job.target, threads=1, mc_dropout=job.mc_dropout)
         )
         _MODELS.clear()  # one target's models at a time per worker
         _MODELS[mkey] = models
@@ -619,17 +623,22 @@ def _model_infos(models_dir: Path | None) -> list[Any]:
     return fm.list_models(Path(models_dir)) if models_dir is not None else fm.list_default()
 
 
-def check_models(models_dir: Path | None, target: str) -> dict[str, str | None]:
+def check_models(
+    models_dir: Path | None, target: str, mc_dropout: str = "head"
+) -> dict[str, str | None]:
     """The model files of ``target`` in ``models_dir`` (``None``: the shipped ones) by
-    role, as :meth:`fresh.pipeline.PipelineModels.describe` names them, without loading
-    them; raises naming the folder, the target and the roles it lacks."""
+    role, as :meth:`fresh.pipeline.PipelineModels.describe` names them and as it picks
+    them (``mc_dropout``), without loading them; raises naming the folder, the target
+    and the roles it lacks."""
+    from fresh.models import pick_mc
+
     found: dict[str, str | None] = {}
-    for info in _model_infos(models_dir):
+    for info in pick_mc(_model_infos(models_dir), mc_dropout):
         if info.target != target or info.path is None:
             continue
         mc = bool(info.mc_dropout) and info.kind == "landmarks"
         kind = "detector" if info.kind == "detector" else "landmarks"
-        found[f"{kind}_{info.channel}" + ("_mc" if mc else "")] = str(info.path)
+        found.setdefault(f"{kind}_{info.channel}" + ("_mc" if mc else ""), str(info.path))
     missing = [r.replace("_", " ") for r in _NEEDED if r not in found]
     if missing:
         where = models_dir or "the shipped models"
@@ -654,7 +663,7 @@ def targets_with_models(models_dir: Path | None) -> list[str]:
 
 
 def _model_paths(job: RunJob) -> Any:
-    return _ModelPaths(check_models(job.models_dir, job.target))
+    return _ModelPaths(check_models(job.models_dir, job.target, job.mc_dropout))
 
 
 def _finished(out: Path) -> str | None:

@@ -45,6 +45,7 @@ __all__ = [
     "DEFAULT_MODELS_DIR",
     "EVENT_CONTRAST_EPS",
     "HEATMAP_FIELDS",
+    "MC_DROPOUT_CHOICES",
     "METADATA_PREFIX",
     "REFINE_MODES",
     "SCHEMA_VERSION",
@@ -96,7 +97,13 @@ REFINE_MODES: tuple[Refine, ...] = ("quarter", "quadratic", "local", "none")
 
 #: Fields of :class:`ModelInfo` that only landmark models have (their heatmaps): a
 #: detector's metadata leaves them out, and reading one ignores them.
-HEATMAP_FIELDS: tuple[str, ...] = ("num_landmarks", "heatmap_stride", "refine")
+HEATMAP_FIELDS: tuple[str, ...] = (
+    "num_landmarks",
+    "heatmap_stride",
+    "refine",
+    "mc_mask",
+    "mc_rate",
+)
 
 #: Prefix of fresh's keys in the ONNX ``metadata_props``.
 METADATA_PREFIX = "fresh."
@@ -144,6 +151,15 @@ class ModelInfo:
         Whether the graph carries an explicit random dropout mask (MC samples differ).
     mc_samples : int
         Q, the number of MC samples run as one batch (the paper: 32).
+    mc_mask : {"graph", "input"}
+        Where an MC model's dropout masks come from: ``"graph"``, random ops inside the
+        graph (the crop is repeated Q times and the whole net runs per sample);
+        ``"input"``, a second graph input ``mask`` (Q×C×h×w, values 0 or 1/(1 − p)) that
+        multiplies the features the dropout acts on, drawn by the caller with NumPy, so
+        the part of the net before them runs once per crop and the Q samples cost only
+        what follows (a mask of ones is the deterministic twin).
+    mc_rate : float
+        p, the dropout rate of an ``"input"``-mask model's masks (0.1).
     box_scale : float
         Square box scale about its centre before cropping (the authors: 1.2).
     refine : {"quarter", "quadratic", "local", "none"}
@@ -181,6 +197,8 @@ class ModelInfo:
     layout: Literal["NCHW", "NHWC"] = "NCHW"
     mc_dropout: bool = False
     mc_samples: int = 32
+    mc_mask: Literal["graph", "input"] = "graph"
+    mc_rate: float = 0.1
     box_scale: float = 1.2
     refine: Refine = "quarter"
     antialias: bool = False
@@ -306,6 +324,14 @@ class ModelInfo:
                 kw["mc_dropout"] = as_bool(v.pop("mc_dropout"))
             if "mc_samples" in v:
                 kw["mc_samples"] = int(v.pop("mc_samples"))
+            if "mc_mask" in v:
+                kw["mc_mask"] = str(v.pop("mc_mask"))
+                if kw["mc_mask"] not in ("graph", "input"):
+                    raise ValueError(f"mc_mask must be graph or input, got {kw['mc_mask']!r}")
+            if "mc_rate" in v:
+                kw["mc_rate"] = float(v.pop("mc_rate"))
+                if not 0.0 < kw["mc_rate"] < 1.0:
+                    raise ValueError(f"mc_rate must be in (0, 1), got {kw['mc_rate']}")
             if "box_scale" in v:
                 kw["box_scale"] = float(v.pop("box_scale"))
             if "refine" in v:
@@ -498,7 +524,22 @@ def _check_dim(src: str, what: str, got: int | None, want: int) -> None:
 def _check_graph(info: ModelInfo, sess: Any, src: str) -> tuple[str, list[str]]:
     """Checks the graph's inputs/outputs against ``info``; returns (input, outputs)."""
     ins = sess.get_inputs()
-    if len(ins) != 1:
+    mask_input = info.kind == "landmarks" and info.mc_dropout and info.mc_mask == "input"
+    if mask_input:
+        masks = [i for i in ins if i.name == "mask"]
+        if len(ins) != 2 or not masks:
+            raise ModelContractError(
+                f"{src}: the metadata says mc_mask = input: expected two inputs, the image and "
+                f"'mask', the graph has {[i.name for i in ins]}"
+            )
+        m = _dims(masks[0].shape)
+        if len(m) != 4 or not all(isinstance(d, int) and d > 0 for d in m[1:]):
+            raise ModelContractError(
+                f"{src}: input 'mask' has shape {masks[0].shape}, expected Q×C×h×w with C, h "
+                "and w fixed"
+            )
+        ins = [i for i in ins if i.name != "mask"]
+    elif len(ins) != 1:
         raise ModelContractError(f"{src}: expected one input, the graph has {len(ins)}")
     inp = ins[0]
     if "float" not in str(inp.type):
@@ -1004,8 +1045,13 @@ class _Model:
             )
         self.info = info
         self.input_name, self.output_names = _check_graph(info, self.session, str(self.path))
-        shape = self.session.get_inputs()[0].shape
+        inputs = {i.name: i for i in self.session.get_inputs()}
+        shape = inputs[self.input_name].shape
         self.static_batch: int | None = shape[0] if isinstance(shape[0], int) else None
+        #: An ``mc_mask = input`` model's mask shape (C, h, w) (:attr:`ModelInfo.mc_mask`).
+        self.mask_shape: tuple[int, int, int] | None = (
+            tuple(inputs["mask"].shape[1:]) if "mask" in inputs else None  # type: ignore[assignment]
+        )
 
     def __repr__(self) -> str:
         i = self.info
@@ -1023,19 +1069,26 @@ class _Model:
             ort.set_seed(int(seed) & 0x7FFF_FFFF)
             return make_session(self.path, threads=self._threads, providers=self._providers)
 
-    def _run(self, x: F32, session: Any = None) -> list[Any]:
+    def _run(self, x: F32, session: Any = None, mask: F32 | None = None) -> list[Any]:
         """Runs the graph (``session``, default :attr:`session`), splitting ``x`` into the
-        static batch size if the graph has one."""
+        static batch size if the graph has one; an ``mc_mask = input`` model gets
+        ``mask`` (default: ones, the deterministic twin)."""
         sess = self.session if session is None else session
+        feeds: dict[str, Any] = {}
+        if self.mask_shape is not None:
+            ones = np.ones((1, *self.mask_shape), dtype=np.float32)
+            feeds["mask"] = ones if mask is None else mask
+            if mask is not None:  # one crop, a sample per mask
+                return list(sess.run(self.output_names, {self.input_name: x, **feeds}))
         b = self.static_batch
         if b is None or b == x.shape[0]:
-            return list(sess.run(self.output_names, {self.input_name: x}))
+            return list(sess.run(self.output_names, {self.input_name: x, **feeds}))
         if x.shape[0] % b:
             raise FreshValueError(
                 f"{self.path}: batch {x.shape[0]} is not a multiple of the model's {b}"
             )
         parts = [
-            sess.run(self.output_names, {self.input_name: x[i : i + b]})
+            sess.run(self.output_names, {self.input_name: x[i : i + b], **feeds})
             for i in range(0, x.shape[0], b)
         ]
         return [np.concatenate([p[j] for p in parts]) for j in range(len(self.output_names))]
@@ -1497,12 +1550,91 @@ class LandmarkRegressor(_Model):
         if q < 2:
             raise FreshValueError(f"samples must be >= 2, got {q}")
         crop, A = self.preprocess(image, box, color_order)
+        if self.mask_shape is not None:
+            maps = self._masked_maps(crop, self.masks(q, seed))
+            kp, conf = self.decode(maps, A)
+            return MCLandmarks(kp, conf, A)
         batch = np.repeat(crop[None], q, axis=0)
         kp, conf = self.decode(self.heatmaps(batch, seed=seed), A)
         return MCLandmarks(kp, conf, A)
 
+    def predict_with_mc(
+        self,
+        image: npt.ArrayLike,
+        box: npt.ArrayLike,
+        samples: int | None = None,
+        color_order: str = "rgb",
+        *,
+        seed: int | None = None,
+    ) -> tuple[Landmarks, MCLandmarks]:
+        """The deterministic keypoints and Q MC samples of an ``mc_mask = input`` model
+        from one run of its graph: a mask of ones is the deterministic twin, so the
+        keypoints are the twin's :meth:`predict`. Other models are refused (their masks
+        are inside the graph)."""
+        if self.mask_shape is None:
+            raise ModelContractError(
+                f"{self.path}: predict_with_mc needs a model whose dropout mask is an input "
+                f"({METADATA_PREFIX}mc_mask = input)"
+            )
+        q = self.info.mc_samples if samples is None else samples
+        if q < 2:
+            raise FreshValueError(f"samples must be >= 2, got {q}")
+        crop, A = self.preprocess(image, box, color_order)
+        ones = np.ones((1, *self.mask_shape), dtype=np.float32)
+        maps = self._masked_maps(crop, np.concatenate([ones, self.masks(q, seed)]))
+        kp, conf = self.decode(maps, A)
+        return Landmarks(kp[0], conf[0], A), MCLandmarks(kp[1:], conf[1:], A)
+
+    def masks(self, samples: int, seed: int | None = None) -> F32:
+        """Q dropout masks (Q×C×h×w, 0 or 1/(1 − p)) of an ``mc_mask = input`` model,
+        drawn by NumPy's PCG64 from ``seed`` (the same seed, the same masks on any
+        machine), or from this model's own stream when ``seed`` is ``None``. Each value
+        is kept when 16 random bits fall below round((1 − p)·2¹⁶): p to within 2⁻¹⁶, at
+        twice the speed of comparing floats (4 M values in 15 ms on one core)."""
+        if self.mask_shape is None:
+            raise ModelContractError(f"{self.path}: the model takes no mask input")
+        rng = self._mask_rng if seed is None else np.random.default_rng(int(seed))
+        keep = 1.0 - self.info.mc_rate
+        shape = (samples, *self.mask_shape)
+        n = int(np.prod(shape))
+        bits = np.frombuffer(rng.bytes(2 * n), dtype=np.uint16).reshape(shape)
+        out = np.empty(shape, dtype=np.float32)
+        np.multiply(bits < np.uint16(round(keep * 65536)), np.float32(1.0 / keep), out=out)
+        return out
+
+    @property
+    def _mask_rng(self) -> np.random.Generator:
+        rng = getattr(self, "_rng", None)
+        if rng is None:
+            rng = self._rng = np.random.default_rng()
+        return rng
+
+    def _masked_maps(self, crop: U8, masks: F32) -> F32:
+        out = self._run(_to_input(crop[None], self.info), mask=masks)[0]
+        return np.asarray(out, dtype=np.float32)
+
 
 # --------------------------------------------------------------------------- defaults
+
+McDropout = Literal["head", "trained"]
+MC_DROPOUT_CHOICES: tuple[str, ...] = ("head", "trained")
+"""Which MC models a pipeline samples: ``"head"``, those whose mask is an input on the
+heatmap head's features (:mod:`fresh.mc_head`: one pass of the net per crop, Q heads),
+where a folder has them, else the others; ``"trained"``, those with the masks inside
+the graph where the net was trained with dropout (the paper's: Q whole passes)."""
+
+
+def pick_mc(infos: Sequence[ModelInfo], mc_dropout: str | None) -> list[ModelInfo]:
+    """``infos`` in the order a loader takes them: with ``mc_dropout`` "head", MC models
+    with an input mask first; with "trained", only those with the mask in the graph;
+    ``None``: as given."""
+    if mc_dropout is None:
+        return list(infos)
+    if mc_dropout not in MC_DROPOUT_CHOICES:
+        raise FreshValueError(f"mc_dropout must be head or trained, got {mc_dropout!r}")
+    if mc_dropout == "trained":
+        return [m for m in infos if not m.mc_dropout or m.mc_mask == "graph"]
+    return sorted(infos, key=lambda m: 0 if m.mc_mask == "input" else 1)
 
 
 def _default_index(directory: Path | None = None) -> list[ModelInfo]:
@@ -1540,17 +1672,24 @@ def load_default(
     *,
     threads: int | None = None,
     providers: Sequence[str] | None = None,
+    mc_dropout: McDropout = "head",
 ) -> Detector | LandmarkRegressor:
     """A shipped model: ``kind`` "detector" or "landmarks" for ``target`` and ``channel``;
-    ``mc=True`` picks the landmark model with the MC-dropout mask."""
-    found = [
-        m
-        for m in list_default()
-        if m.target == target
-        and m.channel == channel
-        and m.kind == kind
-        and (kind == "detector" or m.mc_dropout == mc)
-    ]
+    ``mc=True`` picks the landmark model with the MC-dropout mask: ``mc_dropout="head"``
+    the one with dropout on the head's input where there is one
+    (:data:`MC_DROPOUT_CHOICES`), ``"trained"`` the one with the masks where the net was
+    trained with dropout."""
+    found = pick_mc(
+        [
+            m
+            for m in list_default()
+            if m.target == target
+            and m.channel == channel
+            and m.kind == kind
+            and (kind == "detector" or m.mc_dropout == mc)
+        ],
+        mc_dropout if mc else None,
+    )
     if not found:
         have = ", ".join(
             f"{m.target}/{m.channel}/{m.kind}{'/mc' if m.mc_dropout else ''}"

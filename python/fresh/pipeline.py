@@ -202,12 +202,24 @@ class PipelineModels:
     landmarks_event_mc: Any | None = None
 
     @classmethod
-    def default(cls, target: str, *, threads: int | None = None) -> PipelineModels:
-        """The models shipped with fresh for ``target``."""
+    def default(
+        cls, target: str, *, threads: int | None = None, mc_dropout: str = "head"
+    ) -> PipelineModels:
+        """The models shipped with fresh for ``target``; ``mc_dropout`` chooses the MC
+        twins (:data:`fresh.models.MC_DROPOUT_CHOICES`: ``"head"``, dropout on the head's
+        input, by default; ``"trained"``, the masks where the nets were trained with
+        dropout, as the paper samples)."""
         from fresh import models
 
         def load(channel: str, kind: str, mc: bool = False) -> Any:
-            return models.load_default(target, channel, kind, mc, threads=threads)  # type: ignore[arg-type]
+            return models.load_default(
+                target,
+                channel,  # type: ignore[arg-type]
+                kind,  # type: ignore[arg-type]
+                mc,
+                threads=threads,
+                mc_dropout=mc_dropout,  # type: ignore[arg-type]
+            )
 
         def optional(channel: str, kind: str, mc: bool = False) -> Any | None:
             try:
@@ -225,23 +237,26 @@ class PipelineModels:
         )
 
     @classmethod
-    def from_dir(cls, directory: Any, target: str, *, threads: int | None = None) -> PipelineModels:
+    def from_dir(
+        cls, directory: Any, target: str, *, threads: int | None = None, mc_dropout: str = "head"
+    ) -> PipelineModels:
         """The models of ``target`` in a folder laid out like the shipped one (an
-        ``index.json`` listing ONNX files and their metadata)."""
+        ``index.json`` listing ONNX files and their metadata); ``mc_dropout`` as for
+        :meth:`default`."""
         from pathlib import Path
 
         from fresh import models
 
-        infos = models.list_models(Path(directory))
+        chosen: dict[tuple[str, str, bool], Any] = {}
+        for info in models.pick_mc(models.list_models(Path(directory)), mc_dropout):
+            if info.target != target or info.path is None:
+                continue
+            role = (info.channel, info.kind, bool(info.mc_dropout) and info.kind == "landmarks")
+            chosen.setdefault(role, info)  # the first of a role: the preferred one
         found: dict[tuple[str, str, bool], Any] = {}
-        for info in infos:
-            if info.target != target:
-                continue
-            key = (info.channel, info.kind, bool(info.mc_dropout) and info.kind == "landmarks")
-            if info.path is None:
-                continue
-            cls_ = models.Detector if info.kind == "detector" else models.LandmarkRegressor
-            found[key] = cls_(info.path, threads=threads)
+        for r, picked in chosen.items():
+            cls_ = models.Detector if picked.kind == "detector" else models.LandmarkRegressor
+            found[r] = cls_(picked.path, threads=threads)
         need = [
             ("event", "detector", False),
             ("rgb", "landmarks", False),

@@ -62,6 +62,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--anchor-frames", type=int, default=2, help="frames the anchor is timed on (default 2)"
     )
+    parser.add_argument(
+        "--mc-dropout",
+        choices=["head", "trained"],
+        default="head",
+        help="the MC twins timed (default head: dropout on the heatmap head's input; "
+        "trained: the masks where the nets were trained with dropout, Q whole passes)",
+    )
     parser.add_argument("--json", type=Path, help="write every result to this JSON file")
     parser.set_defaults(func=run)
 
@@ -83,10 +90,11 @@ def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[
     from fresh.pipeline import ALL_METHODS, TRACKED, PipelineModels, PipelineOptions
     from fresh.runner import run_sequence
 
+    kw = {"threads": threads, "mc_dropout": args.mc_dropout}
     models = (
-        PipelineModels.from_dir(args.models, DEMO_TARGET, threads=threads)
+        PipelineModels.from_dir(args.models, DEMO_TARGET, **kw)  # type: ignore[arg-type]
         if args.models
-        else PipelineModels.default(DEMO_TARGET, threads=threads)
+        else PipelineModels.default(DEMO_TARGET, **kw)  # type: ignore[arg-type]
     )
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -279,6 +287,7 @@ def run(args: argparse.Namespace) -> int:
             "cores": os.cpu_count(),
             "sequence": seq.name,
             "preset": args.preset,
+            "mc_dropout": args.mc_dropout,
             "workers": args.workers,
             "runs": [{k: v for k, v in r.items() if k not in ("boxes", "mean_s")} for r in runs],
             "anchor": anchors,

@@ -63,7 +63,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fresh import jobs
-    from fresh.commands.run import options_from_args
+    from fresh.commands.run import mc_dropout_from_args, options_from_args
     from fresh.evaluation import write_report
     from fresh.exceptions import FreshValueError
     from fresh.pipeline import ALL_METHODS
@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
 
     synth_jobs = []
     for target in targets:
-        jobs.check_models(args.models, target)  # before any work: every target has models
+        # before any work: every target has models
+        jobs.check_models(args.models, target, mc_dropout_from_args(args))
         for d in args.distances:
             for t in args.trajectories:
                 spec = {"trajectory": int(t), "distance": d, "frames": args.frames}
@@ -103,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
             methods=methods,
             options=options,
             models_dir=args.models,
+            mc_dropout=mc_dropout_from_args(args),
         )
 
     synth_tasks, kept = jobs.plan_synth(synth_jobs, force=args.force)

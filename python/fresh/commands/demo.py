@@ -30,6 +30,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--models", type=Path, help="models folder instead of the shipped ones")
     parser.add_argument(
+        "--mc-dropout",
+        choices=["head", "trained"],
+        default="head",
+        help="the MC twins sampled (default head: dropout on the heatmap head's input; "
+        "trained: the masks where the nets were trained with dropout, Q whole passes)",
+    )
+    parser.add_argument(
         "--no-video",
         action="store_true",
         help="skip the overlay video (the overlay frames and the MCAP stay)",
@@ -52,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         video=not args.no_video,
         models_dir=args.models,
         workers=args.workers,
+        mc_dropout=args.mc_dropout,
     )
     paths = res["paths"]
     print()

@@ -106,7 +106,7 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
         "--paper",
         action="store_true",
         help="the paper's setup: --preset paper --variant paper --mc always --rgb-fallback "
-        "--rgb-only-box gated",
+        "--rgb-only-box gated --mc-dropout trained",
     )
     method.add_argument(
         "--variant",
@@ -127,6 +127,14 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
         "--aggregation", choices=["mean", "median"], help="pooling of U (default mean)"
     )
     method.add_argument("--mc-samples", type=int, help="Q, MC-dropout samples (default 32)")
+    method.add_argument(
+        "--mc-dropout",
+        choices=["head", "trained"],
+        help="the MC twins sampled: head (default; dropout on the heatmap head's input: "
+        "one pass of the net per crop and Q heads, where the models folder has such "
+        "twins) or trained (the masks where the nets were trained with dropout: Q whole "
+        "passes, as the paper samples; --paper's)",
+    )
     method.add_argument(
         "--mc",
         choices=["always", "on-disagreement"],
@@ -181,6 +189,11 @@ def options_from_args(args: argparse.Namespace) -> PipelineOptions:
     return base(**{k: v for k, v in overrides.items() if v is not None})
 
 
+def mc_dropout_from_args(args: argparse.Namespace) -> str:
+    """``--mc-dropout``, else ``trained`` under ``--paper``, else ``head``."""
+    return args.mc_dropout or ("trained" if args.paper else "head")
+
+
 def run(args: argparse.Namespace) -> int:
     from fresh import jobs
     from fresh.exceptions import FreshValueError
@@ -209,6 +222,7 @@ def run(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             check_landmarks=not args.allow_landmark_mismatch,
             smooth=args.smooth,
+            mc_dropout=mc_dropout_from_args(args),
         )
         for seq in args.sequence
     ]
@@ -229,10 +243,11 @@ def run(args: argparse.Namespace) -> int:
         # one sequence on this machine: frames in parallel on threads, streamed
         job = todo[0]
         threads = model_threads(workers, args.threads)
+        kw = {"threads": threads, "mc_dropout": job.mc_dropout}
         models = (
-            PipelineModels.from_dir(job.models_dir, job.target, threads=threads)
+            PipelineModels.from_dir(job.models_dir, job.target, **kw)  # type: ignore[arg-type]
             if job.models_dir
-            else PipelineModels.default(job.target, threads=threads)
+            else PipelineModels.default(job.target, **kw)  # type: ignore[arg-type]
         )
         out = run_sequence(
             job.sequence,

@@ -1,0 +1,78 @@
+"""MC dropout on the head (fresh.mc_head): masks as a graph input, the deterministic
+twin as the mask of ones, seeded samples, and the contract checks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnx")
+
+from fresh import models as fm
+from fresh.mc_head import write_head_mc
+
+BOX = [300.0, 250.0, 500.0, 450.0]
+
+
+@pytest.fixture(scope="module")
+def twins(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[fm.LandmarkRegressor, fm.LandmarkRegressor]:
+    det = fm.load_default("proc-satty", "rgb", "landmarks", threads=1)
+    assert isinstance(det, fm.LandmarkRegressor) and det.mask_shape is None
+    out = tmp_path_factory.mktemp("mc-head") / "rgb-head-mc.onnx"
+    mc = fm.LandmarkRegressor(write_head_mc(det.path, out), threads=1)
+    return det, mc
+
+
+def image() -> np.ndarray:
+    return np.random.default_rng(0).integers(0, 255, (720, 800, 3), dtype=np.uint8)
+
+
+def test_the_mask_of_ones_is_the_deterministic_twin(
+    twins: tuple[fm.LandmarkRegressor, fm.LandmarkRegressor],
+) -> None:
+    det, mc = twins
+    assert mc.info.mc_dropout and mc.info.mc_mask == "input" and mc.info.mc_rate == 0.1
+    crop = det.preprocess(image(), BOX)[0][None]
+    assert np.array_equal(det.heatmaps(crop), mc.heatmaps(crop))
+    kp, samples = mc.predict_with_mc(image(), BOX, 8, seed=3)
+    assert np.array_equal(kp.keypoints, det.predict(image(), BOX).keypoints)
+    assert samples.samples.shape == (8, det.info.num_landmarks, 2)
+    assert np.array_equal(samples.samples, mc.predict_mc(image(), BOX, 8, seed=3).samples)
+    other = mc.predict_mc(image(), BOX, 8, seed=4).samples
+    assert not np.array_equal(samples.samples, other)
+    assert np.ptp(samples.samples, axis=0).max() > 0  # the samples differ
+
+
+def test_masks_drop_p_of_the_features(
+    twins: tuple[fm.LandmarkRegressor, fm.LandmarkRegressor],
+) -> None:
+    _, mc = twins
+    m = mc.masks(16, seed=1)
+    assert m.shape == (16, *mc.mask_shape) and m.dtype == np.float32  # type: ignore[misc]
+    assert set(np.unique(m).tolist()) == {0.0, np.float32(1 / 0.9)}
+    dropped = float(np.mean(m == 0))
+    sigma = np.sqrt(0.1 * 0.9 / m.size)
+    assert abs(dropped - 0.1) < 4 * sigma, dropped
+    assert np.array_equal(m, mc.masks(16, seed=1))
+
+
+def test_the_contract_checks_the_mask_input(
+    tmp_path: Path, twins: tuple[fm.LandmarkRegressor, fm.LandmarkRegressor]
+) -> None:
+    det, mc = twins
+    with pytest.raises(fm.ModelContractError, match="expected one input"):
+        fm.LandmarkRegressor(mc.path, metadata={**mc.info.to_json(), "mc_mask": "graph"})
+    with pytest.raises(fm.ModelContractError, match="'mask'"):
+        fm.LandmarkRegressor(
+            det.path, metadata={**det.info.to_json(), "mc_dropout": True, "mc_mask": "input"}
+        )
+    with pytest.raises(fm.ModelContractError, match="mask input"):
+        det.masks(4)
+    with pytest.raises(fm.ModelContractError, match="mc_mask = input"):
+        det.predict_with_mc(image(), BOX)
+    with pytest.raises(fm.FreshValueError, match="deterministic landmark model"):
+        write_head_mc(mc.path, tmp_path / "again.onnx")
