@@ -76,3 +76,27 @@ def test_the_contract_checks_the_mask_input(
         det.predict_with_mc(image(), BOX)
     with pytest.raises(fm.FreshValueError, match="deterministic landmark model"):
         write_head_mc(mc.path, tmp_path / "again.onnx")
+
+
+def test_the_shipped_head_twins_are_what_the_script_makes(tmp_path: Path) -> None:
+    """scripts/make_head_mc.py (fresh.mc_head) remakes every shipped head twin byte for
+    byte from its deterministic model."""
+    heads = [m for m in fm.list_default() if m.kind == "landmarks" and m.mc_mask == "input"]
+    assert {m.channel for m in heads} == {"rgb", "event"}
+    for m in heads:
+        assert m.path is not None and m.mc_dropout
+        src = m.path.with_name(m.path.name.replace("-landmarks-mc-head.onnx", "-landmarks.onnx"))
+        again = write_head_mc(src, tmp_path / m.path.name, rate=m.mc_rate)
+        assert again.read_bytes() == m.path.read_bytes(), m.path.name
+
+
+def test_the_pipeline_picks_the_twin_asked_for() -> None:
+    from fresh.pipeline import PipelineModels
+
+    head = PipelineModels.default("proc-satty", threads=1)
+    trained = PipelineModels.default("proc-satty", threads=1, mc_dropout="trained")
+    for models, mask in ((head, "input"), (trained, "graph")):
+        for net in (models.landmarks_rgb_mc, models.landmarks_event_mc):
+            assert net is not None and net.info.mc_mask == mask
+    with pytest.raises(fm.FreshValueError, match="head or trained"):
+        fm.pick_mc(fm.list_default(), "stem")

@@ -264,6 +264,8 @@ def test_run_exposes_every_choice_and_the_paper_switch(tiny_sequence: Path, tmp_
         rgb_only_box="rgb",
     )
     assert o["preset"] == "paper" and o["k_sigma"] == 3.0
+    # --paper samples MC through the nets where they were trained with dropout
+    assert manifest["models"]["landmarks_rgb_mc"].endswith("-landmarks-mc.onnx")
     assert {r["box_source"] for r in records} <= {"rgb-detector", "initial", "accepted", "reused"}
     # the defaults: the paper's hyperparameters with the fast preset
     assert PipelineOptions().preset == "fast" and PipelineOptions.paper().preset == "paper"
