@@ -463,6 +463,14 @@ def _detection_from_json(line: dict[str, Any]) -> Any:
     return Detection(det(line["event"]), det(line["rgb"]), gated, dict(line["times_s"]))
 
 
+def _seconds(path: Path) -> float:
+    """A stage's time, written beside its file (0 when a stop came between the two)."""
+    try:
+        return float(path.read_text())
+    except (OSError, ValueError):
+        return 0.0
+
+
 def _parts(job: RunJob, key: str) -> Path:
     return job.out / f".parts-{key}"
 
@@ -520,12 +528,12 @@ def finish_task(
     t0 = time.perf_counter()
     seq, models, pipe = _setup(job)
     parts = _parts(job, key)
-    seconds = [float((parts / "detections.seconds").read_text())]
+    seconds = [_seconds(parts / "detections.seconds")]
 
     def results() -> Iterable[dict[str, Any]]:
         for a, b in ranges:
             path = parts / f"records-{a:08d}-{b:08d}.jsonl"
-            seconds.append(float(path.with_suffix(".seconds").read_text()))
+            seconds.append(_seconds(path.with_suffix(".seconds")))
             for line in _read_lines(path):
                 recs = {r["method"]: FrameRecord(**r) for r in line["records"]}
                 yield pipe.track(recs)

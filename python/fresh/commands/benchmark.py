@@ -104,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
             methods=methods,
             options=options,
             models_dir=args.models,
+            smooth=args.smooth,
             mc_dropout=mc_dropout_from_args(args),
         )
 
