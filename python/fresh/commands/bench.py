@@ -143,6 +143,7 @@ def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[
     stages.update({f"tracking {m}": _stats(v) for m, v in tracking.items() if v})
     return {
         "threads": threads,
+        "providers": list(models.landmarks_rgb.session.get_providers()),
         "frames": n,
         "stages": stages,
         "methods": methods,
@@ -226,7 +227,8 @@ def run(args: argparse.Namespace) -> int:
     for r in runs:
         print(
             f"all methods from one inference pass, threads {r['threads'] or 'default'}: "
-            f"{r['one_pass_ms_per_frame']:.1f} ms/frame"
+            f"{r['one_pass_ms_per_frame']:.1f} ms/frame "
+            f"({1e3 / r['one_pass_ms_per_frame']:.2f} frames/s; {', '.join(r['providers'])})"
         )
     anchors = []
     if args.anchor:
