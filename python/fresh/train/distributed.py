@@ -13,9 +13,11 @@ processes are ended.
 
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -148,6 +150,9 @@ def process_group(
         timeout=TIMEOUT,
     )
     yield  # on an exception, no destroy: it could wait on the others, and the process ends
+    # what still holds the group (a data-parallel wrapper in a reference cycle) goes
+    # first, so the group's threads end here and not in the interpreter's teardown
+    gc.collect()
     dist.destroy_process_group()
 
 
@@ -158,6 +163,13 @@ def _worker(
     also pickled into ``errors`` for the parent to raise."""
     try:
         fn(World(rank, nproc, rank), store, *args)
+        # Done: leave without the interpreter's teardown, where a C++ thread of the
+        # process group (gloo's) still being destroyed can abort the process
+        # ("terminate called without an active exception") after a run that has
+        # written everything, and the parent would report a rank that died.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     except BaseException as e:
         when = time.monotonic_ns()  # the machine's clock: which rank failed first
         try:
