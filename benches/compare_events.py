@@ -49,6 +49,8 @@ from typing import Any
 
 import numpy as np
 
+from fresh.runner import cpu_model
+
 WIDTH, HEIGHT = 800, 720
 DURATION_US = 10_000_000
 WINDOW_US = 33_333
@@ -62,19 +64,6 @@ def best_time(fn: Callable[[], Any], repeat: int) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
-
-
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo (or the platform's processor string)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or "unknown"
 
 
 def load_average() -> str:

@@ -82,11 +82,7 @@ def run_demo(
     t_data = time.perf_counter() - t0
     workers = workers or default_workers()
     threads = model_threads(workers, None)
-    models = (
-        PipelineModels.from_dir(models_dir, DEMO_TARGET, threads=threads, mc_dropout=mc_dropout)
-        if models_dir
-        else PipelineModels.default(DEMO_TARGET, threads=threads, mc_dropout=mc_dropout)
-    )
+    models = PipelineModels.load(models_dir, DEMO_TARGET, threads=threads, mc_dropout=mc_dropout)
     options = PipelineOptions(preset=preset)
     results = []
     runs = []

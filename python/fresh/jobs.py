@@ -379,12 +379,8 @@ def _setup(job: RunJob) -> tuple[Any, Any, Any]:
     mkey = (job.models_dir, job.target, job.mc_dropout)
     models = _MODELS.get(mkey)
     if models is None:
-        models = (
-            PipelineModels.from_dir(
-                job.models_dir, job.target, threads=1, mc_dropout=job.mc_dropout
-            )
-            if job.models_dir is not None
-            else PipelineModels.default(job.target, threads=1, mc_dropout=job.mc_dropout)
+        models = PipelineModels.load(
+            job.models_dir, job.target, threads=1, mc_dropout=job.mc_dropout
         )
         _MODELS.clear()  # one target's models at a time per worker
         _MODELS[mkey] = models
@@ -614,17 +610,6 @@ class _ModelPaths:
         return dict(self._paths)
 
 
-_ROLES = (
-    "detector_event",
-    "landmarks_rgb",
-    "landmarks_event",
-    "detector_rgb",
-    "landmarks_rgb_mc",
-    "landmarks_event_mc",
-)
-_NEEDED = ("detector_event", "landmarks_rgb", "landmarks_event")
-
-
 def _model_infos(models_dir: Path | None) -> list[Any]:
     from fresh import models as fm
 
@@ -635,27 +620,14 @@ def check_models(
     models_dir: Path | None, target: str, mc_dropout: str = "head"
 ) -> dict[str, str | None]:
     """The model files of ``target`` in ``models_dir`` (``None``: the shipped ones) by
-    role, as :meth:`fresh.pipeline.PipelineModels.describe` names them and as it picks
-    them (``mc_dropout``), without loading them; raises naming the folder, the target
-    and the roles it lacks."""
-    from fresh.models import pick_mc
+    role, as :class:`fresh.pipeline.PipelineModels` picks them
+    (:func:`fresh.models.model_roles`), without loading them; raises naming the folder,
+    the target and the roles it lacks."""
+    from fresh.models import MODEL_ROLES, model_roles
 
-    found: dict[str, str | None] = {}
-    for info in pick_mc(_model_infos(models_dir), mc_dropout):
-        if info.target != target or info.path is None:
-            continue
-        mc = bool(info.mc_dropout) and info.kind == "landmarks"
-        kind = "detector" if info.kind == "detector" else "landmarks"
-        found.setdefault(f"{kind}_{info.channel}" + ("_mc" if mc else ""), str(info.path))
-    missing = [r.replace("_", " ") for r in _NEEDED if r not in found]
-    if missing:
-        where = models_dir or "the shipped models"
-        have = sorted(targets_with_models(models_dir))
-        raise FreshValueError(
-            f"{where}: no {', '.join(missing)} model for target {target!r} (targets with "
-            f"models: {', '.join(have) or 'none'})"
-        )
-    return {k: found.get(k) for k in _ROLES}
+    where = str(models_dir) if models_dir is not None else "the shipped models"
+    roles = model_roles(_model_infos(models_dir), target, mc_dropout, where=where)
+    return {r: (str(roles[r].path) if r in roles else None) for r in MODEL_ROLES}
 
 
 def targets_with_models(models_dir: Path | None) -> list[str]:

@@ -47,6 +47,7 @@ __all__ = [
     "HEATMAP_FIELDS",
     "MC_DROPOUT_CHOICES",
     "METADATA_PREFIX",
+    "MODEL_ROLES",
     "REFINE_MODES",
     "SCHEMA_VERSION",
     "SCORE_FEATURES",
@@ -75,7 +76,9 @@ __all__ = [
     "load_default",
     "make_session",
     "mc_uncertainty",
+    "model_roles",
     "parse_score_calibration",
+    "pick_mc",
     "prepare_crop",
     "read_info",
     "shrink_factor",
@@ -1052,6 +1055,9 @@ class _Model:
         self.mask_shape: tuple[int, int, int] | None = (
             tuple(inputs["mask"].shape[1:]) if "mask" in inputs else None  # type: ignore[assignment]
         )
+        self._ones_mask = (
+            None if self.mask_shape is None else np.ones((1, *self.mask_shape), dtype=np.float32)
+        )
 
     def __repr__(self) -> str:
         i = self.info
@@ -1076,8 +1082,7 @@ class _Model:
         sess = self.session if session is None else session
         feeds: dict[str, Any] = {}
         if self.mask_shape is not None:
-            ones = np.ones((1, *self.mask_shape), dtype=np.float32)
-            feeds["mask"] = ones if mask is None else mask
+            feeds["mask"] = self._ones_mask if mask is None else mask
             if mask is not None:  # one crop, a sample per mask
                 return list(sess.run(self.output_names, {self.input_name: x, **feeds}))
         b = self.static_batch
@@ -1480,6 +1485,8 @@ class LandmarkRegressor(_Model):
     ) -> None:
         super().__init__(path, metadata=metadata, threads=threads, providers=providers)
         self.refine: Refine = self.info.refine if refine is None else check_refine(refine)
+        # the unseeded stream of an mc_mask = input model's masks
+        self._mask_rng = np.random.default_rng()
 
     @property
     def crop_size(self) -> int:
@@ -1538,17 +1545,17 @@ class LandmarkRegressor(_Model):
     ) -> MCLandmarks:
         """Q MC-dropout samples (Q = ``samples`` or the metadata's ``mc_samples``), run as
         one batch. ``seed``: the dropout masks drawn from it, so that the same image, box
-        and seed give the same samples bit for bit (at the cost of building a session,
-        tens of ms); ``None``: the shared session's stream. Raises
-        :class:`ModelContractError` for a model without MC dropout."""
+        and seed give the same samples bit for bit (masks in the graph: at the cost of
+        building a session, tens of ms; an ``mc_mask = input`` model: NumPy's masks
+        (:meth:`masks`), the net run once and its head Q times); ``None``: the shared
+        session's or the model's own stream. Raises :class:`ModelContractError` for a
+        model without MC dropout."""
         if not self.info.mc_dropout:
             raise ModelContractError(
                 f"{self.path}: the metadata says this model carries no MC dropout "
                 f"({METADATA_PREFIX}mc_dropout is false); load the MC variant"
             )
-        q = self.info.mc_samples if samples is None else samples
-        if q < 2:
-            raise FreshValueError(f"samples must be >= 2, got {q}")
+        q = self._samples(samples)
         crop, A = self.preprocess(image, box, color_order)
         if self.mask_shape is not None:
             maps = self._masked_maps(crop, self.masks(q, seed))
@@ -1576,12 +1583,9 @@ class LandmarkRegressor(_Model):
                 f"{self.path}: predict_with_mc needs a model whose dropout mask is an input "
                 f"({METADATA_PREFIX}mc_mask = input)"
             )
-        q = self.info.mc_samples if samples is None else samples
-        if q < 2:
-            raise FreshValueError(f"samples must be >= 2, got {q}")
+        q = self._samples(samples)
         crop, A = self.preprocess(image, box, color_order)
-        ones = np.ones((1, *self.mask_shape), dtype=np.float32)
-        maps = self._masked_maps(crop, np.concatenate([ones, self.masks(q, seed)]))
+        maps = self._masked_maps(crop, np.concatenate([self._ones_mask, self.masks(q, seed)]))
         kp, conf = self.decode(maps, A)
         return Landmarks(kp[0], conf[0], A), MCLandmarks(kp[1:], conf[1:], A)
 
@@ -1602,12 +1606,12 @@ class LandmarkRegressor(_Model):
         np.multiply(bits < np.uint16(round(keep * 65536)), np.float32(1.0 / keep), out=out)
         return out
 
-    @property
-    def _mask_rng(self) -> np.random.Generator:
-        rng = getattr(self, "_rng", None)
-        if rng is None:
-            rng = self._rng = np.random.default_rng()
-        return rng
+    def _samples(self, samples: int | None) -> int:
+        """Q: ``samples``, or the metadata's ``mc_samples``; at least 2."""
+        q = self.info.mc_samples if samples is None else samples
+        if q < 2:
+            raise FreshValueError(f"samples must be >= 2, got {q}")
+        return q
 
     def _masked_maps(self, crop: U8, masks: F32) -> F32:
         out = self._run(_to_input(crop[None], self.info), mask=masks)[0]
@@ -1622,6 +1626,42 @@ MC_DROPOUT_CHOICES: tuple[str, ...] = ("head", "trained")
 heatmap head's features (:mod:`fresh.mc_head`: one pass of the net per crop, Q heads),
 where a folder has them, else the others; ``"trained"``, those with the masks inside
 the graph where the net was trained with dropout (the paper's: Q whole passes)."""
+
+
+MODEL_ROLES: tuple[str, ...] = (
+    "detector_event",
+    "landmarks_rgb",
+    "landmarks_event",
+    "detector_rgb",
+    "landmarks_rgb_mc",
+    "landmarks_event_mc",
+)
+"""The models a pipeline uses, by role (the fields of :class:`fresh.pipeline.
+PipelineModels`); the first three are required."""
+REQUIRED_ROLES = MODEL_ROLES[:3]
+
+
+def model_roles(
+    infos: Sequence[ModelInfo], target: str, mc_dropout: str = "head", *, where: str = "models"
+) -> dict[str, ModelInfo]:
+    """The model of each role (:data:`MODEL_ROLES`) for ``target`` among ``infos``, the
+    MC twins chosen by ``mc_dropout`` (:func:`pick_mc`); raises naming ``where``, the
+    target, the roles it lacks and the targets it has models for, when a required role
+    has none."""
+    roles: dict[str, ModelInfo] = {}
+    for info in pick_mc(infos, mc_dropout):
+        if info.target != target or info.path is None:
+            continue
+        mc = info.kind == "landmarks" and info.mc_dropout
+        roles.setdefault(f"{info.kind}_{info.channel}" + ("_mc" if mc else ""), info)
+    missing = [r.replace("_", " ") for r in REQUIRED_ROLES if r not in roles]
+    if missing:
+        have = sorted({m.target for m in infos})
+        raise FreshValueError(
+            f"{where}: no {', '.join(missing)} model for target {target!r} (targets with "
+            f"models: {', '.join(have) or 'none'})"
+        )
+    return roles
 
 
 def pick_mc(infos: Sequence[ModelInfo], mc_dropout: str | None) -> list[ModelInfo]:

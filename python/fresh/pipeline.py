@@ -247,34 +247,28 @@ class PipelineModels:
 
         from fresh import models
 
-        chosen: dict[tuple[str, str, bool], Any] = {}
-        for info in models.pick_mc(models.list_models(Path(directory)), mc_dropout):
-            if info.target != target or info.path is None:
-                continue
-            role = (info.channel, info.kind, bool(info.mc_dropout) and info.kind == "landmarks")
-            chosen.setdefault(role, info)  # the first of a role: the preferred one
-        found: dict[tuple[str, str, bool], Any] = {}
-        for r, picked in chosen.items():
-            cls_ = models.Detector if picked.kind == "detector" else models.LandmarkRegressor
-            found[r] = cls_(picked.path, threads=threads)
-        need = [
-            ("event", "detector", False),
-            ("rgb", "landmarks", False),
-            ("event", "landmarks", False),
-        ]
-        missing = [k for k in need if k not in found]
-        if missing:
-            raise FreshValueError(
-                f"{directory}: no {', '.join(f'{c} {k}' for c, k, _ in missing)} model for target {target!r}"
-            )
-        return cls(
-            detector_event=found[("event", "detector", False)],
-            landmarks_rgb=found[("rgb", "landmarks", False)],
-            landmarks_event=found[("event", "landmarks", False)],
-            detector_rgb=found.get(("rgb", "detector", False)),
-            landmarks_rgb_mc=found.get(("rgb", "landmarks", True)),
-            landmarks_event_mc=found.get(("event", "landmarks", True)),
-        )
+        infos = models.list_models(Path(directory))
+        roles = models.model_roles(infos, target, mc_dropout, where=str(directory))
+        loaded: dict[str, Any] = {}
+        for role, info in roles.items():
+            assert info.path is not None  # model_roles keeps files only
+            net = models.Detector if info.kind == "detector" else models.LandmarkRegressor
+            loaded[role] = net(info.path, threads=threads)
+        return cls(**loaded)
+
+    @classmethod
+    def load(
+        cls,
+        directory: Any | None,
+        target: str,
+        *,
+        threads: int | None = None,
+        mc_dropout: str = "head",
+    ) -> PipelineModels:
+        """:meth:`from_dir` of ``directory``, or :meth:`default` when it is ``None``."""
+        if directory is None:
+            return cls.default(target, threads=threads, mc_dropout=mc_dropout)
+        return cls.from_dir(directory, target, threads=threads, mc_dropout=mc_dropout)
 
     def describe(self) -> dict[str, str | None]:
         """Model paths for a run manifest."""

@@ -29,6 +29,7 @@ from fresh.targets import BUILTIN as TARGETS
 
 __all__ = [
     "checked_frames",
+    "cpu_model",
     "guess_target",
     "run_fingerprint",
     "run_manifest",
@@ -79,6 +80,18 @@ def _versions() -> dict[str, str]:
     except ImportError:  # pragma: no cover - a dependency
         pass
     return out
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (or the platform's processor string), as
+    benchmarks record it."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def default_workers() -> int:

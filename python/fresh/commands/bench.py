@@ -90,11 +90,8 @@ def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[
     from fresh.pipeline import ALL_METHODS, TRACKED, PipelineModels, PipelineOptions
     from fresh.runner import run_sequence
 
-    kw = {"threads": threads, "mc_dropout": args.mc_dropout}
-    models = (
-        PipelineModels.from_dir(args.models, DEMO_TARGET, **kw)  # type: ignore[arg-type]
-        if args.models
-        else PipelineModels.default(DEMO_TARGET, **kw)  # type: ignore[arg-type]
+    models = PipelineModels.load(
+        args.models, DEMO_TARGET, threads=threads, mc_dropout=args.mc_dropout
     )
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -273,19 +270,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         import datetime
         import os
-        import platform
 
-        cpu = platform.processor() or "unknown"
-        try:
-            for line in Path("/proc/cpuinfo").read_text().splitlines():
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-        except OSError:
-            pass
+        from fresh.runner import cpu_model
+
         out = {
             "date": datetime.date.today().isoformat(),
-            "cpu": cpu,
+            "cpu": cpu_model(),
             "cores": os.cpu_count(),
             "sequence": seq.name,
             "preset": args.preset,

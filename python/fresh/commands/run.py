@@ -243,11 +243,8 @@ def run(args: argparse.Namespace) -> int:
         # one sequence on this machine: frames in parallel on threads, streamed
         job = todo[0]
         threads = model_threads(workers, args.threads)
-        kw = {"threads": threads, "mc_dropout": job.mc_dropout}
-        models = (
-            PipelineModels.from_dir(job.models_dir, job.target, **kw)  # type: ignore[arg-type]
-            if job.models_dir
-            else PipelineModels.default(job.target, **kw)  # type: ignore[arg-type]
+        models = PipelineModels.load(
+            job.models_dir, job.target, threads=threads, mc_dropout=job.mc_dropout
         )
         out = run_sequence(
             job.sequence,
