@@ -276,8 +276,9 @@ def run_tasks(
     keys = {t.key for t in tasks}
     if len(keys) != len(tasks):
         raise FreshValueError("run_tasks: task keys must be unique")
-    all_groups = list(dict.fromkeys([*groups, *(t.group for t in tasks)]))
-    done_groups = len(list(groups))
+    before = list(groups)
+    all_groups = list(dict.fromkeys([*before, *(t.group for t in tasks)]))
+    done_groups = len(before)
     waiting = list(tasks)
     running: dict[Any, Task] = {}
     finished: set[str] = set()
@@ -290,6 +291,12 @@ def run_tasks(
 
         bar = tqdm(total=total_frames, desc=desc, unit="frame", dynamic_ncols=True)
         bar.set_postfix_str(f"{done_groups}/{len(all_groups)} sequences")
+
+    def fail(group: str, what: str, e: Exception) -> None:
+        failures[group] = f"{what}: {type(e).__name__}: {e}"
+        if bar is not None:
+            bar.write(f"failed: {group}: {failures[group]}")
+
     try:
         while waiting or running:
             ready = [t for t in waiting if all(d in finished or d not in keys for d in t.deps)]
@@ -303,19 +310,15 @@ def run_tasks(
                 try:
                     results[t.key] = executor.result(handle)
                 except Exception as e:
-                    failures[t.group] = f"{t.key.split('/', 1)[-1]}: {type(e).__name__}: {e}"
+                    fail(t.group, t.key.split("/", 1)[-1], e)
                     waiting = [w for w in waiting if w.group != t.group]
-                    if bar is not None:
-                        bar.write(f"failed: {t.group}: {failures[t.group]}")
                     continue
                 finished.add(t.key)
                 if t.then is not None:
                     try:
                         more = t.then()
                     except Exception as e:
-                        failures[t.group] = f"planning: {type(e).__name__}: {e}"
-                        if bar is not None:
-                            bar.write(f"failed: {t.group}: {failures[t.group]}")
+                        fail(t.group, "planning", e)
                         continue
                     if {m.key for m in more} & keys:
                         raise FreshValueError("run_tasks: task keys must be unique")
