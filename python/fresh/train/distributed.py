@@ -176,8 +176,23 @@ def _worker(
             data = pickle.dumps((when, rank, e))
         except Exception:  # an exception that cannot be pickled: its text
             data = pickle.dumps((when, rank, FreshError(f"{type(e).__name__}: {e}")))
-        Path(errors, f"rank{rank}.pickle").write_bytes(data)
+        # whole or not at all: the parent may read while another rank is being ended
+        tmp = Path(errors, f"rank{rank}.pickle.partial")
+        tmp.write_bytes(data)
+        tmp.replace(Path(errors, f"rank{rank}.pickle"))
         raise
+
+
+def _read_errors(folder: Path) -> list[tuple[int, int, BaseException]]:
+    """The ranks' pickled errors (``(when, rank, exception)``); a file that cannot be
+    read is left out."""
+    out = []
+    for p in folder.glob("rank*.pickle"):
+        try:
+            out.append(pickle.loads(p.read_bytes()))
+        except (OSError, EOFError, pickle.UnpicklingError):
+            continue
+    return out
 
 
 def spawn(fn: Callable[..., Any], nproc: int, args: tuple[Any, ...]) -> None:
@@ -201,7 +216,7 @@ def spawn(fn: Callable[..., Any], nproc: int, args: tuple[Any, ...]) -> None:
         except mp.ProcessRaisedException:
             # the first error: the others are mostly ranks that lost it (gloo's
             # "Connection closed by peer", NCCL's timeouts)
-            errs = sorted(pickle.loads(p.read_bytes()) for p in Path(tmp).glob("rank*.pickle"))
+            errs = sorted(_read_errors(Path(tmp)))
             if not errs:
                 raise
             _, rank, exc = errs[0]
