@@ -422,7 +422,45 @@ def brute_force_metrics(
     outline = np.unique(np.concatenate([c.reshape(-1, 2) for c in contours]), axis=0)
     all_ev = np.stack([ex, ey], axis=1).astype(float)
     d_mod = np.array([np.min(np.sum((all_ev - o) ** 2, axis=1)) for o in outline])
-    return float(d_obs.mean()), float(d_mod.mean())
+    return trimmed(d_obs), trimmed(d_mod)
+
+
+def trimmed(d: np.ndarray) -> float:
+    """The mean without the largest 10 % (rounded down), the certificate's statistic."""
+    d = np.sort(d)
+    return float(d[: len(d) - int(len(d) * 0.1)].mean())
+
+
+def test_trimming_leaves_out_far_noise_clumps(
+    satty: targets.Target, scene: dict[str, np.ndarray]
+) -> None:
+    """A handful of filtered noise events far from the target (3 % of the region's
+    events, each > 60 px away) leave the certificate of the right pose unchanged."""
+    mask = scene["mask"].copy()
+    corr = certify.correct_keypoints(
+        scene["truth_px"], satty.landmarks_mm, K, mask, satty.vertices_mm, satty.triangles
+    )
+    base = certify.certify(corr, mask, satty.vertices_mm, satty.triangles, K, threshold_px2=1e9)
+    sil = certify.render_silhouette(
+        satty.vertices_mm, satty.triangles, corr.rotation, corr.translation_mm, K, SHAPE
+    )
+    ys, xs = np.nonzero(sil)
+    n_events = int(mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1].sum())
+    clumps = max(1, int(0.03 * n_events) // 9)
+    y0 = max(0, ys.min() - 70)
+    for k in range(clumps):  # 3×3 clumps along a row above the silhouette
+        x0 = xs.min() + 4 * k
+        mask[y0 : y0 + 3, x0 : x0 + 3] = True
+    noisy = certify.certify(corr, mask, satty.vertices_mm, satty.triangles, K, threshold_px2=1e9)
+    assert noisy.observation_px2 == pytest.approx(base.observation_px2, abs=2.0)
+    # the plain mean (an exact distance transform of the silhouette) rises by far more
+    gy, gx = 0.25 * (ys.max() - ys.min() + 1), 0.25 * (xs.max() - xs.min() + 1)
+    ey, ex = np.nonzero(mask)
+    inside = (ex >= xs.min() - gx) & (ex <= xs.max() + gx) & (ey >= ys.min() - gy)
+    inside &= ey <= ys.max() + gy
+    dist = cv2.distanceTransform((~sil).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    plain = float(np.mean(dist[ey[inside], ex[inside]].astype(float) ** 2))
+    assert plain > base.observation_px2 + 50.0
 
 
 @pytest.mark.parametrize("box", [None, [150.0, 80.5, 640.0, 600.0], [0.0, 0.0, 400.0, 719.0]])

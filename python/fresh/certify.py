@@ -852,6 +852,10 @@ def certify(
       the frame border are left out (there the frame, not the target, ends the
       silhouette).
 
+    Both means leave out the largest :data:`TRIM_SHARE` (10 %) of the squared
+    distances, so that a few clumps of noise events or an edge the motion did not show
+    do not decide alone.
+
     Parameters
     ----------
     correction : Correction
@@ -882,6 +886,21 @@ def certify(
     need = _integer("min_inliers", min_inliers, low=0)
     b = None if box is None else _box(box)
     return _certify(correction, mask, v, tri, k, thr, need, b)
+
+
+TRIM_SHARE = 0.1
+"""The share of the largest squared distances that :func:`certify`'s two means leave
+out: noise events that pass the filter in chance clumps (15-35 a frame at 0.5 % sensor
+noise, each far from the target) and short stretches of outline that no event shows
+would otherwise decide the certificate alone; a wrong pose moves most of the events and
+most of the outline, and stays far above the threshold."""
+
+
+def _trimmed_mean(values: F64, trim: float = TRIM_SHARE) -> float:
+    """The mean of ``values`` without their largest ``trim`` share."""
+    v = np.sort(np.asarray(values, dtype=np.float64).ravel())
+    keep = max(1, math.ceil(len(v) * (1.0 - trim)))
+    return float(v[:keep].mean())
 
 
 def _certify(
@@ -930,12 +949,12 @@ def _certify(
     wx0, wy0 = min(sx0, rx0), min(sy0, ry0)
     wx1, wy1 = max(sx1, rx1), max(sy1, ry1)
     to_sil = _distance_to(sil[wy0 : wy1 + 1, wx0 : wx1 + 1] > 0)
-    obs = float(np.mean(to_sil[ey - wy0, ex - wx0].astype(np.float64) ** 2))
+    obs = _trimmed_mean(to_sil[ey - wy0, ex - wx0].astype(np.float64) ** 2)
     outline = _off_border(_contour(sil), (h, w)).astype(np.intp)
     if len(outline) == 0:
         return no("the corrected silhouette has no outline inside the frame", obs)
     to_ev = _distance_to(mask)
-    mod = float(np.mean(to_ev[outline[:, 1], outline[:, 0]].astype(np.float64) ** 2))
+    mod = _trimmed_mean(to_ev[outline[:, 1], outline[:, 0]].astype(np.float64) ** 2)
     fails = []
     if inl < min_inliers:
         fails.append(f"{inl} inliers, {min_inliers} needed")
