@@ -9,7 +9,18 @@ from __future__ import annotations
 
 import argparse
 
-MODULES = ["bench", "benchmark", "calibrate", "dataset", "demo", "eval", "run", "synth", "train"]
+MODULES = [
+    "adapt",
+    "bench",
+    "benchmark",
+    "calibrate",
+    "dataset",
+    "demo",
+    "eval",
+    "run",
+    "synth",
+    "train",
+]
 
 
 def add_executor_arguments(
