@@ -40,6 +40,8 @@ import numpy.typing as npt
 from fresh.exceptions import FreshValueError
 
 __all__ = [
+    "ADAPTED_METHODS",
+    "ADAPTED_ROLES",
     "CALIBRATION_METHODS",
     "COLOR_ORDERS",
     "DEFAULT_MODELS_DIR",
@@ -59,6 +61,7 @@ __all__ = [
     "ModelContractError",
     "ModelInfo",
     "ScoreCalibration",
+    "adapted_roles",
     "available_providers",
     "calibrate_scores",
     "check_image",
@@ -184,7 +187,7 @@ class ModelInfo:
     accuracy : dict
         Measured accuracy (written by ``scripts/eval_models.py``), free form.
     extra : dict
-        Other ``fresh.*`` keys, kept as strings.
+        Other ``fresh.*`` keys, kept as strings (``adaptation``: :attr:`adaptation`).
     path : Path or None
         The file the model was read from (not part of the metadata).
     """
@@ -216,6 +219,30 @@ class ModelInfo:
         if self.pad_value == -1:
             pad = EVENT_BACKGROUND if self.channel == "event" else 0
             object.__setattr__(self, "pad_value", pad)
+
+    @property
+    def adaptation(self) -> dict[str, Any] | None:
+        """The record of a test-time-adapted model (``fresh.adaptation``: a JSON object
+        such as ``{"method": "rgb-uda", "from": "...-landmarks.onnx", "data": [...],
+        "settings": {...}}``, :data:`ADAPTED_METHODS`), or ``None`` for a model trained
+        on the synthetic images only. A value that is not a JSON object raises
+        :class:`ModelContractError` naming the file."""
+        raw = self.extra.get("adaptation")
+        if raw is None:
+            return None
+        try:
+            record = json.loads(raw) if isinstance(raw, str) else raw
+        except ValueError as e:
+            raise ModelContractError(
+                f"{self.path or '<metadata>'}: metadata key {METADATA_PREFIX}adaptation is "
+                f"not JSON: {e}"
+            ) from None
+        if not isinstance(record, dict):
+            raise ModelContractError(
+                f"{self.path or '<metadata>'}: metadata key {METADATA_PREFIX}adaptation must "
+                f"be a JSON object, got {type(record).__name__}"
+            )
+        return record
 
     @property
     def heatmap_size(self) -> tuple[int, int]:
@@ -1637,8 +1664,20 @@ MODEL_ROLES: tuple[str, ...] = (
     "landmarks_event_mc",
 )
 """The models a pipeline uses, by role (the fields of :class:`fresh.pipeline.
-PipelineModels`); the first three are required."""
+PipelineModels`); the first three are required. The adapted landmark models of
+:data:`ADAPTED_ROLES` come from a folder of their own."""
 REQUIRED_ROLES = MODEL_ROLES[:3]
+
+ADAPTED_METHODS: dict[str, Channel] = {"rgb-uda": "rgb", "event-zeta": "event"}
+"""The paper's test-time-adapted baselines (RGB-UDA, Event-ζ), each run with a landmark
+model fine-tuned on the unlabelled test images of one channel: method → that channel.
+Such a model's ``fresh.adaptation`` record (:attr:`ModelInfo.adaptation`) names its
+method."""
+ADAPTED_ROLES: dict[str, str] = {
+    "rgb-uda": "landmarks_rgb_uda",
+    "event-zeta": "landmarks_event_zeta",
+}
+"""The :class:`fresh.pipeline.PipelineModels` field of each adapted method's model."""
 
 
 def model_roles(
@@ -1650,8 +1689,8 @@ def model_roles(
     has none."""
     roles: dict[str, ModelInfo] = {}
     for info in pick_mc(infos, mc_dropout):
-        if info.target != target or info.path is None:
-            continue
+        if info.target != target or info.path is None or "adaptation" in info.extra:
+            continue  # an adapted model serves its own method only (adapted_roles)
         mc = info.kind == "landmarks" and info.mc_dropout
         roles.setdefault(f"{info.kind}_{info.channel}" + ("_mc" if mc else ""), info)
     missing = [r.replace("_", " ") for r in REQUIRED_ROLES if r not in roles]
@@ -1660,6 +1699,53 @@ def model_roles(
         raise FreshValueError(
             f"{where}: no {', '.join(missing)} model for target {target!r} (targets with "
             f"models: {', '.join(have) or 'none'})"
+        )
+    return roles
+
+
+def adapted_roles(
+    infos: Sequence[ModelInfo], target: str, *, where: str = "models"
+) -> dict[str, ModelInfo]:
+    """The adapted landmark model of each :data:`ADAPTED_ROLES` role for ``target``
+    among ``infos``: deterministic landmark models whose ``fresh.adaptation`` record
+    names one of :data:`ADAPTED_METHODS` (the first of each method). A model whose
+    channel is not its method's, or whose record names no method, raises
+    :class:`ModelContractError` naming the file; none for ``target`` raises naming
+    ``where``, the target and what it has."""
+    roles: dict[str, ModelInfo] = {}
+    for info in infos:
+        if info.target != target or info.path is None or info.kind != "landmarks":
+            continue
+        record = info.adaptation
+        if record is None or info.mc_dropout:
+            continue
+        method = record.get("method")
+        if not isinstance(method, str):
+            raise ModelContractError(
+                f"{info.path}: its {METADATA_PREFIX}adaptation record names no method "
+                f"(expected one of {', '.join(ADAPTED_METHODS)})"
+            )
+        if method not in ADAPTED_METHODS:
+            continue
+        if info.channel != ADAPTED_METHODS[method]:
+            raise ModelContractError(
+                f"{info.path}: adapted for {method}, a method of the "
+                f"{ADAPTED_METHODS[method]} channel, but it is a {info.channel} model"
+            )
+        roles.setdefault(ADAPTED_ROLES[method], info)
+    if not roles:
+
+        def what(m: ModelInfo) -> str:
+            rec = m.adaptation
+            how = "not adapted" if rec is None else f"adapted: {rec.get('method')}"
+            mc = " MC" if m.kind == "landmarks" and m.mc_dropout else ""
+            name = m.path.name if m.path is not None else "?"
+            return f"{name} ({m.target} {m.channel}{mc} {m.kind}, {how})"
+
+        have = "; ".join(what(m) for m in infos) or "no models"
+        raise FreshValueError(
+            f"{where}: no adapted landmark model ({METADATA_PREFIX}adaptation method "
+            f"{' or '.join(ADAPTED_METHODS)}) for target {target!r}; it has: {have}"
         )
     return roles
 
