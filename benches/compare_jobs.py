@@ -78,12 +78,12 @@ def run_serial(seqs: list[Path], out: Path, target: str) -> float:
 
 def run_job(ex: Any, seqs: list[Path], out: Path, target: str, range_frames: int) -> float:
     from fresh import jobs
-    from fresh.pipeline import ALL_METHODS, PipelineOptions
+    from fresh.pipeline import DEFAULT_METHODS, PipelineOptions
 
     t0 = time.perf_counter()
     tasks = []
     for s in seqs:
-        job = jobs.RunJob(s, out / s.name, target, ALL_METHODS, PipelineOptions())
+        job = jobs.RunJob(s, out / s.name, target, DEFAULT_METHODS, PipelineOptions())
         tasks += jobs.plan_run(job, range_frames=range_frames, executor=ex.name)
     jobs.run_tasks(ex, tasks, progress=False)
     return time.perf_counter() - t0

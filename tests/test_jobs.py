@@ -17,7 +17,7 @@ import pytest
 from fresh import jobs, synth
 from fresh.cli import main
 from fresh.exceptions import FreshValueError
-from fresh.pipeline import ALL_METHODS, PipelineModels, PipelineOptions
+from fresh.pipeline import DEFAULT_METHODS, PipelineModels, PipelineOptions
 from fresh.runner import run_sequence
 
 FRAMES = 10
@@ -60,7 +60,7 @@ def records(run: Path) -> list[dict[str, Any]]:
 def same_runs(a: Path, b: Path, names: list[str]) -> None:
     for name in names:
         ra, rb = records(a / name), records(b / name)
-        assert len(ra) == FRAMES * len(ALL_METHODS)
+        assert len(ra) == FRAMES * len(DEFAULT_METHODS)
         assert ra == rb, name
         ma = json.loads((a / name / "manifest.json").read_text())
         mb = json.loads((b / name / "manifest.json").read_text())
@@ -70,7 +70,7 @@ def same_runs(a: Path, b: Path, names: list[str]) -> None:
 def run_job(data: Path, out: Path, executor: jobs.Executor, range_frames: int) -> list[jobs.Task]:
     tasks = []
     for seq in sorted(data.iterdir()):
-        job = jobs.RunJob(seq, out / seq.name, TARGET, ALL_METHODS, PipelineOptions())
+        job = jobs.RunJob(seq, out / seq.name, TARGET, DEFAULT_METHODS, PipelineOptions())
         tasks += jobs.plan_run(job, range_frames=range_frames, executor=executor.name)
     jobs.run_tasks(executor, tasks, progress=False)
     return tasks
@@ -94,7 +94,7 @@ def test_a_job_gives_the_serial_records(
 
 def test_a_rerun_keeps_what_is_done(data: Path, serial: Path, tmp_path: Path) -> None:
     seq = sorted(data.iterdir())[0]
-    job = jobs.RunJob(seq, tmp_path / seq.name, TARGET, ALL_METHODS, PipelineOptions())
+    job = jobs.RunJob(seq, tmp_path / seq.name, TARGET, DEFAULT_METHODS, PipelineOptions())
     tasks = jobs.plan_run(job, range_frames=4)
     assert [t.key.split("/")[1] for t in tasks] == [
         "detect",
@@ -113,7 +113,7 @@ def test_a_rerun_keeps_what_is_done(data: Path, serial: Path, tmp_path: Path) ->
     same_runs(serial, tmp_path, [seq.name])
     assert jobs.plan_run(job, range_frames=4) == []
     # other options are another job: planned again, the stale parts cleared
-    other = jobs.RunJob(seq, job.out, TARGET, ALL_METHODS, PipelineOptions(alpha=0.3))
+    other = jobs.RunJob(seq, job.out, TARGET, DEFAULT_METHODS, PipelineOptions(alpha=0.3))
     assert len(jobs.plan_run(other, range_frames=4)) == 5
     assert len(jobs.plan_run(job, range_frames=4, force=True)) == 5
 

@@ -18,7 +18,7 @@ from fresh.exceptions import DatasetError, FreshValueError
 from fresh.models import Detection
 from fresh.overlays import write_overlays
 from fresh.pipeline import (
-    ALL_METHODS,
+    DEFAULT_METHODS,
     TRACKED,
     FrameInputs,
     FrameRecord,
@@ -57,7 +57,7 @@ def test_every_method_gives_a_record_per_frame(
     manifest, records = load_run(run)
     assert manifest["target"] == "proc-satty" and manifest["frames"] == FRAMES
     assert manifest["options"]["alpha"] == 0.2 and manifest["options"]["k_sigma"] == 3.0
-    for method in ALL_METHODS:
+    for method in DEFAULT_METHODS:
         frames = sorted(r["frame"] for r in records if r["method"] == method)
         assert frames == list(range(FRAMES))
     for method in TRACKED:  # the tracker's state: a pose on every frame once started
@@ -89,7 +89,7 @@ def test_every_method_gives_a_record_per_frame(
             assert r["branch"] in ("both", "rgb", "event") and r["reason"]
             assert r["u_rgb"] is not None and r["u_event"] is not None
     result = evaluate_run(manifest, records)
-    assert set(result.methods) == set(ALL_METHODS)
+    assert set(result.methods) == set(DEFAULT_METHODS)
     assert result.methods["ransac-fusion-track"].omega_3sigma is not None
     paths = write_report([result], tmp_path / "report")
     assert paths["table2.md"].read_text().count("proc-satty-2-close") >= 2
@@ -119,7 +119,7 @@ def test_parallel_frames_give_the_sequential_records(
         for w, seed in ((1, 0), (2, 0), (1, 1))
     ]
     (_, r1), (m2, r2), (_, r3) = (load_run(r) for r in runs)
-    assert m2["workers"] == 2 and len(r1) == len(r2) == FRAMES * len(ALL_METHODS)
+    assert m2["workers"] == 2 and len(r1) == len(r2) == FRAMES * len(DEFAULT_METHODS)
     for a, b in zip(r1, r2, strict=True):
         assert {k: v for k, v in a.items() if k != "times_s"} == {
             k: v for k, v in b.items() if k != "times_s"

@@ -1,5 +1,5 @@
 """The FRESH per-frame pipeline: detection with temporal gating, landmarks per channel,
-and the four synthetic-only methods of the paper.
+the four synthetic-only methods of the paper and its two test-time-adapted baselines.
 
 Per frame pair (RGB, event): the event detector gives a box, gated by the paper's Alg. 1
 (:class:`fresh.geometry.BoxGate`; the RGB detector is the fallback while the event
@@ -18,7 +18,11 @@ dropout samples from its MC twin); then
   puts their landmark are left out; a symmetric target's relabelling closest to the
   prediction is used), its pose entering the tracker with a covariance from its inliers
   and the MC-dropout uncertainty; the record is the tracker's state, so every frame after
-  the first measurement has a pose. It runs in frame order after the other methods.
+  the first measurement has a pose. It runs in frame order after the other methods;
+- ``rgb-uda`` and ``event-zeta`` (the paper's RGB-UDA and Event-ζ baselines): ``rgb-only``
+  and ``event-only`` with a landmark network adapted to the unlabelled test images
+  (:data:`fresh.models.ADAPTED_METHODS`; ``PipelineModels.landmarks_rgb_uda`` and
+  ``landmarks_event_zeta``, from a folder of adapted models). Run when asked for only.
 
 One inference pass serves every method. Every choice of the method is an option of
 :class:`PipelineOptions`: the defaults are the paper's hyperparameters with the fast
@@ -30,7 +34,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
@@ -42,7 +46,9 @@ from fresh import track as ftrack
 from fresh.exceptions import FreshValueError
 
 __all__ = [
+    "ADAPTED_METHODS",
     "ALL_METHODS",
+    "DEFAULT_METHODS",
     "LANDMARK_TOLERANCE_MM",
     "METHODS",
     "TRACKED",
@@ -53,6 +59,7 @@ __all__ = [
     "Pipeline",
     "PipelineModels",
     "PipelineOptions",
+    "check_adapted_models",
     "check_landmark_agreement",
 ]
 
@@ -65,7 +72,13 @@ TRACKED = {
 }
 """The tracked methods (:mod:`fresh.track`) and the per-frame method each builds on."""
 TRACK_METHODS = tuple(TRACKED)
-ALL_METHODS = METHODS + TRACK_METHODS
+ADAPTED_METHODS = ("rgb-uda", "event-zeta")
+"""The paper's test-time-adapted baselines, RGB-UDA and Event-ζ: ``rgb-only`` and
+``event-only`` with landmark networks fine-tuned on the unlabelled test images (they
+need adapted models, :data:`fresh.models.ADAPTED_ROLES`)."""
+DEFAULT_METHODS = METHODS + TRACK_METHODS
+"""What runs unless told otherwise: the paper's four and the tracked ones."""
+ALL_METHODS = DEFAULT_METHODS + ADAPTED_METHODS
 Method = Literal[
     "rgb-only",
     "event-only",
@@ -74,7 +87,14 @@ Method = Literal[
     "rgb-only-track",
     "event-only-track",
     "ransac-fusion-track",
+    "rgb-uda",
+    "event-zeta",
 ]
+_ADAPTED = {  # method → (its network's PipelineModels field, its channel)
+    "rgb-uda": ("landmarks_rgb_uda", "rgb"),
+    "event-zeta": ("landmarks_event_zeta", "event"),
+}
+_ADAPTED_FIELDS = tuple(name for name, _ in _ADAPTED.values())
 
 
 @dataclass(frozen=True)
@@ -191,8 +211,9 @@ class PipelineOptions:
 
 @dataclass
 class PipelineModels:
-    """The networks of one target. ``detector_rgb`` (fallback, Table 1) and the MC
-    twins (``ransac-fusion``) are optional."""
+    """The networks of one target. ``detector_rgb`` (fallback, Table 1), the MC twins
+    (``ransac-fusion``) and the adapted landmark networks (``rgb-uda``, ``event-zeta``;
+    :meth:`with_adapted`) are optional."""
 
     detector_event: Any
     landmarks_rgb: Any
@@ -200,6 +221,10 @@ class PipelineModels:
     detector_rgb: Any | None = None
     landmarks_rgb_mc: Any | None = None
     landmarks_event_mc: Any | None = None
+    landmarks_rgb_uda: Any | None = None
+    """``rgb-uda``'s RGB landmark network, adapted to the test images."""
+    landmarks_event_zeta: Any | None = None
+    """``event-zeta``'s event landmark network, adapted to the test images."""
 
     @classmethod
     def default(
@@ -264,16 +289,44 @@ class PipelineModels:
         *,
         threads: int | None = None,
         mc_dropout: str = "head",
+        adapted: Any | None = None,
     ) -> PipelineModels:
-        """:meth:`from_dir` of ``directory``, or :meth:`default` when it is ``None``."""
+        """:meth:`from_dir` of ``directory``, or :meth:`default` when it is ``None``;
+        with ``adapted``, a folder of adapted models, :meth:`with_adapted` of it."""
         if directory is None:
-            return cls.default(target, threads=threads, mc_dropout=mc_dropout)
-        return cls.from_dir(directory, target, threads=threads, mc_dropout=mc_dropout)
+            models = cls.default(target, threads=threads, mc_dropout=mc_dropout)
+        else:
+            models = cls.from_dir(directory, target, threads=threads, mc_dropout=mc_dropout)
+        if adapted is not None:
+            models = models.with_adapted(adapted, target, threads=threads)
+        return models
+
+    def with_adapted(
+        self, directory: Any, target: str, *, threads: int | None = None
+    ) -> PipelineModels:
+        """These models with the adapted landmark networks of ``target`` found in
+        ``directory`` (a models folder with an ``index.json``;
+        :func:`fresh.models.adapted_roles`): ``landmarks_rgb_uda`` and
+        ``landmarks_event_zeta``, each where the folder has one. Raises naming the
+        folder, the target and what it has when it has none."""
+        from pathlib import Path
+
+        from fresh import models
+
+        infos = models.list_models(Path(directory))
+        roles = models.adapted_roles(infos, target, where=str(directory))
+        loaded: dict[str, Any] = {}
+        for role, info in roles.items():
+            assert info.path is not None  # adapted_roles keeps files only
+            loaded[role] = models.LandmarkRegressor(info.path, threads=threads)
+        return replace(self, **loaded)
 
     def describe(self) -> dict[str, str | None]:
-        """Model paths for a run manifest."""
+        """Model paths for a run manifest (the adapted networks where there are some)."""
         return {
-            k: (None if v is None else str(getattr(v, "path", v))) for k, v in vars(self).items()
+            k: (None if v is None else str(getattr(v, "path", v)))
+            for k, v in vars(self).items()
+            if v is not None or k not in _ADAPTED_FIELDS
         }
 
 
@@ -371,6 +424,28 @@ def _l(v: Any) -> list[float] | None:
     return None if v is None else [float(x) for x in np.asarray(v).reshape(-1)]
 
 
+def check_adapted_models(methods: Iterable[str], models: Any) -> None:
+    """Raises :class:`FreshValueError` when one of ``methods`` is an adapted method
+    (:data:`ADAPTED_METHODS`) whose network ``models`` lacks (a
+    :class:`PipelineModels`, or a mapping of role to model or path), saying how to get
+    one."""
+    have = models if isinstance(models, Mapping) else vars(models)
+    missing = [m for m in ADAPTED_METHODS if m in methods and have.get(_ADAPTED[m][0]) is None]
+    if not missing:
+        return
+    what = "; ".join(
+        f"{m} needs an {_ADAPTED[m][1]} landmark network adapted to the test images "
+        f"(PipelineModels.{_ADAPTED[m][0]})"
+        for m in missing
+    )
+    how = " and ".join(f"`fresh adapt {m} ...`" for m in missing)
+    raise FreshValueError(
+        f"{what}. Adapt one with {how}, then pass the folder of adapted models: "
+        "fresh run --models-adapted DIR (PipelineModels.load(..., adapted=DIR), "
+        "PipelineModels.with_adapted)"
+    )
+
+
 LANDMARK_TOLERANCE_MM = 1.0
 """Largest difference (mm) between a landmark model's ``landmarks_3d`` and the
 sequence's that :class:`Pipeline` accepts."""
@@ -435,7 +510,9 @@ class Pipeline:
         Intrinsics of the aligned frames.
     options : PipelineOptions, optional
     methods : sequence of str, optional
-        Which of :data:`ALL_METHODS` to run (default all: the paper's four and the tracked ones).
+        Which of :data:`ALL_METHODS` to run (default :data:`DEFAULT_METHODS`: the paper's
+        four and the tracked ones; the adapted ones, :data:`ADAPTED_METHODS`, need the
+        adapted networks in ``models``).
     check_landmarks : bool
         Refuse models whose ``landmarks_3d`` (the points they were trained to find)
         differ from ``landmarks_3d`` by more than ``landmark_tolerance_mm``
@@ -471,7 +548,7 @@ class Pipeline:
             )
         self.K = np.ascontiguousarray(K, dtype=np.float64)
         self.options = options or PipelineOptions()
-        self.methods = tuple(ALL_METHODS if methods is None else methods)
+        self.methods = tuple(DEFAULT_METHODS if methods is None else methods)
         unknown = [m for m in self.methods if m not in ALL_METHODS]
         if unknown:
             raise FreshValueError(f"unknown methods {unknown}; expected some of {ALL_METHODS}")
@@ -490,18 +567,24 @@ class Pipeline:
         self.track_log: dict[str, list[tuple[int, list[ftrack.Measurement]]]] | None = (
             {m: [] for m in self.trackers} if keep_track_log else None
         )
+        check_adapted_models(self._frame_methods, models)
         z = len(self.landmarks_3d)
-        for name in ("landmarks_rgb", "landmarks_event"):
+        for name in ("landmarks_rgb", "landmarks_event", *_ADAPTED_FIELDS):
             net = getattr(models, name)
             n = getattr(getattr(net, "info", None), "num_landmarks", z)
             if n != z:
                 raise FreshValueError(f"{name} predicts {n} landmarks but landmarks_3d has {z}")
+        for name, channel in _ADAPTED.values():
+            got = getattr(getattr(getattr(models, name), "info", None), "channel", channel)
+            if got != channel:
+                raise FreshValueError(f"{name} must be an {channel} model, got a {got} one")
         if check_landmarks:
             for name in (
                 "landmarks_rgb",
                 "landmarks_event",
                 "landmarks_rgb_mc",
                 "landmarks_event_mc",
+                *_ADAPTED_FIELDS,
             ):
                 check_landmark_agreement(
                     getattr(getattr(models, name), "info", None),
@@ -597,17 +680,30 @@ class Pipeline:
         lm_r = m.landmarks_rgb.predict(frame.rgb, box)
         lm_e = m.landmarks_event.predict(frame.event, box)
         kp_r, kp_e = lm_r.keypoints, lm_e.keypoints
-        # rgb-only on the RGB detector's own box (an RGB-only system), when asked for
-        kp_r_only, rgb_only_box = kp_r, box
+        # rgb-only (and rgb-uda) on the RGB detector's own box (an RGB-only system),
+        # when asked for
+        rgb_only_box = box
         if (
             o.rgb_only_box == "rgb"
-            and "rgb-only" in self.methods
             and det_r is not None
             and det_r.box is not None
             and _has_area(det_r.box)
         ):
             rgb_only_box = det_r.box
+        kp_r_only = kp_r
+        if rgb_only_box is not box and "rgb-only" in self._frame_methods:
             kp_r_only = m.landmarks_rgb.predict(frame.rgb, rgb_only_box).keypoints
+        # the adapted networks' keypoints: rgb-uda on rgb-only's box, event-zeta on the
+        # gated one
+        kp_uda: Any = None
+        kp_zeta: Any = None
+        uda, zeta = m.landmarks_rgb_uda, m.landmarks_event_zeta
+        if "rgb-uda" in self._frame_methods:
+            assert uda is not None  # __init__ checked that the adapted nets are there
+            kp_uda = uda.predict(frame.rgb, rgb_only_box).keypoints
+        if "event-zeta" in self._frame_methods:
+            assert zeta is not None
+            kp_zeta = zeta.predict(frame.event, box).keypoints
         times["landmarks"] = time.perf_counter() - t0
 
         cmkd = geometry.cmkd(kp_r, kp_e)
@@ -651,6 +747,10 @@ class Pipeline:
                 r, branch = self._ransac(kp_r_only), "rgb"
             elif method == "event-only":
                 r, branch = self._ransac(kp_e), "event"
+            elif method == "rgb-uda":
+                r, branch = self._ransac(kp_uda), "rgb"
+            elif method == "event-zeta":
+                r, branch = self._ransac(kp_zeta), "event"
             elif method == "ransac-fusion-prime":
                 r = self._ransac(np.concatenate([kp_r, kp_e]), [0] * len(kp_r) + [1] * len(kp_e))
                 branch = "both"
@@ -674,17 +774,17 @@ class Pipeline:
             ipc = np.asarray(r.inliers_per_channel)
             n_rgb = int(ipc[0]) if len(ipc) > 0 else 0
             n_event = int(ipc[1]) if len(ipc) > 1 else 0
-            if method == "event-only":  # one channel: id 0 is the event channel here
+            if method in ("event-only", "event-zeta"):  # one channel: id 0 is the event one
                 n_rgb, n_event = 0, n_rgb
             rec_times = dict(times, fusion=time.perf_counter() - t0)
             own = common
-            if method == "rgb-only" and rgb_only_box is not box:
-                own = dict(
-                    common,
-                    bbox=_l(rgb_only_box),
-                    box_source="rgb-detector",
-                    keypoints_rgb=_l(kp_r_only),
-                )
+            if method in ("rgb-only", "rgb-uda"):
+                kp = kp_r_only if method == "rgb-only" else kp_uda
+                own = dict(common, keypoints_rgb=_l(kp))
+                if rgb_only_box is not box:
+                    own.update(bbox=_l(rgb_only_box), box_source="rgb-detector")
+            elif method == "event-zeta":
+                own = dict(common, keypoints_event=_l(kp_zeta))
             out[method] = FrameRecord(
                 method=method,
                 success=bool(r.success),

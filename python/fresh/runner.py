@@ -18,7 +18,7 @@ from typing import Any
 
 from fresh.exceptions import DatasetError, FreshValueError
 from fresh.pipeline import (
-    ALL_METHODS,
+    DEFAULT_METHODS,
     FrameInputs,
     FrameRecord,
     Pipeline,
@@ -116,7 +116,7 @@ def run_sequence(
     *,
     models: PipelineModels | None = None,
     target: str | None = None,
-    methods: Sequence[str] = ALL_METHODS,
+    methods: Sequence[str] = DEFAULT_METHODS,
     options: PipelineOptions | None = None,
     labels_override: Path | None = None,
     progress: bool = True,
@@ -273,8 +273,8 @@ def run_manifest(
 
 def run_fingerprint(manifest: dict[str, Any]) -> str:
     """A digest of what decides a run's records: the sequence (its label file's and
-    periods' bytes), the target, frames, methods, options, the model files' bytes, the
-    landmark check, smoothing and the fresh version."""
+    periods' bytes), the target, frames, methods, options, the model files' bytes (the
+    adapted models' included), the landmark check, smoothing and the fresh version."""
     import hashlib
 
     h = hashlib.sha256()

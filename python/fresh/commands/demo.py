@@ -64,10 +64,10 @@ def run(args: argparse.Namespace) -> int:
     paths = res["paths"]
     print()
     print(paths["table2.md"].read_text())
-    from fresh.pipeline import ALL_METHODS
+    from fresh.pipeline import DEFAULT_METHODS
 
     print("PnP failures per method (all demo sequences; for the tracker: frames without a pose):")
-    methods = ALL_METHODS
+    methods = DEFAULT_METHODS
     for m in methods:
         n = sum(r.methods[m].failures for r in res["results"] if m in r.methods)
         print(f"  {m:22s} {n}")
