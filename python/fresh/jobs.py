@@ -50,6 +50,8 @@ __all__ = [
     "RunJob",
     "SynthJob",
     "Task",
+    "adapted_models",
+    "check_job_models",
     "check_models",
     "detect_task",
     "estimate_task",
@@ -362,6 +364,8 @@ class RunJob:
     smooth: bool = False
     mc_dropout: str = "head"
     """Which MC twins (:data:`fresh.models.MC_DROPOUT_CHOICES`)."""
+    adapted_dir: Path | None = None
+    """The folder of adapted landmark models (``rgb-uda``, ``event-zeta``), if any."""
 
 
 _MODELS: dict[tuple[Any, ...], Any] = {}
@@ -379,11 +383,15 @@ def _setup(job: RunJob) -> tuple[Any, Any, Any]:
         labels_override=job.labels_override,
         labels_unit=job.labels_unit,  # type: ignore[arg-type]
     )
-    mkey = (job.models_dir, job.target, job.mc_dropout)
+    mkey = (job.models_dir, job.target, job.mc_dropout, job.adapted_dir)
     models = _MODELS.get(mkey)
     if models is None:
         models = PipelineModels.load(
-            job.models_dir, job.target, threads=1, mc_dropout=job.mc_dropout
+            job.models_dir,
+            job.target,
+            threads=1,
+            mc_dropout=job.mc_dropout,
+            adapted=job.adapted_dir,
         )
         _MODELS.clear()  # one target's models at a time per worker
         _MODELS[mkey] = models
@@ -633,6 +641,17 @@ def check_models(
     return {r: (str(roles[r].path) if r in roles else None) for r in MODEL_ROLES}
 
 
+def adapted_models(adapted_dir: Path, target: str) -> dict[str, str]:
+    """The adapted landmark model files of ``target`` in ``adapted_dir`` by role
+    (:data:`fresh.models.ADAPTED_ROLES`), as :meth:`fresh.pipeline.PipelineModels.
+    with_adapted` picks them, without loading them; raises naming the folder and what
+    it has when it has none for ``target``."""
+    from fresh.models import adapted_roles, list_models
+
+    roles = adapted_roles(list_models(Path(adapted_dir)), target, where=str(adapted_dir))
+    return {r: str(info.path) for r, info in roles.items()}
+
+
 def targets_with_models(models_dir: Path | None) -> list[str]:
     """The targets that ``models_dir`` (``None``: the shipped models) has an event
     detector and both landmark models for."""
@@ -640,13 +659,28 @@ def targets_with_models(models_dir: Path | None) -> list[str]:
     for info in _model_infos(models_dir):
         if info.path is None or (info.kind == "landmarks" and info.mc_dropout):
             continue
+        if "adaptation" in info.extra:  # serves its adapted method only
+            continue
         roles.setdefault(info.target, set()).add(f"{info.kind}_{info.channel}")
     want = {"detector_event", "landmarks_rgb", "landmarks_event"}
     return sorted(t for t, r in roles.items() if want <= r)
 
 
+def check_job_models(job: RunJob) -> dict[str, str | None]:
+    """The model files of ``job`` by role, as its pipeline loads them
+    (:func:`check_models`, and :func:`adapted_models` of its ``adapted_dir``), without
+    loading them; raises what is missing, an adapted method's model included."""
+    from fresh.pipeline import check_adapted_models
+
+    paths = check_models(job.models_dir, job.target, job.mc_dropout)
+    if job.adapted_dir is not None:
+        paths.update(adapted_models(job.adapted_dir, job.target))
+    check_adapted_models(job.methods, paths)
+    return paths
+
+
 def _model_paths(job: RunJob) -> Any:
-    return _ModelPaths(check_models(job.models_dir, job.target, job.mc_dropout))
+    return _ModelPaths(check_job_models(job))
 
 
 def _finished(out: Path) -> str | None:

@@ -18,7 +18,7 @@ import argparse
 from pathlib import Path
 
 from fresh.commands import add_executor_arguments
-from fresh.commands.run import add_method_arguments
+from fresh.commands.run import add_adapted_argument, add_method_arguments
 
 NAME = "benchmark"
 HELP = "the paper's benchmark: make the test sequences, run every method, write Tables 1 and 2"
@@ -51,6 +51,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         "--data", type=Path, help="folder of the sequences (default OUT/data), made there"
     )
     parser.add_argument("--models", type=Path, help="folder of models with an index.json")
+    add_adapted_argument(parser)
     add_method_arguments(parser)
     parser.add_argument(
         "--range-frames", type=int, default=None, metavar="N", help="frames per run task"
@@ -63,10 +64,9 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fresh import jobs
-    from fresh.commands.run import mc_dropout_from_args, options_from_args
+    from fresh.commands.run import mc_dropout_from_args, methods_from_args, options_from_args
     from fresh.evaluation import write_report
     from fresh.exceptions import FreshValueError
-    from fresh.pipeline import ALL_METHODS
     from fresh.runner import default_workers
 
     for t in args.trajectories:
@@ -80,33 +80,34 @@ def run(args: argparse.Namespace) -> int:
     targets = args.targets or jobs.targets_with_models(args.models)
     if not targets:
         raise FreshValueError(f"{args.models or 'the shipped models'}: no target has models")
-    methods = tuple(ALL_METHODS if not args.method or "all" in args.method else args.method)
+    methods = {t: methods_from_args(args, t) for t in targets}
     options = options_from_args(args)
     data = args.data or args.out / "data"
     range_frames = args.range_frames or jobs.DEFAULT_RANGE_FRAMES
     workers = args.workers or (default_workers() if args.executor == "local" else None)
-
-    synth_jobs = []
-    for target in targets:
-        # before any work: every target has models
-        jobs.check_models(args.models, target, mc_dropout_from_args(args))
-        for d in args.distances:
-            for t in args.trajectories:
-                spec = {"trajectory": int(t), "distance": d, "frames": args.frames}
-                spec["seed"] = args.data_seed
-                synth_jobs.append(jobs.SynthJob(data, target, "test", spec))
 
     def run_job(name: str, target: str) -> jobs.RunJob:
         return jobs.RunJob(
             sequence=data / name,
             out=args.out / "runs" / name,
             target=target,
-            methods=methods,
+            methods=methods[target],
             options=options,
             models_dir=args.models,
             smooth=args.smooth,
             mc_dropout=mc_dropout_from_args(args),
+            adapted_dir=args.models_adapted,
         )
+
+    synth_jobs = []
+    for target in targets:
+        # before any work: every target has models (the adapted methods' included)
+        jobs.check_job_models(run_job(str(target), target))
+        for d in args.distances:
+            for t in args.trajectories:
+                spec = {"trajectory": int(t), "distance": d, "frames": args.frames}
+                spec["seed"] = args.data_seed
+                synth_jobs.append(jobs.SynthJob(data, target, "test", spec))
 
     synth_tasks, kept = jobs.plan_synth(synth_jobs, force=args.force)
     by_name = {t.group: t for t in synth_tasks}
@@ -137,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
             jobs.run_tasks(ex, tasks, progress=not args.quiet, desc="fresh benchmark", groups=done)
         ev = jobs.plan_eval(run_dirs, rho=10.0, sigma_deg=10.0)
         scored = jobs.run_tasks(ex, ev, progress=False)
-    paths = write_report([scored[t.key] for t in ev], args.out / "report", list(methods))
+    every = list(dict.fromkeys(m for t in targets for m in methods[t]))
+    paths = write_report([scored[t.key] for t in ev], args.out / "report", every)
     print(paths["table2.md"].read_text())
     print(paths["table1.md"].read_text())
     print(

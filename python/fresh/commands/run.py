@@ -12,7 +12,7 @@ if TYPE_CHECKING:
 from fresh.commands import add_executor_arguments
 
 NAME = "run"
-HELP = "run the pose pipeline (every method by default) on FRESH-layout sequences"
+HELP = "run the pose pipeline (the paper's methods by default) on FRESH-layout sequences"
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -27,6 +27,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         "under it, named as the sequence)",
     )
     parser.add_argument("--models", type=Path, help="folder of models with an index.json")
+    add_adapted_argument(parser)
     parser.add_argument("--target", help="target name (default: from the sequence name)")
     add_method_arguments(parser)
     parser.add_argument(
@@ -72,24 +73,62 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(func=run)
 
 
+METHOD_CHOICES = (
+    "rgb-only",
+    "event-only",
+    "ransac-fusion-prime",
+    "ransac-fusion",
+    "rgb-only-track",
+    "event-only-track",
+    "ransac-fusion-track",
+    "rgb-uda",
+    "event-zeta",
+    "all",
+)
+"""What ``--method`` takes: :data:`fresh.pipeline.ALL_METHODS` and ``all``."""
+
+
+def _method_list(text: str) -> list[str]:
+    """One ``--method`` value: a method or a comma-separated list of them."""
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError(
+            f"expected a method or a comma-separated list, got {text!r}"
+        )
+    bad = [t for t in items if t not in METHOD_CHOICES]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown method{'s' if len(bad) > 1 else ''} {', '.join(map(repr, bad))} "
+            f"(choose from {', '.join(METHOD_CHOICES)})"
+        )
+    return items
+
+
+def add_adapted_argument(parser: argparse.ArgumentParser) -> None:
+    """``--models-adapted``, shared by ``fresh run`` and ``fresh benchmark``."""
+    parser.add_argument(
+        "--models-adapted",
+        type=Path,
+        metavar="DIR",
+        help="folder of adapted landmark models with an index.json (models whose "
+        "fresh.adaptation record names rgb-uda or event-zeta), for the methods rgb-uda and "
+        "event-zeta; without --method the run adds those it has models for",
+    )
+
+
 def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     """``--method`` and the method's choices (``--paper``, ``--preset``, ...), shared by
     ``fresh run`` and ``fresh benchmark``; :func:`options_from_args` reads them."""
     parser.add_argument(
         "--method",
-        action="append",
-        choices=[
-            "rgb-only",
-            "event-only",
-            "ransac-fusion-prime",
-            "ransac-fusion",
-            "rgb-only-track",
-            "event-only-track",
-            "ransac-fusion-track",
-            "all",
-        ],
-        help="method to run (repeatable; default all: the paper's four and the tracked "
-        "ones, *-track: the same with a pose tracker over the frames)",
+        action="extend",
+        type=_method_list,
+        metavar="METHOD[,METHOD...]",
+        help="methods to run, repeatable or comma-separated: "
+        f"{', '.join(METHOD_CHOICES[:-1])}. Default all: the paper's four and the "
+        "tracked ones (*-track: the same with a pose tracker over the frames), and with "
+        "--models-adapted the adapted ones it has models for (rgb-uda, event-zeta: "
+        "rgb-only and event-only with landmark networks adapted to the test images)",
     )
     parser.add_argument(
         "--smooth",
@@ -189,6 +228,25 @@ def options_from_args(args: argparse.Namespace) -> PipelineOptions:
     return base(**{k: v for k, v in overrides.items() if v is not None})
 
 
+def methods_from_args(args: argparse.Namespace, target: str) -> tuple[str, ...]:
+    """The methods of ``--method`` for ``target``: those named, in order; none or
+    ``all``: :data:`fresh.pipeline.DEFAULT_METHODS` and, with ``--models-adapted``, the
+    adapted methods whose models that folder has for ``target``."""
+    from fresh import jobs
+    from fresh.models import ADAPTED_ROLES
+    from fresh.pipeline import ADAPTED_METHODS, DEFAULT_METHODS
+
+    asked = list(dict.fromkeys(args.method or []))
+    if asked and "all" not in asked:
+        return tuple(asked)
+    methods = list(DEFAULT_METHODS)
+    if args.models_adapted is not None:
+        found = jobs.adapted_models(args.models_adapted, target)
+        methods += [m for m in ADAPTED_METHODS if ADAPTED_ROLES[m] in found]
+    methods += [m for m in asked if m != "all" and m not in methods]
+    return tuple(methods)
+
+
 def mc_dropout_from_args(args: argparse.Namespace) -> str:
     """``--mc-dropout``, else ``trained`` under ``--paper``, else ``head``."""
     return args.mc_dropout or ("trained" if args.paper else "head")
@@ -197,10 +255,9 @@ def mc_dropout_from_args(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     from fresh import jobs
     from fresh.exceptions import FreshValueError
-    from fresh.pipeline import ALL_METHODS, PipelineModels
+    from fresh.pipeline import PipelineModels
     from fresh.runner import default_workers, guess_target, model_threads, run_sequence
 
-    methods = list(ALL_METHODS) if not args.method or "all" in args.method else args.method
     options = options_from_args(args)
     workers = args.workers or default_workers()
     if workers < 1:
@@ -209,12 +266,14 @@ def run(args: argparse.Namespace) -> int:
     names = [s.name for s in args.sequence]
     if len(set(names)) != len(names):
         raise FreshValueError("fresh run: two of the sequences have the same folder name")
-    todo = [
-        jobs.RunJob(
+    todo = []
+    for seq in args.sequence:
+        target = args.target or guess_target(seq)
+        job = jobs.RunJob(
             sequence=seq,
             out=args.out / seq.name if several else args.out,
-            target=args.target or guess_target(seq),
-            methods=tuple(methods),
+            target=target,
+            methods=methods_from_args(args, target),
             options=options,
             models_dir=args.models,
             labels_override=args.override,
@@ -223,9 +282,9 @@ def run(args: argparse.Namespace) -> int:
             check_landmarks=not args.allow_landmark_mismatch,
             smooth=args.smooth,
             mc_dropout=mc_dropout_from_args(args),
+            adapted_dir=args.models_adapted,
         )
-        for seq in args.sequence
-    ]
+        todo.append(job)
     range_frames = args.range_frames or jobs.DEFAULT_RANGE_FRAMES
     tasks: list[jobs.Task] = []
     kept = []
@@ -244,14 +303,18 @@ def run(args: argparse.Namespace) -> int:
         job = todo[0]
         threads = model_threads(workers, args.threads)
         models = PipelineModels.load(
-            job.models_dir, job.target, threads=threads, mc_dropout=job.mc_dropout
+            job.models_dir,
+            job.target,
+            threads=threads,
+            mc_dropout=job.mc_dropout,
+            adapted=job.adapted_dir,
         )
         out = run_sequence(
             job.sequence,
             job.out,
             models=models,
             target=job.target,
-            methods=methods,
+            methods=job.methods,
             options=options,
             labels_override=job.labels_override,
             progress=not args.quiet,
