@@ -10,7 +10,14 @@ import pytest
 
 from fresh import dataset, geometry
 from fresh.cli import main
-from fresh.evaluation import evaluate_run, load_run, write_report
+from fresh.evaluation import (
+    TABLE2_NOTE,
+    MethodResult,
+    SequenceResult,
+    evaluate_run,
+    load_run,
+    write_report,
+)
 
 N = 10
 # Frame i: translation error (mm) and rotation error (deg) chosen by hand.
@@ -164,8 +171,110 @@ def test_report_and_cli_write_tables_and_figures(
         for ext in ("md", "csv", "tex"):
             assert paths[f"{name}.{ext}"].stat().st_size > 0
     md = paths["table2.md"].read_text()
-    assert "| Ω | satty-9-close | 0.60 | 0.60 | 0.70 |" in md
+    # RANSAC-fusion's cells (0.70, 0.60: mean 0.65) beat RGB-only's (0.60, 0.60): bold,
+    # and † as the best of the synthetic-only methods (both are)
+    assert "| Ω | satty-9-close | 0.60 | 0.60 | **0.70** † | **0.60** † |" in md
+    assert md.rstrip().endswith(TABLE2_NOTE)
+    assert "| PnP failures | satty-9-close | 1 |  | 0 |  |" in md  # no marks there
+    assert "0.60,0.60,0.70,0.60" in paths["table2.csv"].read_text()  # the CSV: plain values
     assert paths["figure:satty-9-close"].stat().st_size > 10_000
     assert main(["eval", str(run), "--out", str(tmp_path / "r2")]) == 0
     assert "PnP failures" in capsys.readouterr().out
     assert geometry.success_rate(np.array([1.0, 20.0]), 10.0) == 0.5
+
+
+def _result(name: str, rates: dict[str, tuple[float, float | None]]) -> SequenceResult:
+    """A scored sequence with the given (all frames, Ψ frames) rates per method, the
+    same for Ω and Θ."""
+    z = np.zeros(3)
+    methods = {
+        m: MethodResult(
+            method=m,
+            omega=z,
+            theta_deg=z,
+            failed=np.zeros(3, dtype=bool),
+            Omega=a,
+            Theta=a,
+            Omega_psi=p,
+            Theta_psi=p,
+            kelvins=0.1,
+            kelvins_spec2021=0.1,
+            u_rgb=z,
+            u_event=z,
+            branches=["rgb"] * 3,
+        )
+        for m, (a, p) in rates.items()
+    }
+    no = np.zeros(3, dtype=bool)
+    return SequenceResult(name=name, num_frames=3, methods=methods, harsh=no, low_motion=no)
+
+
+SIX = ["ransac-fusion", "event-only", "ransac-fusion-prime", "rgb-only", "event-zeta", "rgb-uda"]
+
+
+def test_table2_is_in_the_papers_order_and_marks_the_papers_way(tmp_path: Path) -> None:
+    """Bold: the best mean of a method's two cells in the row; †/green: the best of the
+    four synthetic-only methods. The adapted RGB-UDA is best overall on seq-a but not
+    on seq-b; on seq-b RANSAC-fusion and RANSAC-fusion' tie for the green cell; Event-ζ
+    has no Ψ cell on seq-c: its all-frames cell counts alone."""
+    a = _result(
+        "seq-a",
+        {
+            "rgb-uda": (0.90, 0.80),  # 0.85: best of the row
+            "event-zeta": (0.50, 0.50),
+            "rgb-only": (0.40, 0.30),
+            "event-only": (0.60, 0.70),  # 0.65: best synthetic-only
+            "ransac-fusion-prime": (0.60, 0.60),
+            "ransac-fusion": (0.70, 0.50),
+        },
+    )
+    b = _result(
+        "seq-b",
+        {
+            "rgb-uda": (0.10, 0.10),
+            "event-zeta": (0.20, 0.20),
+            "rgb-only": (0.30, 0.30),
+            "event-only": (0.40, 0.40),
+            "ransac-fusion-prime": (0.50, 0.70),  # 0.60, tied: both best of the row
+            "ransac-fusion": (0.60, 0.60),
+        },
+    )
+    c = _result("seq-c", {"event-zeta": (0.93, None), "rgb-only": (0.90, 1.00)})
+    paths = write_report([a, b, c], tmp_path, SIX)  # any order given: the paper's
+    md = paths["table2.md"].read_text().splitlines()
+    titles = ["RGB-UDA", "Event-ζ", "RGB-only", "Event-only", "RANSAC-fusion'", "RANSAC-fusion"]
+    assert md[0] == "| metric | sequence | " + " | ".join(f"{t} | {t} Ψ" for t in titles) + " |"
+    rows = {(r.split(" | ")[0][2:], r.split(" | ")[1]): r for r in md[2:] if r.startswith("| ")}
+    for metric in ("Ω", "Θ"):
+        assert rows[metric, "seq-a"] == (
+            f"| {metric} | seq-a | **0.90** | **0.80** | 0.50 | 0.50 | 0.40 | 0.30 "
+            "| 0.60 † | 0.70 † | 0.60 | 0.60 | 0.70 | 0.50 |"
+        )
+        assert rows[metric, "seq-b"] == (
+            f"| {metric} | seq-b | 0.10 | 0.10 | 0.20 | 0.20 | 0.30 | 0.30 | 0.40 | 0.40 "
+            "| **0.50** † | **0.70** † | **0.60** † | **0.60** † |"
+        )
+        # seq-c: Event-ζ's 0.93 alone against RGB-only's (0.90 + 1.00) / 2
+        assert rows[metric, "seq-c"] == (
+            f"| {metric} | seq-c | – | – | 0.93 | – | **0.90** † | **1.00** † "
+            "| – | – | – | – | – | – |"
+        )
+        # averages: RANSAC-fusion' (0.55, 0.65) and RANSAC-fusion (0.65, 0.55) tie
+        assert rows[metric, "average"] == (
+            f"| {metric} | average | 0.50 | 0.45 | 0.54 | 0.35 | 0.53 | 0.53 | 0.50 | 0.55 "
+            "| **0.55** † | **0.65** † | **0.65** † | **0.55** † |"
+        )
+    assert md[-1] == TABLE2_NOTE
+    assert not any("**" in r or "†" in r for r in md if r.startswith(("| Kelvins", "| PnP")))
+    tex = paths["table2.tex"].read_text()
+    assert tex.startswith("% bold: best of the row; green cells") and "xcolor" in tex.split("\n")[0]
+    seq_a = next(line for line in tex.splitlines() if line.startswith("Ω & seq-a"))
+    cells = seq_a.removesuffix(r" \\").split(" & ")
+    assert cells[2:4] == [r"\textbf{0.90}", r"\textbf{0.80}"]
+    assert cells[8:10] == [r"\cellcolor{green!20}0.60", r"\cellcolor{green!20}0.70"]
+    assert not any("textbf" in x or "cellcolor" in x for x in cells[4:8] + cells[10:])
+    seq_b = next(line for line in tex.splitlines() if line.startswith("Θ & seq-b"))
+    assert seq_b.count(r"\cellcolor{green!20}\textbf{") == 4
+    # the CSV keeps the plain values
+    csv_text = paths["table2.csv"].read_text()
+    assert "**" not in csv_text and "†" not in csv_text and "cellcolor" not in csv_text

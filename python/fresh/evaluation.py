@@ -15,6 +15,12 @@ A run made with ``--max-frames`` is scored on the frames it covers. Table 1's
 "Event-only w. Alg. 1" replays Alg. 1 on the event detector's boxes alone; the boxes the
 pipeline used (Alg. 1 with the RGB detector as fallback at the start) are their own
 column, with the share of frames that took the RGB box.
+
+The methods are in the paper's order: its test-time-adapted baselines (RGB-UDA,
+Event-ζ), its four synthetic-only methods, then the tracked ones. Table 2 marks each Ω
+and Θ row the paper's way: the method whose mean of its two cells (all frames, Ψ frames)
+is the row's largest in bold, and the largest of the synthetic-only methods as the
+paper's green cell (``†`` in Markdown, ``\\cellcolor{green!20}`` in LaTeX).
 """
 
 from __future__ import annotations
@@ -32,16 +38,22 @@ import numpy.typing as npt
 
 from fresh import geometry
 from fresh.exceptions import DatasetError
+from fresh.pipeline import METHODS as SYNTHETIC_ONLY
 
 __all__ = [
+    "METHOD_TITLES",
     "MethodResult",
     "SequenceResult",
     "evaluate_run",
     "load_run",
+    "report_methods",
+    "table2_marks",
     "write_report",
 ]
 
 METHOD_TITLES = {
+    "rgb-uda": "RGB-UDA",
+    "event-zeta": "Event-ζ",
     "rgb-only": "RGB-only",
     "event-only": "Event-only",
     "ransac-fusion-prime": "RANSAC-fusion'",
@@ -50,6 +62,12 @@ METHOD_TITLES = {
     "event-only-track": "Event-only + tracker",
     "ransac-fusion-track": "RANSAC-fusion + tracker",
 }
+"""Each method's title in the tables and figures, in the paper's order (Table 2's
+columns), the tracked methods after."""
+TABLE2_NOTE = (
+    "bold: best of the row; †: best of the synthetic-only methods (the paper's green cells)"
+)
+"""The line under Table 2 (Markdown) that explains its marks."""
 
 
 @dataclass
@@ -219,7 +237,8 @@ def evaluate_run(
             branches=[str(r.get("branch", "")) for r in recs],
             **_track_bounds(recs),
         )
-        if not detection and method != "rgb-only":  # rgb-only may crop its own box
+        # rgb-only and rgb-uda may crop their own box (--rgb-only-box rgb)
+        if not detection and method not in ("rgb-only", "rgb-uda"):
             gt = labels.bbox[:n].astype(np.float64)
 
             def boxes(
@@ -273,10 +292,24 @@ def _fmt(v: float | None, digits: int = 2) -> str:
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
-def _table(header: list[str], rows: list[list[str]], kind: str) -> str:
+Marks = dict[tuple[int, int], set[str]]
+"""Table cells to mark, by (row, column): ``"bold"`` and/or ``"green"``."""
+
+
+def _table(header: list[str], rows: list[list[str]], kind: str, marks: Marks | None = None) -> str:
+    marks = marks or {}
     if kind == "md":
+
+        def md(i: int, j: int, c: str) -> str:
+            m = marks.get((i, j), set())
+            c = f"**{c}**" if "bold" in m else c
+            return f"{c} †" if "green" in m else c
+
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        lines += [
+            "| " + " | ".join(md(i, j, c) for j, c in enumerate(r)) + " |"
+            for i, r in enumerate(rows)
+        ]
         return "\n".join(lines) + "\n"
     if kind == "tex":
         cols = "l" + "c" * (len(header) - 1)
@@ -284,16 +317,31 @@ def _table(header: list[str], rows: list[list[str]], kind: str) -> str:
         def esc(s: str) -> str:
             return s.replace("_", r"\_").replace("%", r"\%").replace("Ψ", r"$\Psi$")
 
+        def tex(i: int, j: int, c: str) -> str:
+            m = marks.get((i, j), set())
+            c = esc(c)
+            c = r"\textbf{" + c + "}" if "bold" in m else c
+            return r"\cellcolor{green!20}" + c if "green" in m else c
+
         body = [
             r"\begin{tabular}{" + cols + "}",
             r"\hline",
             " & ".join(map(esc, header)) + r" \\",
             r"\hline",
         ]
-        body += [" & ".join(map(esc, r)) + r" \\" for r in rows]
+        body += [
+            " & ".join(tex(i, j, c) for j, c in enumerate(r)) + r" \\" for i, r in enumerate(rows)
+        ]
         body += [r"\hline", r"\end{tabular}"]
         return "\n".join(body) + "\n"
     raise ValueError(kind)
+
+
+def report_methods(methods: Sequence[str]) -> list[str]:
+    """``methods`` in the paper's order (:data:`METHOD_TITLES`'s), others after as
+    given."""
+    known = [m for m in METHOD_TITLES if m in methods]
+    return known + [m for m in dict.fromkeys(methods) if m not in METHOD_TITLES]
 
 
 def table2_rows(
@@ -339,6 +387,44 @@ def table2_rows(
                 row += ["–" if v is None else (str(v) if isinstance(v, int) else f"{v:.3f}"), ""]
             rows.append(row)
     return header, rows
+
+
+def table2_marks(rows: Sequence[Sequence[str]], methods: Sequence[str]) -> Marks:
+    """The paper's marks of Table 2 (:func:`table2_rows`' rows, methods in the same
+    order), per Ω and Θ row, the average rows included: both cells of the method whose
+    mean of its two cells (all frames and Ψ frames; without a Ψ cell, the all-frames cell)
+    is the row's largest are bold, and both cells of the largest among the synthetic-only
+    methods present (:data:`fresh.pipeline.METHODS`) are the paper's green cells. The
+    values are compared as printed; tied methods are all marked, a "–" cell never is."""
+
+    def value(c: str) -> float | None:
+        try:
+            return float(c)
+        except ValueError:
+            return None
+
+    marks: Marks = {}
+    for i, row in enumerate(rows):
+        if row[0] not in ("Ω", "Θ"):
+            continue
+        scores: dict[int, float] = {}
+        for j in range(len(methods)):
+            a, p = value(row[2 + 2 * j]), value(row[3 + 2 * j])
+            if a is not None:
+                scores[j] = a if p is None else (a + p) / 2
+        for mark, among in (
+            ("bold", list(scores)),
+            ("green", [j for j in scores if methods[j] in SYNTHETIC_ONLY]),
+        ):
+            if not among:
+                continue
+            best = max(scores[j] for j in among)
+            for j in among:
+                if scores[j] >= best - 1e-9:
+                    for col in (2 + 2 * j, 3 + 2 * j):
+                        if value(row[col]) is not None:
+                            marks.setdefault((i, col), set()).add(mark)
+    return marks
 
 
 def table1_rows(results: Sequence[SequenceResult]) -> tuple[list[str], list[list[str]]]:
@@ -401,6 +487,8 @@ def plot_sequence(
     fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
     frames = np.arange(result.num_frames)
     colors = {
+        "rgb-uda": "gold",
+        "event-zeta": "navy",
         "rgb-only": "tab:orange",
         "event-only": "tab:blue",
         "ransac-fusion-prime": "tab:olive",
@@ -466,23 +554,33 @@ def write_report(
     results: Sequence[SequenceResult], out: Path, methods: Sequence[str] | None = None
 ) -> dict[str, Path]:
     """Writes Table 1 and Table 2 as Markdown, CSV and LaTeX, and one figure per
-    sequence; returns the paths by name."""
+    sequence; returns the paths by name. The methods (default: those of the results)
+    are in the paper's order (:func:`report_methods`); Table 2's Markdown and LaTeX carry
+    its marks (:func:`table2_marks`), the CSV the plain values."""
     out.mkdir(parents=True, exist_ok=True)
     if methods is None:
         seen: list[str] = []
         for r in results:
             seen += [m for m in r.methods if m not in seen]
-        methods = [m for m in METHOD_TITLES if m in seen] + [
-            m for m in seen if m not in METHOD_TITLES
-        ]
+        methods = seen
+    methods = report_methods(methods)
     paths: dict[str, Path] = {}
     for name, (header, rows) in (
         ("table1", table1_rows(results)),
         ("table2", table2_rows(results, methods)),
     ):
+        marks = table2_marks(rows, methods) if name == "table2" else None
         for kind in ("md", "tex"):
             p = out / f"{name}.{kind}"
-            p.write_text(_table(header, rows, kind))
+            text = _table(header, rows, kind, marks)
+            if name == "table2" and kind == "md":
+                text += f"\n{TABLE2_NOTE}\n"
+            elif name == "table2":
+                text = (
+                    "% bold: best of the row; green cells (\\cellcolor, needs "
+                    "\\usepackage[table]{xcolor}): best of the synthetic-only methods\n" + text
+                )
+            p.write_text(text)
             paths[f"{name}.{kind}"] = p
         p = out / f"{name}.csv"
         with p.open("w", newline="") as f:
