@@ -127,3 +127,34 @@ def test_adapt_refuses_what_it_cannot_adapt(
     # a bad learning-rate list
     assert main(["adapt", "event-zeta", *common, "--lr", "1e-4,x"]) == 1
     assert "--lr" in capsys.readouterr().err
+
+
+def test_event_zeta_trains_on_certified_frames_with_the_paper_schedule(
+    tiny: tuple[Path, Path], tmp_path: Path
+) -> None:
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    torch.set_num_threads(1)
+    import fresh.models as fm
+
+    test, _ = tiny
+    out = tmp_path / "adapted"
+    code = main(["adapt", "event-zeta", "--target", "proc-satty", "--data", str(test),
+                 "--out", str(out), "--epochs", "2", "--quiet"])  # fmt: skip
+    assert code == 0
+    path = out / "proc-satty-event-landmarks-event-zeta.onnx"
+    info = fm.read_info(path)
+    rec = json.loads(info.extra["adaptation"])
+    assert rec["method"] == "event-zeta" and info.channel == "event"
+    s = rec["settings"]
+    assert s["noise_confidence"] == 0.96 and s["cert_threshold_px2"] == 100.0
+    assert s["cert_factor"] == 0.975 and s["batch"] == 12
+    log = _log(out / "run-proc-satty-event-zeta")
+    labels = [e for e in log if e["event"] == "pseudo_labels"]
+    assert [e["threshold_px2"] for e in labels] == pytest.approx([100.0, 97.5])
+    # under the routine's light the shipped event net's keypoints certify on most frames
+    assert all(int(e["pseudo_labels"]) >= 6 for e in labels)  # type: ignore[call-overload]
+    assert rec["pseudo_labels"] == [e["pseudo_labels"] for e in labels]
+    epochs = [e for e in log if e["event"] == "epoch"]
+    assert [e["lr"] for e in epochs] == pytest.approx([1e-4, 1e-4])
+    assert all(e["steps"] >= 1 for e in epochs)

@@ -30,7 +30,7 @@ import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Union
+from typing import Any, Union
 
 import cv2
 import numpy as np
@@ -989,7 +989,9 @@ class Certifier:
     Parameters
     ----------
     target : fresh.targets.Target or str or os.PathLike
-        The target, or a name / folder :func:`fresh.targets.load` reads.
+        The target, or a name / folder :func:`fresh.targets.load` reads; any object
+        with ``vertices_mm``, ``triangles`` and ``landmarks_mm`` (the renderer's
+        targets, :func:`fresh.synth.get_target`, procedural fixtures included) too.
     K : array_like, shape (3, 3)
         Intrinsics of the event frames.
     confidence, window
@@ -1002,7 +1004,7 @@ class Certifier:
 
     def __init__(
         self,
-        target: _targets.Target | PathLike,
+        target: _targets.Target | PathLike | Any,
         K: npt.ArrayLike,
         *,
         confidence: float = 0.96,
@@ -1013,13 +1015,14 @@ class Certifier:
         iterations: int = 10,
         loss_scale_px: float = 5.0,
     ) -> None:
-        if isinstance(target, _targets.Target):
-            self.target = target
-        elif isinstance(target, (str, os.PathLike)):
+        if isinstance(target, (str, os.PathLike)):
             self.target = _targets.load(target)
+        elif all(hasattr(target, a) for a in ("vertices_mm", "triangles", "landmarks_mm")):
+            self.target = target  # a Target, or the renderer's (fresh.synth.get_target)
         else:
             raise FreshValueError(
-                f"target: expected a Target, a shipped target's name or a folder, got "
+                f"target: expected a Target (or a renderer target with vertices_mm, "
+                f"triangles and landmarks_mm), a shipped target's name or a folder, got "
                 f"{type(target).__name__}"
             )
         self.K = _camera(K)

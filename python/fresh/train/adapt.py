@@ -314,7 +314,7 @@ def _zeta_labels(
             keep.append(j)
             labels.append(np.asarray(corr.keypoints_px, dtype=np.float64))
         else:
-            key = cert.reason.split(":")[0][:60] or "not certified"
+            key = _rejection(cert.reason)
             reasons[key] = reasons.get(key, 0) + 1
     return (
         keep,
@@ -326,6 +326,26 @@ def _zeta_labels(
             "rejected": reasons,
         },
     )
+
+
+_REJECTIONS = (
+    ("correction failed", "correction"),
+    ("behind the camera", "behind"),
+    ("outside the frame", "outside"),
+    ("no filtered events", "no_events"),
+    ("no outline", "outside"),
+    ("inliers,", "inliers"),
+    ("observation", "observation"),
+    ("model ", "model"),
+)
+
+
+def _rejection(reason: str) -> str:
+    """A short name for why the certifier refused a frame (the first check it names)."""
+    for text, key in _REJECTIONS:
+        if text in reason:
+            return key
+    return "other"
 
 
 def _target_sample(
@@ -482,12 +502,12 @@ def adapt(
         )
     certifiers: dict[int, Any] = {}
     if cfg.method == "event-zeta":
-        from fresh import certify, targets
+        from fresh import certify, synth
 
-        tgt = targets.load(cfg.target) if cfg.target in targets.BUILTIN else None
-        for s, seq in enumerate(seqs):
-            certifiers[s] = certify.Certifier(
-                tgt if tgt is not None else cfg.target,
+        tgt = synth.get_target(cfg.target)  # shipped, fixture, registered or a folder
+        for k, seq in enumerate(seqs):
+            certifiers[k] = certify.Certifier(
+                tgt,
                 seq.labels.K,
                 confidence=cfg.noise_confidence,
                 min_inliers=cfg.min_inliers,
