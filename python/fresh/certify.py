@@ -509,6 +509,37 @@ def _generators(
     return samples[idx[idx % stride == 0]], stride
 
 
+OUTLINE_CLOSING_PX = 4
+"""Radius of the closing that joins an event frame's edges into the region whose
+boundary :func:`observed_outline` returns."""
+
+
+def observed_outline(events_mask: BoolArray, *, radius_px: int = OUTLINE_CLOSING_PX) -> BoolArray:
+    """The outline the events show: the boundary of the region they cover, once their
+    gaps (up to ``2·radius_px``) are closed and its holes filled.
+
+    The corrector pulls the model's outline to this boundary rather than to the nearest
+    event: a target's faces also fire events (texture, shading, glare), and the nearest
+    event of an outline point is then often inside the target, which would shrink the
+    fitted silhouette and push the pose away from the camera."""
+    mask = _mask("events_mask", events_mask)
+    r = _integer("radius_px", radius_px, low=0)
+    m = mask.astype(np.uint8)
+    if r > 0:
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, disk)
+    h, w = m.shape
+    # fill the holes: what a flood from outside the frame does not reach is inside
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    pad[1:-1, 1:-1] = m
+    flood = pad.copy()
+    cv2.floodFill(flood, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 1)
+    region = (pad | (1 - flood))[1:-1, 1:-1].astype(bool)
+    inner = cv2.erode(region.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1)
+    out: BoolArray = region & ~inner.astype(bool)
+    return out
+
+
 def _distance_to(mask: BoolArray) -> npt.NDArray[np.float32]:
     """Each pixel's distance (px) to the nearest ``True`` pixel of ``mask`` (exact
     Euclidean, ``cv2.distanceTransform``)."""
@@ -618,10 +649,11 @@ def correct_keypoints(
        400), and with those 3D points fixed run Levenberg-Marquardt (central-difference
        Jacobian, steps that raise the cost rejected) on the 6-DoF pose minimising
 
-           Σ_inliers ‖π(R·Lᵢ + t) − kᵢ‖²  +  weight · Σ_generators ρ(d(π(R·Cⱼ + t)))
+           Σ_inliers ‖π(R·Lᵢ + t) − kᵢ‖²  +  weight · (n / m) · Σ_generators ρ(d(π(R·Cⱼ + t)))
 
-       where ``d`` is the distance (px) to the nearest event of ``events_mask``
-       (``cv2.distanceTransform``, sampled bilinearly) and ρ the Cauchy loss
+       where ``n`` and ``m`` count the inlier keypoints and the generators, ``d`` is
+       the distance (px) to the outline the events show (:func:`observed_outline`:
+       ``cv2.distanceTransform``, sampled bilinearly) and ρ the Cauchy loss
        ``s²·log(1 + d²/s²)``, ``s = loss_scale_px``: an outline part with no events
        near it (little motion) costs about as much wherever it lies, so it does not drag
        the pose. The rounds stop early when a round no longer lowers the cost.
@@ -644,8 +676,8 @@ def correct_keypoints(
         RANSAC's inlier threshold, px; also how far the corrected pose may place an
         inlier from its keypoint and still count it.
     weight : float
-        Weight of one contour generator's term against one keypoint coordinate's
-        squared residual (≥ 0).
+        Weight of the contour term in all against the keypoints' term in all (≥ 0):
+        each generator weighs ``weight · n / m`` keypoint residuals.
     iterations : int
         Outer rounds (≥ 0; 0 = the RANSAC pose).
     loss_scale_px : float
@@ -699,7 +731,7 @@ def _correct(
     use_contour = has_events and weight > 0 and iterations > 0
     note = "keypoints only"
     if use_contour:
-        dist = _distance_to(mask)
+        dist = _distance_to(observed_outline(mask))
         centre_model = vertices.mean(axis=0)
         radius = float(np.linalg.norm(vertices - centre_model, axis=1).max()) or 1.0
         depth = float((rot @ centre_model + trans)[2])
@@ -733,7 +765,10 @@ def _correct(
                     return res_kp
                 d = _sample(dist, uv[:, n:].reshape(-1, 2)).reshape(len(p), m)
                 d = np.where(depth[:, n:] > _NEAR_MM, d, 1e6)
-                res_c = np.sqrt(weight * scale * scale * np.log1p((d / scale) ** 2))
+                # the contour term weighs `weight` times the keypoints' term in all,
+                # whatever the number of generators (hundreds against Z keypoints)
+                w = weight * n / m
+                res_c = np.sqrt(w * scale * scale * np.log1p((d / scale) ** 2))
                 return np.concatenate([res_kp, res_c], axis=1)
 
             p, before, after = _levenberg_marquardt(residuals, steps)

@@ -113,7 +113,7 @@ class AdaptConfig:
     sigma: float | None = None  # target Gaussian (cells); None: the model's last stage's
     # rgb-uda: which pseudo-labels are geometrically consistent
     min_inlier_share: float = 0.5
-    max_rmse_px: float = 8.0
+    max_rmse_px: float = 20.0  # RANSAC's inlier threshold: no further cap
     # event-zeta: the certifier
     noise_confidence: float = 0.96
     cert_threshold_px2: float = 100.0
