@@ -21,7 +21,7 @@ mismatched lengths, a singular ``K``) raises :class:`fresh.exceptions.FreshValue
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple, cast
 
 import numpy as np
@@ -34,7 +34,9 @@ if TYPE_CHECKING:
     from fresh._fresh import _RansacSettings
 
 __all__ = [
+    "MAX_FUSION_CHANNELS",
     "BoxGate",
+    "ChannelFusionResult",
     "FusionResult",
     "GatedBox",
     "PnpResult",
@@ -43,6 +45,7 @@ __all__ = [
     "cmkd",
     "cmkd_threshold",
     "fuse",
+    "fuse_channels",
     "iou",
     "iou_metrics",
     "kelvins_score",
@@ -756,6 +759,281 @@ def fuse(
     )
     pnp = PnpResult._from_native(r.pop("pnp"))
     return FusionResult(pnp=pnp, **r)
+
+
+#: The most channels :func:`fuse_channels` takes (the candidate groups are enumerated).
+MAX_FUSION_CHANNELS = 16
+
+
+@dataclass(frozen=True)
+class ChannelFusionResult:
+    """Outcome of :func:`fuse_channels`.
+
+    Attributes
+    ----------
+    group : tuple of int
+        The channels whose correspondences the RANSAC used, ascending.
+    reason : str
+        Why that group (the pairwise CMKDs, the threshold, the uncertainties compared).
+    cmkd_px : numpy.ndarray
+        N×N matrix of the pairwise CMKDs, px (symmetric, zero diagonal).
+    threshold_px : float
+        ``alpha × diagonal(box)``, px: channels ``i`` and ``j`` agree when
+        ``cmkd_px[i, j] ≤ threshold_px``.
+    uncertainties : tuple of (float or None)
+        Each channel's uncertainty U, px, as given or computed from its samples.
+    groups : tuple of tuple of int
+        The candidate groups: every maximal set of mutually agreeing channels, largest
+        first (then by ascending channel ids).
+    pnp : PnpResult
+        RANSAC over the group's correspondences. ``inliers`` has ``N·Z`` entries in
+        channel order (channel ``i``'s landmarks at ``i·Z … (i+1)·Z − 1``), ``False``
+        for the channels outside the group; ``inliers_per_channel`` has ``N`` entries,
+        0 for those channels.
+    """
+
+    group: tuple[int, ...]
+    reason: str
+    cmkd_px: np.ndarray
+    threshold_px: float
+    uncertainties: tuple[float | None, ...]
+    groups: tuple[tuple[int, ...], ...]
+    pnp: PnpResult
+
+    @property
+    def success(self) -> bool:
+        """Whether the RANSAC of the chosen group succeeded."""
+        return self.pnp.success
+
+    @property
+    def agree(self) -> np.ndarray:
+        """N×N boolean matrix: which channels agree (``cmkd_px ≤ threshold_px``)."""
+        return np.asarray(self.cmkd_px <= self.threshold_px)
+
+    @property
+    def inliers_by_channel(self) -> np.ndarray:
+        """The inlier flags as an N×Z matrix (row ``i``: channel ``i``'s landmarks)."""
+        return self.pnp.inliers.reshape(len(self.uncertainties), -1)
+
+
+def _maximal_cliques(adjacent: list[int], n: int) -> list[tuple[int, ...]]:
+    """Every maximal clique of the graph on ``n`` vertices whose neighbours are the bit
+    masks ``adjacent`` (Bron–Kerbosch with a pivot), as ascending vertex tuples."""
+    out: list[tuple[int, ...]] = []
+
+    def bits(mask: int) -> list[int]:
+        return [i for i in range(n) if mask >> i & 1]
+
+    def expand(r: int, p: int, x: int) -> None:
+        if not p and not x:
+            out.append(tuple(bits(r)))
+            return
+        pivot = max(bits(p | x), key=lambda u: bin(p & adjacent[u]).count("1"))
+        for v in bits(p & ~adjacent[pivot]):
+            expand(r | 1 << v, p & adjacent[v], x & adjacent[v])
+            p &= ~(1 << v)
+            x |= 1 << v
+
+    expand(0, (1 << n) - 1, 0)
+    return out
+
+
+def fuse_channels(
+    landmarks_3d: ArrayLike,
+    keypoints: Sequence[ArrayLike],
+    box: ArrayLike,
+    K: ArrayLike,
+    *,
+    uncertainties: Sequence[float | None] | None = None,
+    samples: Sequence[ArrayLike | None] | None = None,
+    alpha: float = 0.2,
+    k_sigma: float = 3.0,
+    aggregation: Literal["mean", "median"] = "mean",
+    distortion: ArrayLike | None = None,
+    threshold_px: float = 20.0,
+    preset: Preset = "fast",
+    min_inliers: int = 4,
+    seed: int = 0,
+    names: Sequence[str] | None = None,
+    **options: Any,
+) -> ChannelFusionResult:
+    """The FRESH decision over any number of channels (cameras) for one frame.
+
+    Channels ``i`` and ``j`` agree when ``cmkd(keypoints[i], keypoints[j]) ≤ alpha ×
+    diagonal(box)``. The candidate groups are the maximal sets of mutually agreeing
+    channels; the largest one is used. Among several of that size, the one with the
+    lowest mean uncertainty U; among equal means, the one whose smallest channel id is
+    the largest (then the next smallest id, and so on): later channels win ties. RANSAC
+    then runs over the group's correspondences, concatenated in channel order, tagged with
+    their channel ids and landmark ids.
+
+    With two channels, channel 0 the RGB one and 1 the event one, this is :func:`fuse`
+    exactly: both when they agree, else the one with the lower U, RGB only when strictly
+    lower.
+
+    Parameters
+    ----------
+    landmarks_3d : array_like, shape (Z, 3)
+        ``Z ≥ 4``.
+    keypoints : sequence of N array_like, shape (Z, 2)
+        Channel ``i``'s keypoints at position ``i``; ``1 ≤ N ≤ 16``.
+    box : array_like, shape (4,)
+        The detected box ``[x1, y1, x2, y2]`` (one box for all channels, as the
+        aligned cameras share it).
+    K : array_like, shape (3, 3)
+        The intrinsics all channels share after alignment.
+    uncertainties : sequence of N (float or None), optional
+        Each channel's U, px.
+    samples : sequence of N (array_like of shape (Q, Z, 2) or None), optional
+        Monte-Carlo samples, for the channels whose U is not given
+        (:func:`channel_uncertainty` with ``k_sigma`` and ``aggregation``).
+        An uncertainty is needed only where several largest groups are left to choose
+        from, and only for their channels; a missing one raises.
+    alpha, k_sigma, aggregation, distortion, threshold_px, preset, min_inliers, seed
+        As for :func:`fuse`.
+    names : sequence of N str, optional
+        Channel names for the reason and the messages (default: the ids).
+    options
+        Further RANSAC options of :func:`ransac_pnp`.
+    """
+    l3 = _array("landmarks_3d", landmarks_3d, (None, 3))
+    z = len(l3)
+    if z < 4:
+        raise FreshValueError(f"landmarks_3d: {z} points given, at least 4 are needed")
+    if isinstance(keypoints, (str, bytes)) or not isinstance(keypoints, (Sequence, np.ndarray)):
+        raise FreshValueError(
+            "keypoints: a sequence of (Z, 2) arrays, one per channel, got "
+            f"{type(keypoints).__name__}"
+        )
+    if isinstance(keypoints, np.ndarray) and keypoints.ndim != 3:
+        raise FreshValueError(
+            f"keypoints: a sequence of (Z, 2) arrays, one per channel (or an (N, Z, 2) "
+            f"array), got an array of shape {keypoints.shape}"
+        )
+    n = len(keypoints)
+    if n < 1:
+        raise FreshValueError("keypoints: no channel given, at least 1 is needed")
+    if n > MAX_FUSION_CHANNELS:
+        raise FreshValueError(
+            f"keypoints: {n} channels given, at most {MAX_FUSION_CHANNELS} are supported "
+            "(the candidate groups are enumerated)"
+        )
+    kps = [_array(f"keypoints[{i}]", kp, (z, 2)) for i, kp in enumerate(keypoints)]
+    if names is None:
+        labels = [str(i) for i in range(n)]
+    else:
+        if isinstance(names, str) or len(names) != n:
+            raise FreshValueError(f"names: {names!r}, expected {n} channel names")
+        labels = [str(nm) for nm in names]
+    b = _array("box", box, (4,))
+    k, d = _camera(K, distortion)
+    if aggregation not in ("mean", "median"):
+        raise FreshValueError(f"aggregation: {aggregation!r}, expected 'mean' or 'median'")
+    for name, value in (("uncertainties", uncertainties), ("samples", samples)):
+        if value is not None and (isinstance(value, (str, bytes)) or len(value) != n):
+            have = len(value) if not isinstance(value, (str, bytes)) else repr(value)
+            raise FreshValueError(f"{name}: {have} entries, expected one per channel ({n})")
+    us: list[float | None] = []
+    for i in range(n):
+        u: Any = None if uncertainties is None else uncertainties[i]
+        if u is not None:
+            try:
+                u = float(u)
+            except (TypeError, ValueError):
+                raise FreshValueError(
+                    f"uncertainties[{i}]: {u!r}, expected a number or None"
+                ) from None
+            if not np.isfinite(u):
+                raise FreshValueError(f"uncertainties[{i}]: {u}, must be finite")
+        elif samples is not None and (si := samples[i]) is not None:
+            s = _array(f"samples[{i}]", si, (None, z, 2))
+            u = channel_uncertainty(s, k_sigma=k_sigma, aggregation=aggregation)
+        us.append(u)
+    # every option is checked before the decision, whichever group runs
+    _ransac_settings(preset, options, threshold_px=threshold_px, min_inliers=min_inliers, seed=seed)
+
+    thr = cmkd_threshold(b, alpha)
+    dist = np.zeros((n, n))
+    adjacent = [0] * n
+    for i in range(n):
+        for j in range(i + 1, n):
+            dist[i, j] = dist[j, i] = cmkd(kps[i], kps[j])
+            if dist[i, j] <= thr:
+                adjacent[i] |= 1 << j
+                adjacent[j] |= 1 << i
+    groups = sorted(_maximal_cliques(adjacent, n), key=lambda c: (-len(c), c))
+
+    def label(group: tuple[int, ...]) -> str:
+        return "(" + ", ".join(labels[i] for i in group) + ")"
+
+    pairs = ", ".join(
+        f"{labels[i]}–{labels[j]} {dist[i, j]:.2f} px {'≤' if dist[i, j] <= thr else '>'}"
+        for i in range(n)
+        for j in range(i + 1, n)
+    )
+    why = f"CMKD {pairs} threshold {thr:.2f} px" if n > 1 else "one channel"
+    size = len(groups[0])
+    best = [c for c in groups if len(c) == size]
+    if len(best) == 1:
+        group = best[0]
+        if n == 1:
+            decision = f"channel {labels[0]} alone"
+        elif size == n:
+            decision = "all channels agree"
+        else:
+            decision = f"the largest agreeing group is {label(group)}"
+    else:
+        channels = sorted({i for c in best for i in c})
+        missing = [i for i in channels if us[i] is None]
+        if missing:
+            which = ", ".join(labels[i] for i in missing)
+            which = f"channel {which} has" if len(missing) == 1 else f"channels {which} have"
+            raise FreshValueError(
+                f"uncertainties: {which} none, and U is needed to choose among the "
+                "largest agreeing groups " + ", ".join(label(c) for c in best) + f" ({why})"
+            )
+        mean = {c: sum(cast("float", us[i]) for i in c) / len(c) for c in best}
+        group = min(best, key=lambda c: (mean[c], tuple(-i for i in c)))
+        tied = [c for c in best if mean[c] == mean[group]]
+        means = ", ".join(f"{label(c)} {mean[c]:.3f}" for c in best)
+        decision = f"{'U' if size == 1 else 'mean U'} {means} px: {label(group)} "
+        decision += "the lowest" if len(tied) == 1 else "by the tie rule (later channels win)"
+    reason = f"{why}: {decision}"
+
+    p2 = np.concatenate([kps[i] for i in group])
+    p3 = np.concatenate([l3] * len(group))
+    ch = np.repeat(np.asarray(group, dtype=np.int64), z)
+    ids = np.tile(np.arange(z, dtype=np.int64), len(group))
+    r = ransac_pnp(
+        p2,
+        p3,
+        k,
+        channels=ch,
+        landmark_ids=ids,
+        distortion=d,
+        threshold_px=threshold_px,
+        preset=preset,
+        min_inliers=min_inliers,
+        seed=seed,
+        **options,
+    )
+    # the N·Z layout: channel i's flags at i·Z … (i+1)·Z − 1, False outside the group
+    mask = np.zeros(n * z, dtype=bool)
+    for pos, i in enumerate(group):
+        mask[i * z : (i + 1) * z] = r.inliers[pos * z : (pos + 1) * z]
+    per = np.zeros(n, dtype=np.asarray(r.inliers_per_channel).dtype)
+    got = np.asarray(r.inliers_per_channel)[:n]
+    per[: len(got)] = got
+    pnp = replace(r, inliers=mask, inliers_per_channel=per)
+    return ChannelFusionResult(
+        group=group,
+        reason=reason,
+        cmkd_px=dist,
+        threshold_px=thr,
+        uncertainties=tuple(us),
+        groups=tuple(groups),
+        pnp=pnp,
+    )
 
 
 # --- metrics ------------------------------------------------------------------------
