@@ -259,9 +259,8 @@ def test_arguments_are_checked():
         args.update(kw)
         with pytest.raises(FreshValueError, match=match):
             g.fuse_channels(
-                args.pop("landmarks_3d"), args.pop("keypoints"), args.pop("box"), args.pop("K"),
-                **args,
-            )  # fmt: skip
+                *(args.pop(a) for a in ("landmarks_3d", "keypoints", "box", "K")), **args
+            )
     # an (N, Z, 2) array is N channels
     f = g.fuse_channels(P, np.stack([uv, uv + 1]), box, K)
     assert f.group == (0, 1)

@@ -24,6 +24,10 @@ dropout samples from its MC twin); then
   (:data:`fresh.models.ADAPTED_METHODS`; ``PipelineModels.landmarks_rgb_uda`` and
   ``landmarks_event_zeta``, from a folder of adapted models). Run when asked for only.
 
+:class:`MultiPipeline` runs RANSAC-fusion over any number of aligned cameras (one box,
+one ``K``), each camera with its own networks (:func:`fresh.geometry.fuse_channels`);
+with an RGB and an event camera it gives ``ransac-fusion``'s records.
+
 One inference pass serves every method. Every choice of the method is an option of
 :class:`PipelineOptions`: the defaults are the paper's hyperparameters with the fast
 RANSAC preset; :meth:`PipelineOptions.paper` is exactly what the paper ran (OpenCV's
@@ -36,7 +40,7 @@ import json
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -44,6 +48,9 @@ import numpy.typing as npt
 from fresh import geometry
 from fresh import track as ftrack
 from fresh.exceptions import FreshValueError
+
+if TYPE_CHECKING:
+    from fresh.models import Detector, LandmarkRegressor
 
 __all__ = [
     "ADAPTED_METHODS",
@@ -53,9 +60,12 @@ __all__ = [
     "METHODS",
     "TRACKED",
     "TRACK_METHODS",
+    "Camera",
     "Detection",
     "FrameInputs",
     "FrameRecord",
+    "MultiPipeline",
+    "MultiRecord",
     "Pipeline",
     "PipelineModels",
     "PipelineOptions",
@@ -803,10 +813,7 @@ class Pipeline:
 
     def _mc_seed(self, frame_index: int, channel: int) -> int | None:
         """The MC-mask seed of one frame and channel (0 RGB, 1 event), or ``None``."""
-        if self.options.mc_seed is None:
-            return None
-        seq = np.random.SeedSequence([int(self.options.mc_seed), int(frame_index), channel])
-        return int(seq.generate_state(1)[0])
+        return _mc_mask_seed(self.options.mc_seed, frame_index, channel)
 
     def _no_detection(self, frame: FrameInputs, detection: Detection) -> dict[str, FrameRecord]:
         """Failed records for a frame without a box to crop (no detector has found the
@@ -994,3 +1001,358 @@ class Pipeline:
             finally:
                 for fut in pending:
                     fut.cancel()
+
+
+# --- any number of aligned cameras ---------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One camera of a :class:`MultiPipeline`.
+
+    Attributes
+    ----------
+    name : str
+        How the images, the records and the fusion's reasons call it (unique).
+    kind : {"rgb", "event"}
+        What it gives: H×W×3 RGB frames or H×W event frames; its models must read that.
+    landmarks : fresh.models.LandmarkRegressor
+        Its landmark network (the keypoints).
+    landmarks_mc : fresh.models.LandmarkRegressor, optional
+        The network's MC-dropout twin (the uncertainty U); needed with two cameras or
+        more.
+    """
+
+    name: str
+    kind: Literal["rgb", "event"]
+    landmarks: LandmarkRegressor
+    landmarks_mc: LandmarkRegressor | None = None
+
+
+@dataclass
+class MultiRecord:
+    """What :class:`MultiPipeline` made of one frame (the cameras' images at one time).
+
+    ``keypoints`` (Z·2 values, row-major), ``uncertainties`` and ``inliers`` are keyed by
+    camera name; ``cmkd_px`` is the N×N matrix of pairwise CMKDs in the order of
+    ``cameras``; ``group`` names the cameras whose correspondences gave the pose."""
+
+    frame: int
+    t_us: int | None
+    cameras: list[str]
+    success: bool
+    status: str
+    rotation: list[float] | None
+    translation: list[float] | None
+    rmse_px: float | None
+    group: list[str]
+    reason: str
+    bbox: list[float]
+    score: float
+    box_source: str
+    detector_bbox_raw: list[float] | None = None
+    detector_score_raw: float | None = None
+    fallback_bbox: list[float] | None = None
+    fallback_score: float | None = None
+    keypoints: dict[str, list[float]] = field(default_factory=dict)
+    uncertainties: dict[str, float | None] = field(default_factory=dict)
+    cmkd_px: list[list[float]] = field(default_factory=list)
+    cmkd_threshold_px: float | None = None
+    inliers: dict[str, int] = field(default_factory=dict)
+    times_s: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _mc_mask_seed(mc_seed: int | None, frame_index: int, channel: int) -> int | None:
+    """The MC-mask seed of one frame and channel, drawn from ``(mc_seed, frame,
+    channel)``, or ``None`` for unseeded masks."""
+    if mc_seed is None:
+        return None
+    seq = np.random.SeedSequence([int(mc_seed), int(frame_index), int(channel)])
+    return int(seq.generate_state(1)[0])
+
+
+class MultiPipeline:
+    """RANSAC-fusion over any number of aligned cameras, each with its own models.
+
+    The cameras share the intrinsics ``K`` after alignment and one gated box, as the
+    paper's two aligned cameras do. Per frame: ``detector`` reads ``detector_camera``'s
+    image, gated by Alg. 1 (:class:`fresh.geometry.BoxGate`), with ``fallback_detector``
+    on ``fallback_camera``'s image while the detector has not yet been strong (as the
+    RGB fallback of :meth:`Pipeline.detect`; ``options.rgb_fallback`` switches it); every
+    camera's landmark network reads its own image in that box; the MC-dropout twins give
+    each camera's U when ``options.mc == "always"`` or some pair of cameras disagrees
+    (frame ``i``'s masks of camera ``c``, its position in ``cameras``, drawn from
+    ``(options.mc_seed, i, c)``); then :func:`fresh.geometry.fuse_channels` with the
+    cameras as channels in their order. With the cameras ``[rgb, event]`` and the event
+    detector (RGB fallback) this is :class:`Pipeline`'s ``ransac-fusion``.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+        1 to 16, with unique names; their order is the channel order (later cameras win
+        ties of the fusion, see :func:`fresh.geometry.fuse_channels`).
+    landmarks_3d : array_like, shape (Z, 3)
+    K : array_like, shape (3, 3)
+    detector : fresh.models.Detector
+    detector_camera : str
+        The camera whose image ``detector`` reads (its kind must be the detector's).
+    fallback_detector : fresh.models.Detector, optional
+    fallback_camera : str, optional
+        Given together with ``fallback_detector``.
+    options : PipelineOptions, optional
+        ``alpha``, ``k_sigma``, ``aggregation``, ``mc_samples``, ``mc``, the gate's
+        thresholds, ``rgb_fallback``, ``threshold_px``, ``preset``, ``seed``, ``mc_seed``.
+    check_landmarks, landmark_tolerance_mm
+        As for :class:`Pipeline`, on every camera's networks.
+    """
+
+    def __init__(
+        self,
+        cameras: Sequence[Camera],
+        landmarks_3d: npt.ArrayLike,
+        K: npt.ArrayLike,
+        *,
+        detector: Detector,
+        detector_camera: str,
+        fallback_detector: Detector | None = None,
+        fallback_camera: str | None = None,
+        options: PipelineOptions | None = None,
+        check_landmarks: bool = True,
+        landmark_tolerance_mm: float = LANDMARK_TOLERANCE_MM,
+    ) -> None:
+        self.cameras = tuple(cameras)
+        n = len(self.cameras)
+        if n < 1:
+            raise FreshValueError("cameras: none given, at least 1 is needed")
+        if n > geometry.MAX_FUSION_CHANNELS:
+            raise FreshValueError(
+                f"cameras: {n} given, at most {geometry.MAX_FUSION_CHANNELS} are supported"
+            )
+        for i, cam in enumerate(self.cameras):
+            if not isinstance(cam, Camera):
+                raise FreshValueError(f"cameras[{i}]: expected a Camera, got {type(cam).__name__}")
+            if not isinstance(cam.name, str) or not cam.name:
+                raise FreshValueError(f"cameras[{i}]: the name must be a non-empty string")
+            if cam.kind not in ("rgb", "event"):
+                raise FreshValueError(
+                    f"camera {cam.name!r}: kind {cam.kind!r}, expected 'rgb' or 'event'"
+                )
+        names = [c.name for c in self.cameras]
+        dup = sorted({x for x in names if names.count(x) > 1})
+        if dup:
+            raise FreshValueError(f"cameras: the names must be unique, {dup} repeat")
+        self.names = tuple(names)
+        self._by_name = {c.name: c for c in self.cameras}
+        self.landmarks_3d = np.ascontiguousarray(landmarks_3d, dtype=np.float64)
+        if self.landmarks_3d.ndim != 2 or self.landmarks_3d.shape[1] != 3:
+            raise FreshValueError(
+                f"landmarks_3d must have shape (Z, 3), got {self.landmarks_3d.shape}"
+            )
+        z = len(self.landmarks_3d)
+        if z < 4:
+            raise FreshValueError(f"landmarks_3d: {z} points given, at least 4 are needed")
+        self.K = np.ascontiguousarray(K, dtype=np.float64)
+        if self.K.shape != (3, 3):
+            raise FreshValueError(f"K must have shape (3, 3), got {self.K.shape}")
+        self.options = options or PipelineOptions()
+        for cam in self.cameras:
+            for role in ("landmarks", "landmarks_mc"):
+                net = getattr(cam, role)
+                if net is None:
+                    if role == "landmarks":
+                        raise FreshValueError(f"camera {cam.name!r}: no landmark network")
+                    if n > 1:
+                        raise FreshValueError(
+                            f"camera {cam.name!r}: no landmarks_mc; the fusion of several "
+                            "cameras needs each camera's MC-dropout twin (its uncertainty U)"
+                        )
+                    continue
+                what = f"camera {cam.name!r} {role}"
+                info = getattr(net, "info", None)
+                channel = getattr(info, "channel", cam.kind)
+                if channel != cam.kind:
+                    raise FreshValueError(
+                        f"{what} is an {channel} model, but the camera is an {cam.kind} one"
+                    )
+                got = getattr(info, "num_landmarks", z)
+                if got != z:
+                    raise FreshValueError(
+                        f"{what} predicts {got} landmarks but landmarks_3d has {z}"
+                    )
+                if role == "landmarks_mc" and not getattr(info, "mc_dropout", True):
+                    raise FreshValueError(f"{what} carries no MC dropout: load the MC twin")
+                if check_landmarks:
+                    check_landmark_agreement(
+                        info, self.landmarks_3d, tolerance_mm=landmark_tolerance_mm, what=what
+                    )
+        if (fallback_detector is None) != (fallback_camera is None):
+            raise FreshValueError("fallback_detector and fallback_camera must be given together")
+        self.detector = detector
+        self.detector_camera = self._camera_of("detector_camera", detector_camera, detector)
+        self.fallback_detector = fallback_detector
+        self.fallback_camera = (
+            None
+            if fallback_camera is None
+            else self._camera_of("fallback_camera", fallback_camera, fallback_detector)
+        )
+        self.gate = geometry.BoxGate(self.options.score_threshold, self.options.iou_threshold)
+        self._strong_seen = False
+
+    def _camera_of(self, argument: str, name: Any, detector: Any) -> str:
+        """``name`` checked: a camera of this pipeline whose kind is the detector's."""
+        if name not in self._by_name:
+            raise FreshValueError(
+                f"{argument}: {name!r} is not one of the cameras {list(self.names)}"
+            )
+        kind = self._by_name[name].kind
+        channel = getattr(getattr(detector, "info", None), "channel", kind)
+        if channel != kind:
+            raise FreshValueError(
+                f"{argument}: camera {name!r} is an {kind} camera, but the detector reads "
+                f"{channel} images"
+            )
+        return str(name)
+
+    def reset(self) -> None:
+        """Starts a new sequence (forgets the gate's history)."""
+        self.gate.reset()
+        self._strong_seen = False
+
+    def run(
+        self, frames: Iterable[Mapping[str, npt.NDArray[np.uint8]]], *, start: int = 0
+    ) -> Iterator[MultiRecord]:
+        """:meth:`process` on each frame's images in order, frame ``start`` first."""
+        for i, images in enumerate(frames, start):
+            yield self.process(images, i)
+
+    def process(
+        self,
+        images: Mapping[str, npt.NDArray[np.uint8]],
+        index: int = 0,
+        t_us: int | None = None,
+    ) -> MultiRecord:
+        """One frame: ``images`` maps every camera's name to its image (H×W×3 RGB uint8
+        or H×W event uint8). Call in frame order (the gate carries state)."""
+        if not isinstance(images, Mapping):
+            raise FreshValueError(
+                f"images: expected a mapping of camera name to image, got {type(images).__name__}"
+            )
+        unknown = [k for k in images if k not in self._by_name]
+        if unknown:
+            raise FreshValueError(
+                f"images: unknown cameras {unknown}; the cameras are {list(self.names)}"
+            )
+        missing = [k for k in self.names if k not in images]
+        if missing:
+            raise FreshValueError(f"images: no image for the cameras {missing}")
+        o = self.options
+        times: dict[str, float] = {}
+        t0 = time.perf_counter()
+        det = self.detector.detect(images[self.detector_camera])
+        det_f = None
+        if (
+            self.fallback_detector is not None
+            and self.fallback_camera is not None
+            and o.rgb_fallback
+            and not self._strong_seen
+        ):
+            det_f = self.fallback_detector.detect(images[self.fallback_camera])
+        times["detection"] = time.perf_counter() - t0
+        fb_box = fb_score = None
+        if det_f is not None and det_f.box is not None:
+            fb_box, fb_score = det_f.box, det_f.score
+        gated = self.gate.update(
+            det.box if det.box is not None else np.zeros(4), det.score, fb_box, fb_score
+        )
+        if det.score > o.score_threshold:
+            self._strong_seen = True
+        box = gated.bbox
+        head: dict[str, Any] = dict(
+            frame=int(index),
+            t_us=t_us,
+            cameras=list(self.names),
+            bbox=_l(box) or [],
+            score=float(gated.score),
+            box_source=gated.source,
+            detector_bbox_raw=_l(det.box),
+            detector_score_raw=float(det.score),
+            fallback_bbox=None if det_f is None else _l(det_f.box),
+            fallback_score=None if det_f is None else float(det_f.score),
+        )
+        if not _has_area(box):
+            return MultiRecord(
+                success=False,
+                status="no_detection",
+                rotation=None,
+                translation=None,
+                rmse_px=None,
+                group=[],
+                reason="no detector has found the target yet: no box to crop",
+                bbox=[],
+                times_s=times,
+                **{k: v for k, v in head.items() if k != "bbox"},
+            )
+
+        t0 = time.perf_counter()
+        kps = [cam.landmarks.predict(images[cam.name], box).keypoints for cam in self.cameras]
+        times["landmarks"] = time.perf_counter() - t0
+
+        thr = geometry.cmkd_threshold(box, o.alpha)
+        n = len(kps)
+        disagree = any(
+            geometry.cmkd(kps[i], kps[j]) > thr for i in range(n) for j in range(i + 1, n)
+        )
+        us: list[float | None] = [None] * n
+        t0 = time.perf_counter()
+        if o.mc == "always" or disagree:
+            for c, cam in enumerate(self.cameras):
+                if cam.landmarks_mc is None:
+                    continue
+                s = cam.landmarks_mc.predict_mc(
+                    images[cam.name],
+                    box,
+                    o.mc_samples,
+                    seed=_mc_mask_seed(o.mc_seed, index, c),
+                ).samples
+                us[c] = geometry.channel_uncertainty(
+                    s, k_sigma=o.k_sigma, aggregation=o.aggregation
+                )
+        times["mc_sampling"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        f = geometry.fuse_channels(
+            self.landmarks_3d,
+            kps,
+            box,
+            self.K,
+            uncertainties=us,
+            alpha=o.alpha,
+            k_sigma=o.k_sigma,
+            aggregation=o.aggregation,
+            threshold_px=o.threshold_px,
+            preset=o.preset,  # type: ignore[arg-type]
+            seed=o.seed,
+            names=self.names,
+        )
+        times["fusion"] = time.perf_counter() - t0
+        r = f.pnp
+        ipc = np.asarray(r.inliers_per_channel)
+        return MultiRecord(
+            success=bool(r.success),
+            status=str(r.status),
+            rotation=_l(r.rotation) if r.success else None,
+            translation=_l(r.translation) if r.success else None,
+            rmse_px=_f(r.rmse_px),
+            group=[self.names[i] for i in f.group],
+            reason=f.reason,
+            keypoints={cam.name: _l(kp) or [] for cam, kp in zip(self.cameras, kps, strict=True)},
+            uncertainties={name: _f(u) for name, u in zip(self.names, us, strict=True)},
+            cmkd_px=[[float(x) for x in row] for row in f.cmkd_px],
+            cmkd_threshold_px=float(f.threshold_px),
+            inliers={name: int(ipc[i]) for i, name in enumerate(self.names)},
+            times_s=times,
+            **head,
+        )
