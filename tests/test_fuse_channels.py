@@ -257,10 +257,9 @@ def test_arguments_are_checked():
     for kw, match in cases:
         args = dict(landmarks_3d=P, keypoints=[uv, uv + 1], box=box, K=K)
         args.update(kw)
+        positional = [args.pop(a) for a in ("landmarks_3d", "keypoints", "box", "K")]
         with pytest.raises(FreshValueError, match=match):
-            g.fuse_channels(
-                *(args.pop(a) for a in ("landmarks_3d", "keypoints", "box", "K")), **args
-            )
+            g.fuse_channels(*positional, **args)
     # an (N, Z, 2) array is N channels
     f = g.fuse_channels(P, np.stack([uv, uv + 1]), box, K)
     assert f.group == (0, 1)
