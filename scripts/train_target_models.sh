@@ -64,16 +64,18 @@ detectors() {
   wait
 }
 
-# curriculum per channel: size:sigma:steps:peak_lr,...
+# curriculum per channel: size:sigma:steps:peak_lr,... (LM_STAGES_EVENT, LM_STAGES_RGB)
 declare -A LM_STAGES=(
-  [event]=256:1.0:3000:0.0006
-  [rgb]=256:1.0:1500:0.0004
+  [event]=${LM_STAGES_EVENT:-256:1.0:3000:0.0006}
+  [rgb]=${LM_STAGES_RGB:-256:1.0:1500:0.0004}
 )
 
 # The RGB regressor starts from the event regressor's best checkpoint at step 2,250 of
 # its run (RGB_INIT_STEP): the event net had learnt which landmark is which on the real
 # Satty, which the RGB net, started from the procedural Satty's RGB weights, had not
 # after 2,500 steps (validation medians 225 px against the event net's 40 px).
+# RGB_FROM_EVENT=0 trains the two channels side by side from the start, each from its
+# own model in INIT (for targets whose RGB net needs no such start).
 RGB_INIT_STEP=${RGB_INIT_STEP:-2250}
 
 lm_run() {  # channel, then extra arguments
@@ -88,6 +90,15 @@ lm_run() {  # channel, then extra arguments
 }
 
 landmarks() {
+  if [ "${RGB_FROM_EVENT:-1}" = 0 ]; then
+    # both channels side by side, each from its own model in INIT
+    # shellcheck disable=SC2046
+    lm_run event $(init_of event landmarks) &
+    # shellcheck disable=SC2046
+    lm_run rgb $(init_of rgb landmarks) &
+    wait
+    return
+  fi
   local rgb_init=$RUNS/init-rgb-from-event.onnx
   # the event run to RGB_INIT_STEP, exported as the RGB run's start
   lm_run event $(init_of event landmarks) --stop-after "$RGB_INIT_STEP"
