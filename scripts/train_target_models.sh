@@ -74,8 +74,8 @@ declare -A LM_STAGES=(
 # its run (RGB_INIT_STEP): the event net had learnt which landmark is which on the real
 # Satty, which the RGB net, started from the procedural Satty's RGB weights, had not
 # after 2,500 steps (validation medians 225 px against the event net's 40 px).
-# RGB_FROM_EVENT=0 trains the two channels side by side from the start, each from its
-# own model in INIT (for targets whose RGB net needs no such start).
+# RGB_FROM_EVENT=0 trains the channels (CHANNELS) side by side from the start, each from
+# its own model in INIT (for targets whose RGB net needs no such start).
 RGB_INIT_STEP=${RGB_INIT_STEP:-2250}
 
 lm_run() {  # channel, then extra arguments
@@ -91,11 +91,11 @@ lm_run() {  # channel, then extra arguments
 
 landmarks() {
   if [ "${RGB_FROM_EVENT:-1}" = 0 ]; then
-    # both channels side by side, each from its own model in INIT
-    # shellcheck disable=SC2046
-    lm_run event $(init_of event landmarks) &
-    # shellcheck disable=SC2046
-    lm_run rgb $(init_of rgb landmarks) &
+    # the channels (CHANNELS) side by side, each from its own model in INIT
+    for ch in ${CHANNELS:-event rgb}; do
+      # shellcheck disable=SC2046
+      lm_run "$ch" $(init_of "$ch" landmarks) &
+    done
     wait
     return
   fi
