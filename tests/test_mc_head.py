@@ -60,6 +60,77 @@ def test_masks_drop_p_of_the_features(
     assert np.array_equal(m, mc.masks(16, seed=1))
 
 
+MASK64 = (1 << 64) - 1
+
+
+def xoshiro_masks(seed: int, n: int, rate: float) -> np.ndarray:
+    """The oracle of the masks, in pure Python from the generators' published
+    definitions: SplitMix64 seeds xoshiro256++ (Blackman and Vigna), each 64-bit output
+    gives four 16-bit lanes, low bits first; a lane below round((1 − p)·2¹⁶) keeps its
+    value, scaled by 1/(1 − p)."""
+
+    def rotl(x: int, k: int) -> int:
+        return ((x << k) | (x >> (64 - k))) & MASK64
+
+    x = seed
+
+    def splitmix() -> int:
+        nonlocal x
+        x = (x + 0x9E3779B97F4A7C15) & MASK64
+        z = x
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & MASK64
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK64
+        return z ^ (z >> 31)
+
+    s = [splitmix() for _ in range(4)]
+    below = round((1 - rate) * 65536)
+    out = []
+    while len(out) < n:
+        result = (rotl((s[0] + s[3]) & MASK64, 23) + s[0]) & MASK64
+        t = (s[1] << 17) & MASK64
+        s[2] ^= s[0]
+        s[3] ^= s[1]
+        s[1] ^= s[2]
+        s[0] ^= s[3]
+        s[2] ^= t
+        s[3] = rotl(s[3], 45)
+        out += [(result >> (16 * j)) & 0xFFFF for j in range(4)]
+    kept = np.array(out[:n]) < below
+    return np.where(kept, np.float32(1.0 / (1.0 - rate)), np.float32(0.0)).astype(np.float32)
+
+
+def test_masks_are_the_reference_generators_stream() -> None:
+    from fresh import _fresh
+
+    for seed, n, rate in ((0, 37, 0.1), (12345, 1000, 0.5), (2**64 - 1, 5, 0.25)):
+        got = _fresh.geometry_dropout_masks(1, n, rate, seed)
+        assert got.shape == (1, n) and got.dtype == np.float32
+        assert np.array_equal(got[0], xoshiro_masks(seed, n, rate)), seed
+    ones = _fresh.geometry_dropout_masks(2, 6, 0.1, 9, ones=1)
+    assert ones.shape == (3, 6) and (ones[0] == 1).all()
+    assert np.array_equal(ones[1:].ravel(), xoshiro_masks(9, 12, 0.1))
+    for bad in (0.0, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="rate"):
+            _fresh.geometry_dropout_masks(1, 4, bad, 0)
+    with pytest.raises(ValueError, match="2\\^34"):
+        _fresh.geometry_dropout_masks(2**40, 2**40, 0.1, 0)
+
+
+def test_one_run_gives_the_keypoints_and_the_samples(
+    twins: tuple[fm.LandmarkRegressor, fm.LandmarkRegressor],
+) -> None:
+    det, mc = twins
+    m = mc.masks(5, seed=3, ones=1)
+    assert m.shape == (6, *mc.mask_shape) and (m[0] == 1).all()  # type: ignore[misc]
+    assert np.array_equal(m[1:], mc.masks(5, seed=3))
+    assert mc.is_mask_input_twin_of(det)
+    assert not det.is_mask_input_twin_of(mc) and not mc.is_mask_input_twin_of(mc)
+    other = fm.load_default("proc-satty", "event", "landmarks", threads=1)
+    assert isinstance(other, fm.LandmarkRegressor) and not mc.is_mask_input_twin_of(other)
+    with pytest.raises(fm.FreshValueError, match="seed must be >= 0"):
+        mc.masks(2, seed=-1)
+
+
 def test_the_contract_checks_the_mask_input(
     tmp_path: Path, twins: tuple[fm.LandmarkRegressor, fm.LandmarkRegressor]
 ) -> None:

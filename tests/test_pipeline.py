@@ -131,6 +131,34 @@ def test_parallel_frames_give_the_sequential_records(
         next(Pipeline(models, synth_landmarks(), K).run([], workers=0))
 
 
+def test_one_pass_of_the_head_twins_gives_the_records_of_two(
+    tiny_sequence: Path, models: PipelineModels
+) -> None:
+    """With MC on every frame and the head twins (the deterministic nets with a mask
+    input), each channel's keypoints and samples come from one run of its twin: the
+    records are those of a run of each net, bit for bit."""
+    from fresh.dataset import Sequence
+
+    seq = Sequence(tiny_sequence)
+    frames = [FrameInputs(seq.rgb(i), seq.event(i), index=i) for i in range(FRAMES)]
+    K = seq.labels.K
+    options = PipelineOptions(mc_samples=8)
+    one = Pipeline(models, synth_landmarks(), K, options=options)
+    assert one.one_pass == (True, True)
+    two = Pipeline(models, synth_landmarks(), K, options=options)
+    two.one_pass = (False, False)
+    for a, b in zip(one.run(frames), two.run(frames), strict=True):
+        for method in a:
+            ra, rb = a[method].to_json(), b[method].to_json()
+            ra.pop("times_s"), rb.pop("times_s")
+            assert ra == rb, method
+    # MC only where the channels disagree: keypoints first, so a run of each net
+    lazy = PipelineOptions(mc_samples=8, mc="on_disagreement")
+    assert Pipeline(models, synth_landmarks(), K, options=lazy).one_pass == (False, False)
+    trained = PipelineModels.default("proc-satty", threads=1, mc_dropout="trained")
+    assert Pipeline(trained, synth_landmarks(), K, options=options).one_pass == (False, False)
+
+
 def test_live_on_a_capture_session_matches_the_offline_run(
     tiny_sequence: Path, models: PipelineModels
 ) -> None:

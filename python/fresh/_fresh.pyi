@@ -26,6 +26,7 @@ __all__ = [
     "geometry_channel_uncertainty",
     "geometry_cmkd",
     "geometry_cmkd_threshold",
+    "geometry_dropout_masks",
     "geometry_fuse",
     "geometry_iou",
     "geometry_kelvins_scores",
@@ -117,6 +118,7 @@ class ChunkReader:
 
 # --- geometry (fresh.geometry wraps these) ---
 _F64 = npt.NDArray[np.float64]
+_F32 = npt.NDArray[np.float32]
 _I64 = npt.NDArray[np.int64]
 _Bool = npt.NDArray[np.bool_]
 
@@ -197,6 +199,9 @@ def geometry_kelvins_scores(
     valid: _Bool | None = None,
     spec2021: bool = False,
 ) -> _F64: ...
+def geometry_dropout_masks(
+    samples: int, values: int, rate: float, seed: int, ones: int = 0
+) -> _F32: ...
 def geometry_points_in_view(
     points: _F64,
     vertices: _F64,

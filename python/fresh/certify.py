@@ -524,10 +524,10 @@ def observed_outline(events_mask: BoolArray, *, radius_px: int = OUTLINE_CLOSING
     fitted silhouette and push the pose away from the camera."""
     mask = _mask("events_mask", events_mask)
     r = _integer("radius_px", radius_px, low=0)
-    m = mask.astype(np.uint8)
+    m: npt.NDArray[np.uint8] = mask.astype(np.uint8)
     if r > 0:
         disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, disk)
+        m = np.asarray(cv2.morphologyEx(m, cv2.MORPH_CLOSE, disk), dtype=np.uint8)
     h, w = m.shape
     # fill the holes: what a flood from outside the frame does not reach is inside
     pad = np.zeros((h + 2, w + 2), np.uint8)

@@ -10,7 +10,7 @@ and each sample costs only the head (a 1×1 convolution and the spatial softmax 
 fresh's nets). A mask of ones gives the deterministic model's maps exactly, so one run
 with Q + 1 masks gives the keypoints and the samples
 (:meth:`fresh.models.LandmarkRegressor.predict_with_mc`). The masks are drawn by the
-caller with NumPy (:meth:`~fresh.models.LandmarkRegressor.masks`), seeded per frame by
+caller (:meth:`~fresh.models.LandmarkRegressor.masks`, in Rust), seeded per frame by
 the pipeline: the same samples on any machine, with no ONNX Runtime session built per
 seed.
 

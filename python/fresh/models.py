@@ -37,6 +37,7 @@ from typing import Any, Literal, Union
 import numpy as np
 import numpy.typing as npt
 
+from fresh import _fresh
 from fresh.exceptions import FreshValueError
 
 __all__ = [
@@ -161,7 +162,7 @@ class ModelInfo:
         Where an MC model's dropout masks come from: ``"graph"``, random ops inside the
         graph (the crop is repeated Q times and the whole net runs per sample);
         ``"input"``, a second graph input ``mask`` (Q×C×h×w, values 0 or 1/(1 − p)) that
-        multiplies the features the dropout acts on, drawn by the caller with NumPy, so
+        multiplies the features the dropout acts on, drawn by the caller (:meth:`LandmarkRegressor.masks`), so
         the part of the net before them runs once per crop and the Q samples cost only
         what follows (a mask of ones is the deterministic twin).
     mc_rate : float
@@ -924,13 +925,17 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
     argmax.
     """
     check_refine(refine)
-    hm = np.asarray(heatmaps, dtype=np.float64)
+    # float32 maps stay float32 (the argmax and the gathered values are the same as in
+    # float64, without converting Q×Z×h×w values); what is gathered is computed in float64
+    hm = np.asarray(heatmaps)
+    if hm.dtype not in (np.float32, np.float64):
+        hm = hm.astype(np.float64)
     if hm.ndim < 3:
         raise FreshValueError(f"heatmaps: expected (…, Z, h, w), got shape {hm.shape}")
     *lead, h, w = hm.shape
     flat = hm.reshape(-1, h * w)
     idx = np.argmax(flat, axis=1)
-    conf = flat[np.arange(flat.shape[0]), idx]
+    conf = flat[np.arange(flat.shape[0]), idx].astype(np.float64)
     ys, xs = np.divmod(idx, w)
     xy = np.stack([xs, ys], axis=1).astype(np.float64)
     if refine == "local":
@@ -940,7 +945,7 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
         yy = np.clip(ys[:, None, None] + dy[None], 0, h - 1)
         xx = np.clip(xs[:, None, None] + dx[None], 0, w - 1)
         inside = (ys[:, None, None] + dy[None] == yy) & (xs[:, None, None] + dx[None] == xx)
-        win = maps[np.arange(flat.shape[0])[:, None, None], yy, xx]
+        win = maps[np.arange(flat.shape[0])[:, None, None], yy, xx].astype(np.float64)
         win = np.where(inside, np.maximum(win, 0.0), 0.0)
         mass = win.sum(axis=(1, 2))
         ok = mass > 0
@@ -958,6 +963,7 @@ def decode_heatmaps(heatmaps: npt.ArrayLike, refine: Refine = "quarter") -> tupl
                 lo, hi = maps[r, ys, lo_i], maps[r, ys, hi_i]
             else:
                 lo, hi = maps[r, lo_i, xs], maps[r, hi_i, xs]
+            lo, hi = lo.astype(np.float64), hi.astype(np.float64)
             if refine == "quarter":
                 d = 0.25 * np.sign(hi - lo)
             else:
@@ -1573,7 +1579,7 @@ class LandmarkRegressor(_Model):
         """Q MC-dropout samples (Q = ``samples`` or the metadata's ``mc_samples``), run as
         one batch. ``seed``: the dropout masks drawn from it, so that the same image, box
         and seed give the same samples bit for bit (masks in the graph: at the cost of
-        building a session, tens of ms; an ``mc_mask = input`` model: NumPy's masks
+        building a session, tens of ms; an ``mc_mask = input`` model: seeded masks
         (:meth:`masks`), the net run once and its head Q times); ``None``: the shared
         session's or the model's own stream. Raises :class:`ModelContractError` for a
         model without MC dropout."""
@@ -1612,26 +1618,63 @@ class LandmarkRegressor(_Model):
             )
         q = self._samples(samples)
         crop, A = self.preprocess(image, box, color_order)
-        maps = self._masked_maps(crop, np.concatenate([self._ones_mask, self.masks(q, seed)]))
+        maps = self._masked_maps(crop, self.masks(q, seed, ones=1))
         kp, conf = self.decode(maps, A)
         return Landmarks(kp[0], conf[0], A), MCLandmarks(kp[1:], conf[1:], A)
 
-    def masks(self, samples: int, seed: int | None = None) -> F32:
-        """Q dropout masks (Q×C×h×w, 0 or 1/(1 − p)) of an ``mc_mask = input`` model,
-        drawn by NumPy's PCG64 from ``seed`` (the same seed, the same masks on any
-        machine), or from this model's own stream when ``seed`` is ``None``. Each value
-        is kept when 16 random bits fall below round((1 − p)·2¹⁶): p to within 2⁻¹⁶, at
-        twice the speed of comparing floats (4 M values in 15 ms on one core)."""
+    def is_mask_input_twin_of(self, other: LandmarkRegressor) -> bool:
+        """Whether this ``mc_mask = input`` model is ``other`` with a mask input: the
+        same crop, heatmaps, landmarks and decoding, and with a mask of ones the same
+        keypoints as ``other`` on a probe crop (seeded noise), maps within 1e-5 of
+        their peak. Then one run of this model with a mask of ones before the Q masks
+        (:meth:`predict_with_mc`) gives ``other``'s keypoints and the MC samples
+        together, one pass of the net instead of two. Costs one run of each model."""
+        if self.mask_shape is None or other.mask_shape is not None:
+            return False
+        a, b = self.info, other.info
+        same = (
+            a.input_size == b.input_size
+            and a.heatmap_stride == b.heatmap_stride
+            and a.num_landmarks == b.num_landmarks
+            and a.channel == b.channel
+            and self.refine == other.refine
+            and a.extra.get("landmarks_3d") == b.extra.get("landmarks_3d")
+        )
+        if not same:
+            return False
+        h, w = a.input_size
+        probe = np.random.default_rng(0).integers(0, 256, (1, h, w, 3), dtype=np.uint8)
+        mine = self._masked_maps(probe[0], self.masks(0, 0, ones=1))
+        theirs = np.asarray(other.heatmaps(probe), dtype=np.float32)
+        if mine.shape != theirs.shape:
+            return False
+        scale = float(np.abs(theirs).max()) or 1.0
+        if not np.allclose(mine, theirs, rtol=0.0, atol=1e-5 * scale):
+            return False
+        eye = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        return bool(np.array_equal(self.decode(mine, eye)[0], other.decode(theirs, eye)[0]))
+
+    def masks(self, samples: int, seed: int | None = None, *, ones: int = 0) -> F32:
+        """Q dropout masks ((``ones`` + Q)×C×h×w, 0 or 1/(1 − p)) of an ``mc_mask =
+        input`` model, after ``ones`` masks of ones (the deterministic pass, run in the
+        same batch): each value kept when a 16-bit lane of the xoshiro256++ stream of
+        ``seed`` falls below round((1 − p)·2¹⁶), p to within 2⁻¹⁶ (drawn in Rust,
+        :func:`fresh._fresh.geometry_dropout_masks`: the same seed, the same masks on
+        any machine; 4 M values in about 2 ms on one core). ``seed=None`` draws the seed
+        from this model's own stream."""
         if self.mask_shape is None:
             raise ModelContractError(f"{self.path}: the model takes no mask input")
-        rng = self._mask_rng if seed is None else np.random.default_rng(int(seed))
-        keep = 1.0 - self.info.mc_rate
-        shape = (samples, *self.mask_shape)
-        n = int(np.prod(shape))
-        bits = np.frombuffer(rng.bytes(2 * n), dtype=np.uint16).reshape(shape)
-        out = np.empty(shape, dtype=np.float32)
-        np.multiply(bits < np.uint16(round(keep * 65536)), np.float32(1.0 / keep), out=out)
-        return out
+        if seed is None:
+            seed = int(self._mask_rng.integers(0, 2**63))
+        elif int(seed) < 0:
+            raise FreshValueError(f"seed must be >= 0, got {seed}")
+        if samples < 0 or ones < 0:
+            raise FreshValueError(f"samples and ones must be >= 0, got {samples}, {ones}")
+        n = int(np.prod(self.mask_shape))
+        flat = _fresh.geometry_dropout_masks(
+            int(samples), n, float(self.info.mc_rate), int(seed) & (2**64 - 1), int(ones)
+        )
+        return flat.reshape(ones + samples, *self.mask_shape)
 
     def _samples(self, samples: int | None) -> int:
         """Q: ``samples``, or the metadata's ``mc_samples``; at least 2."""

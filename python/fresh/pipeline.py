@@ -608,6 +608,17 @@ class Pipeline:
             raise FreshValueError(
                 "ransac-fusion needs the MC-dropout twins of both landmark networks"
             )
+        #: Per channel (rgb, event): whether its keypoints and MC samples come from one
+        #: run of the MC twin (a mask of ones, then the Q masks) instead of a run of each
+        #: net: when MC is sampled on every frame and the twin is the deterministic net
+        #: with a mask input (:meth:`fresh.models.LandmarkRegressor.is_mask_input_twin_of`,
+        #: checked here on a probe crop). The records are the same either way.
+        self.one_pass = (False, False)
+        if "ransac-fusion" in self._frame_methods and self.options.mc == "always":
+            self.one_pass = tuple(  # type: ignore[assignment]
+                _one_pass(getattr(models, f"landmarks_{c}_mc"), getattr(models, f"landmarks_{c}"))
+                for c in ("rgb", "event")
+            )
         self.gate = geometry.BoxGate(self.options.score_threshold, self.options.iou_threshold)
         self._strong_event_seen = False
 
@@ -687,8 +698,26 @@ class Pipeline:
             return self._no_detection(frame, detection)
 
         t0 = time.perf_counter()
-        lm_r = m.landmarks_rgb.predict(frame.rgb, box)
-        lm_e = m.landmarks_event.predict(frame.event, box)
+        # one pass of the MC twin per channel where it is the deterministic net
+        # (self.one_pass): the keypoints and the MC samples together
+        one_r, one_e = self.one_pass
+        s_r = s_e = None
+        if one_r:
+            assert m.landmarks_rgb_mc is not None  # one_pass checked it
+            lm_r, mc_r = m.landmarks_rgb_mc.predict_with_mc(
+                frame.rgb, box, o.mc_samples, seed=self._mc_seed(frame.index, 0)
+            )
+            s_r = mc_r.samples
+        else:
+            lm_r = m.landmarks_rgb.predict(frame.rgb, box)
+        if one_e:
+            assert m.landmarks_event_mc is not None
+            lm_e, mc_e = m.landmarks_event_mc.predict_with_mc(
+                frame.event, box, o.mc_samples, seed=self._mc_seed(frame.index, 1)
+            )
+            s_e = mc_e.samples
+        else:
+            lm_e = m.landmarks_event.predict(frame.event, box)
         kp_r, kp_e = lm_r.keypoints, lm_e.keypoints
         # rgb-only (and rgb-uda) on the RGB detector's own box (an RGB-only system),
         # when asked for
@@ -722,12 +751,14 @@ class Pipeline:
         t0 = time.perf_counter()
         if "ransac-fusion" in self._frame_methods and (o.mc == "always" or cmkd > thr):
             assert m.landmarks_rgb_mc is not None and m.landmarks_event_mc is not None
-            s_r = m.landmarks_rgb_mc.predict_mc(
-                frame.rgb, box, o.mc_samples, seed=self._mc_seed(frame.index, 0)
-            ).samples
-            s_e = m.landmarks_event_mc.predict_mc(
-                frame.event, box, o.mc_samples, seed=self._mc_seed(frame.index, 1)
-            ).samples
+            if s_r is None:
+                s_r = m.landmarks_rgb_mc.predict_mc(
+                    frame.rgb, box, o.mc_samples, seed=self._mc_seed(frame.index, 0)
+                ).samples
+            if s_e is None:
+                s_e = m.landmarks_event_mc.predict_mc(
+                    frame.event, box, o.mc_samples, seed=self._mc_seed(frame.index, 1)
+                ).samples
             u_r = geometry.channel_uncertainty(s_r, k_sigma=o.k_sigma, aggregation=o.aggregation)
             u_e = geometry.channel_uncertainty(s_e, k_sigma=o.k_sigma, aggregation=o.aggregation)
         times["mc_sampling"] = time.perf_counter() - t0
@@ -1063,6 +1094,15 @@ class MultiRecord:
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def _one_pass(mc: Any, det: Any) -> bool:
+    """Whether ``mc`` gives ``det``'s keypoints with its samples in one run."""
+    from fresh.models import LandmarkRegressor as Regressor
+
+    if not (isinstance(mc, Regressor) and isinstance(det, Regressor)):
+        return False
+    return mc.is_mask_input_twin_of(det)
 
 
 def _mc_mask_seed(mc_seed: int | None, frame_index: int, channel: int) -> int | None:

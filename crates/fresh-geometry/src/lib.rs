@@ -10,6 +10,7 @@
 //!   the rayon batch entry point;
 //! - [`gating`]: IoU and the paper's Alg. 1 box gate;
 //! - [`fusion`]: CMKD, α calibration, channel uncertainty and the fusion decision;
+//! - [`dropout`]: seeded MC-dropout masks for models whose mask is a graph input;
 //! - [`metrics`]: ω, θ, Ω, Θ, IoU success and the Kelvins score;
 //! - [`track`]: a pose tracker over the per-frame measurements (error-state Kalman
 //!   filter on SO(3) × R³, constant velocity, Mahalanobis gating) and the covariance of
@@ -21,6 +22,7 @@
 pub use nalgebra;
 
 pub mod camera;
+pub mod dropout;
 pub mod epnp;
 pub mod error;
 pub mod fusion;
@@ -33,6 +35,7 @@ pub mod track;
 pub mod visibility;
 
 pub use camera::{BrownConrady, CameraFromModel, PinholeCamera};
+pub use dropout::fill_dropout_masks;
 pub use error::{GeometryError, Result};
 pub use fusion::{
     Aggregation, FusionBranch, FusionOptions, FusionResult, UncertaintyOptions, fuse,

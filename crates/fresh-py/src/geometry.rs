@@ -10,7 +10,7 @@ use fresh_geometry::{
     Acceptance, BatchProblem, BrownConrady, FinalRefit, GeometryError, Iterations, MinimalSolver,
     PinholeCamera, PnpOptions, PnpResult, PointTags, RansacOptions, metrics,
 };
-use fresh_geometry::{CameraFromModel, Surface, points_in_view};
+use fresh_geometry::{CameraFromModel, Surface, fill_dropout_masks, points_in_view};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
@@ -621,6 +621,38 @@ fn opt_rows<const C: usize>(
         .collect())
 }
 
+/// `ones + samples` rows of `values` MC-dropout values each: the first `ones` rows all
+/// ones (the deterministic pass of a mask-input model), then `samples` masks of 0 or
+/// `1 / (1 − rate)` from the xoshiro256++ stream of `seed` ([`fill_dropout_masks`]).
+#[pyfunction]
+#[pyo3(signature = (samples, values, rate, seed, ones=0))]
+fn geometry_dropout_masks<'py>(
+    py: Python<'py>,
+    samples: usize,
+    values: usize,
+    rate: f64,
+    seed: u64,
+    ones: usize,
+) -> PyFreshResult<Bound<'py, numpy::PyArray2<f32>>> {
+    let rows = samples.checked_add(ones);
+    let n = rows.and_then(|r| r.checked_mul(values));
+    let (Some(rows), Some(n)) = (rows, n.filter(|&n| n <= (1usize << 34))) else {
+        return Err(bad(
+            "samples",
+            format!("{samples} (+{ones}) × {values} values"),
+            "the masks would exceed 2^34 values",
+        )
+        .into());
+    };
+    let data = detach(py, || {
+        let mut v = vec![1f32; n];
+        fill_dropout_masks(&mut v[ones * values..], rate, seed).map(|()| v)
+    })??;
+    let arr = Array2::from_shape_vec((rows, values), data)
+        .map_err(|e| bad("values", values.to_string(), &e.to_string()))?;
+    Ok(arr.into_pyarray(py))
+}
+
 /// ω per frame.
 #[pyfunction]
 #[pyo3(signature = (t_true, t_est, valid=None))]
@@ -761,6 +793,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(geometry_success_rate, m)?)?;
     m.add_function(wrap_pyfunction!(geometry_kelvins_scores, m)?)?;
     m.add_function(wrap_pyfunction!(geometry_points_in_view, m)?)?;
+    m.add_function(wrap_pyfunction!(geometry_dropout_masks, m)?)?;
     m.add_class::<PyBoxGate>()?;
     Ok(())
 }

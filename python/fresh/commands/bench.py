@@ -81,18 +81,16 @@ def _stats(values: list[float]) -> dict[str, float]:
     return {"median_ms": 1e3 * float(np.median(values)), "mean_ms": 1e3 * float(np.mean(values))}
 
 
-def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[str, Any]:
-    """One timing run of the pipeline: per-stage statistics and per-method cost."""
-    import numpy as np
-
+def _pass(
+    args: argparse.Namespace, seq: Path, models: Any, methods: list[str]
+) -> tuple[list[dict[str, Any]], float]:
+    """One run of the pipeline over the demo sequence with ``methods``: its records and
+    wall time."""
     from fresh.demo import DEMO_TARGET
     from fresh.evaluation import load_run
-    from fresh.pipeline import ALL_METHODS, TRACKED, PipelineModels, PipelineOptions
+    from fresh.pipeline import PipelineOptions
     from fresh.runner import run_sequence
 
-    models = PipelineModels.load(
-        args.models, DEMO_TARGET, threads=threads, mc_dropout=args.mc_dropout
-    )
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         run_sequence(
@@ -100,6 +98,7 @@ def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[
             Path(tmp),
             models=models,
             target=DEMO_TARGET,
+            methods=methods,
             options=PipelineOptions(preset=args.preset),
             progress=False,
             max_frames=args.max_frames,
@@ -107,20 +106,53 @@ def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[
         )
         wall = time.perf_counter() - t0
         _, records = load_run(Path(tmp))
-    n = len({r["frame"] for r in records})
-    shared: dict[str, list[float]] = {k: [] for k in ("detection", "landmarks", "mc_sampling")}
-    fusion: dict[str, list[float]] = {m: [] for m in ALL_METHODS}
+    return records, wall
+
+
+def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[str, Any]:
+    """One timing run: per-stage statistics and per-method cost.
+
+    Two passes over the frames: every method (MC on every frame: where a head twin is
+    the deterministic net with a mask input, each channel's keypoints and MC samples
+    come from one run of the twin), and the methods without MC (a run of each
+    deterministic net). ``landmarks`` is the second pass's, ``mc_sampling`` what MC
+    adds in the first, per frame (its landmark and MC stages less the deterministic
+    nets' of the same frame)."""
+    import numpy as np
+
+    from fresh.demo import DEMO_TARGET
+    from fresh.pipeline import DEFAULT_METHODS, TRACKED, PipelineModels
+
+    models = PipelineModels.load(
+        args.models, DEMO_TARGET, threads=threads, mc_dropout=args.mc_dropout
+    )
+    with_mc = list(DEFAULT_METHODS)
+    without_mc = [m for m in with_mc if TRACKED.get(m, m) != "ransac-fusion"]
+    rec_mc, wall = _pass(args, seq, models, with_mc)
+    rec, _ = _pass(args, seq, models, without_mc)
+    n = len({r["frame"] for r in rec_mc})
+
+    def per_frame(records: list[dict[str, Any]], key: str) -> dict[int, float]:
+        first = records[0]["method"]
+        return {r["frame"]: r["times_s"].get(key, 0.0) for r in records if r["method"] == first}
+
+    lm, lm_mc, mc = (per_frame(rec, "landmarks"), per_frame(rec_mc, "landmarks"),
+                     per_frame(rec_mc, "mc_sampling"))  # fmt: skip
+    shared: dict[str, list[float]] = {
+        "detection": list(per_frame(rec, "detection").values()),
+        "landmarks": list(lm.values()),
+        "mc_sampling": [lm_mc[f] + mc[f] - lm[f] for f in lm_mc if f in lm],
+    }
+    boxes = {r["frame"]: r["bbox"] for r in rec_mc if r["method"] == rec_mc[0]["method"]}
+    fusion: dict[str, list[float]] = {m: [] for m in with_mc}
     tracking: dict[str, list[float]] = {m: [] for m in TRACKED}
-    boxes: dict[int, list[float]] = {}
-    for r in records:
-        if r["method"] == ALL_METHODS[0]:
-            for k in shared:
-                shared[k].append(r["times_s"].get(k, 0.0))
-            boxes[r["frame"]] = r["bbox"]
+    # the methods with MC timed in the pass with MC, the others in the pass without
+    timed = [r for r in rec_mc if r["method"] not in without_mc] + rec
+    for r in timed:
         fusion[r["method"]].append(r["times_s"].get("fusion", 0.0))
         if r["method"] in TRACKED:
             tracking[r["method"]].append(r["times_s"].get("tracking", 0.0))
-    mean = {k: float(np.mean(v)) for k, v in shared.items()}
+    mean = {k: float(np.mean(v)) if v else 0.0 for k, v in shared.items()}
     methods = {}
     for m in fusion:
         if not fusion[m]:
@@ -138,10 +170,22 @@ def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[
     stages = {k: _stats(v) for k, v in shared.items()}
     stages.update({f"fusion {m}": _stats(v) for m, v in fusion.items() if m not in TRACKED})
     stages.update({f"tracking {m}": _stats(v) for m, v in tracking.items() if v})
+    one_pass = [
+        bool(
+            mc is not None
+            and hasattr(mc, "is_mask_input_twin_of")
+            and mc.is_mask_input_twin_of(det)
+        )
+        for mc, det in (
+            (models.landmarks_rgb_mc, models.landmarks_rgb),
+            (models.landmarks_event_mc, models.landmarks_event),
+        )
+    ]
     return {
         "threads": threads,
         "providers": list(models.landmarks_rgb.session.get_providers()),
         "frames": n,
+        "one_pass": {"rgb": one_pass[0], "event": one_pass[1]},
         "stages": stages,
         "methods": methods,
         "one_pass_ms_per_frame": 1e3 * wall / n,
