@@ -83,6 +83,8 @@ def two_camera_runs(sequence: Sequence, models: PipelineModels):
             seq,
         ),
     }
+    # MC on every frame, the head twins: one run of each twin per camera, in both
+    assert single.one_pass == (True, True) and pipes["pair"].one_pass == (True, True)
     out = []
     for i in range(seq.labels.num_frames):
         rgb, ev = seq.rgb(i), seq.event(i)

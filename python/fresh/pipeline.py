@@ -1238,6 +1238,13 @@ class MultiPipeline:
             if fallback_camera is None
             else self._camera_of("fallback_camera", fallback_camera, fallback_detector)
         )
+        #: Per camera: whether its keypoints and MC samples come from one run of its MC
+        #: twin (as :attr:`Pipeline.one_pass`: MC on every frame, a mask-input twin of
+        #: the deterministic net).
+        self.one_pass = tuple(
+            self.options.mc == "always" and _one_pass(cam.landmarks_mc, cam.landmarks)
+            for cam in self.cameras
+        )
         self.gate = geometry.BoxGate(self.options.score_threshold, self.options.iou_threshold)
         self._strong_seen = False
 
@@ -1337,7 +1344,18 @@ class MultiPipeline:
             )
 
         t0 = time.perf_counter()
-        kps = [cam.landmarks.predict(images[cam.name], box).keypoints for cam in self.cameras]
+        kps: list[npt.NDArray[np.float64]] = []
+        samples: list[npt.NDArray[np.float64] | None] = []
+        for c, cam in enumerate(self.cameras):
+            if self.one_pass[c]:
+                lm, mc = cam.landmarks_mc.predict_with_mc(  # type: ignore[union-attr]
+                    images[cam.name], box, o.mc_samples, seed=_mc_mask_seed(o.mc_seed, index, c)
+                )
+                kps.append(lm.keypoints)
+                samples.append(mc.samples)
+            else:
+                kps.append(cam.landmarks.predict(images[cam.name], box).keypoints)
+                samples.append(None)
         times["landmarks"] = time.perf_counter() - t0
 
         thr = geometry.cmkd_threshold(box, o.alpha)
@@ -1351,12 +1369,14 @@ class MultiPipeline:
             for c, cam in enumerate(self.cameras):
                 if cam.landmarks_mc is None:
                     continue
-                s = cam.landmarks_mc.predict_mc(
-                    images[cam.name],
-                    box,
-                    o.mc_samples,
-                    seed=_mc_mask_seed(o.mc_seed, index, c),
-                ).samples
+                s = samples[c]
+                if s is None:
+                    s = cam.landmarks_mc.predict_mc(
+                        images[cam.name],
+                        box,
+                        o.mc_samples,
+                        seed=_mc_mask_seed(o.mc_seed, index, c),
+                    ).samples
                 us[c] = geometry.channel_uncertainty(
                     s, k_sigma=o.k_sigma, aggregation=o.aggregation
                 )
