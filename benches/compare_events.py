@@ -296,6 +296,10 @@ def decode_benches(ev: np.ndarray, repeat: int) -> list[tuple[str, str, float, f
             del arr
         except Exception as e:
             print(f"  expelliarmus could not write a DAT file ({e}); DAT skipped")
+        # the files' dirty pages written back now, not during the first timed reads (a
+        # read of EVT3, the first file, measured at half its speed while the kernel
+        # wrote the others back)
+        os.sync()
         for version, path in files.items():
             got = fe.read(path)
             if len(got.events) != len(ev) or not np.array_equal(got.events["t"], ev["t"]):

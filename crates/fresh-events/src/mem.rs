@@ -2,14 +2,21 @@
 //!
 //! Fresh anonymous memory costs one page fault per page on first write. With 4 KiB pages
 //! a 500 MB event array takes 120,000 faults, and on these VMs that costs more than the
-//! work that fills it (measured: 55 % of an EVT2 read was the kernel's fault path). Two
-//! remedies, each used where it measured faster on this project's 2-core Firecracker VMs:
-//! - frame stacks (written in parallel, all over) are marked for transparent huge pages
-//!   ([`zeroed`]), so that each 2 MiB costs one fault instead of 512;
-//! - decoded event arrays (written front to back by one thread) keep 4 KiB pages and get
-//!   their pages mapped by a second thread ahead of the decoder ([`prefault_while`]).
-//!   Huge pages there were slower on the first read of a process (the VM backs freshly
-//!   reported 2 MiB blocks lazily) and no faster afterwards.
+//! work that fills it (measured: 55 % of an EVT2 read was the kernel's fault path). Both
+//! kinds of buffer are marked for transparent huge pages ([`zeroed`],
+//! [`reserve_geometric`]), so that each 2 MiB costs one fault instead of 512, and a
+//! decoded event array (written front to back by one thread) also gets its pages mapped
+//! by a second thread ahead of the decoder ([`prefault_while`]), so that what faults
+//! remain overlap the decoding.
+//!
+//! Measured on a 2-core AMD EPYC VM (20 M events, a new process per read, the first and
+//! the best of three reads in it): EVT2 100–307 / 345–520 M events/s with huge pages
+//! against 113–141 / 143–160 with 4 KiB pages and the prefault thread alone. The first
+//! huge pages a process touches can be slow (the VM backs freshly reported 2 MiB blocks
+//! lazily: 105–450 ms for the first 320 MB, then 30 ms against 190–250 ms with 4 KiB
+//! pages every time). An Intel Xeon VM measured before showed the slow first use
+//! without the gain after it (4 KiB pages with the prefault thread were faster there),
+//! and benches/README keeps a table per machine.
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
@@ -24,13 +31,31 @@ pub(crate) fn zeroed<T: Clone + Default>(n: usize) -> Vec<T> {
     v
 }
 
-/// Makes room for at least `additional` more elements, growing geometrically.
-pub(crate) fn reserve_geometric<T>(v: &mut Vec<T>, additional: usize) {
+/// Makes room for at least `additional` more elements, growing geometrically. A buffer
+/// of at least [`HUGE_MIN_BYTES`] is marked for huge pages, and grows into a new buffer
+/// (the elements copied) instead of by `realloc`: glibc moves a large block with
+/// `mremap`, which splits its huge pages into 4 KiB ones (measured: an EVT3 read whose
+/// size estimate fell short ran at 34–54 M events/s instead of 111–174).
+pub(crate) fn reserve_geometric<T: Copy>(v: &mut Vec<T>, additional: usize) {
     if v.capacity() - v.len() >= additional {
         return;
     }
     let wanted = v.len().saturating_add(additional).max(v.capacity() * 2);
-    v.reserve_exact(wanted - v.len());
+    let bytes = wanted.saturating_mul(std::mem::size_of::<T>());
+    if bytes < HUGE_MIN_BYTES {
+        v.reserve_exact(wanted - v.len());
+        return;
+    }
+    let mut grown: Vec<T> = Vec::new();
+    if grown.try_reserve_exact(wanted).is_err() {
+        // no room for a second buffer: grow in place (and abort, as any allocation,
+        // when even that fails)
+        v.reserve_exact(wanted - v.len());
+        return;
+    }
+    advise_huge(grown.as_ptr().cast(), bytes);
+    grown.extend_from_slice(v);
+    *v = grown;
 }
 
 /// Part of a buffer as an address range. It borrows nothing, so that the buffer's owner

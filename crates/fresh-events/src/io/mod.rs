@@ -303,15 +303,17 @@ pub fn open_bytes(
 pub fn read(path: &Path, options: &ReadOptions) -> Result<(Option<SensorSize>, Format, Chunk)> {
     let mut decoder = open(path, options)?;
     let mut chunk = Chunk::default();
-    // The binary formats give an estimate of the event count from the file size (EVT2
-    // exactly 4 bytes per event, DAT 8, EVT3 4–6 without vectors and less with them): the
-    // first reservation, so that the array is usually allocated once, and it still grows
-    // geometrically when EVT3 vectors pack events more densely. Another thread maps the
-    // array's pages a bounded distance ahead of the decoder: on these VMs page faults
-    // cost as much as decoding (measured: 55 % of an EVT2 read was the kernel's fault
-    // path), and an over-estimate is never faulted in.
+    // The binary formats give an estimate of the event count from the file size: at
+    // most one event per 4 bytes in EVT2 and per 8 in DAT; in EVT3 2 bytes or more
+    // without vectors (an ADDR_X word of 2 bytes where y and time repeat) and fewer with
+    // them, so 3 (faery's encoder writes a uniform random stream in 4.0). The first
+    // reservation, so that the array is usually allocated once (a growth copies it),
+    // and it still grows geometrically when EVT3 vectors pack events more densely.
+    // Another thread maps the array's pages a bounded distance ahead of the decoder
+    // (`crate::mem`), so an over-estimate is never faulted in.
     let bytes_per_event = match decoder.format() {
-        Format::Evt2 | Format::Evt3 => Some(4),
+        Format::Evt2 => Some(4),
+        Format::Evt3 => Some(3),
         Format::Dat => Some(8),
         _ => None,
     };
