@@ -500,3 +500,33 @@ def test_mc_samples_take_a_seed() -> None:
     c = m.predict_mc(img, box, 4, seed=12).samples
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+def test_provider_problem_names_the_cpu_build_that_replaced_the_gpu_one(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``fresh[gpu]`` with the CPU build installed over it: the fix is named; without
+    onnxruntime-gpu, or with its CUDA provider there, there is no problem."""
+    from importlib import metadata
+
+    real = metadata.version
+
+    def version(name: str) -> str:
+        if name == "onnxruntime-gpu":
+            return "1.99.0"
+        return real(name)
+
+    monkeypatch.setattr(metadata, "version", version)
+    monkeypatch.setattr(fm, "available_providers", lambda: ["CPUExecutionProvider"])
+    problem = fm.provider_problem()
+    assert problem is not None and "no CUDA provider" in problem
+    assert "pip install --force-reinstall --no-deps onnxruntime-gpu==1.99.0" in problem
+    monkeypatch.setattr(
+        fm, "available_providers", lambda: ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    )
+    assert fm.provider_problem() is None
+    monkeypatch.setattr(metadata, "version", real)
+    try:
+        real("onnxruntime-gpu")
+    except metadata.PackageNotFoundError:
+        assert fm.provider_problem() is None

@@ -84,6 +84,7 @@ __all__ = [
     "parse_score_calibration",
     "pick_mc",
     "prepare_crop",
+    "provider_problem",
     "read_info",
     "shrink_factor",
     "square_box",
@@ -516,6 +517,28 @@ def available_providers() -> list[str]:
     import onnxruntime as ort
 
     return list(ort.get_available_providers())
+
+
+def provider_problem() -> str | None:
+    """Why ONNX Runtime offers no CUDA provider although ``onnxruntime-gpu`` (the
+    ``fresh[gpu]`` extra) is installed, with the command that fixes it; ``None`` when
+    there is no such problem. ``onnxruntime`` (fresh's CPU dependency) and
+    ``onnxruntime-gpu`` install the same files, and whichever was installed last is
+    the one that runs (microsoft/onnxruntime#26996): after ``onnxruntime`` was
+    (re)installed, the CPU build runs and every model falls back to the CPU."""
+    from importlib import metadata
+
+    try:
+        gpu = metadata.version("onnxruntime-gpu")
+    except metadata.PackageNotFoundError:
+        return None
+    if "CUDAExecutionProvider" in available_providers():
+        return None
+    return (
+        f"onnxruntime-gpu {gpu} is installed, but ONNX Runtime offers no CUDA provider: the "
+        "CPU package onnxruntime, installed after it, replaced its files; reinstall it "
+        f"last: pip install --force-reinstall --no-deps onnxruntime-gpu=={gpu}"
+    )
 
 
 def make_session(

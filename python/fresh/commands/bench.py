@@ -82,10 +82,14 @@ def _stats(values: list[float]) -> dict[str, float]:
 
 
 def _pass(
-    args: argparse.Namespace, seq: Path, models: Any, methods: list[str]
+    args: argparse.Namespace,
+    seq: Path,
+    models: Any,
+    methods: list[str],
+    max_frames: int | None = None,
 ) -> tuple[list[dict[str, Any]], float]:
-    """One run of the pipeline over the demo sequence with ``methods``: its records and
-    wall time."""
+    """One run of the pipeline over the demo sequence with ``methods`` (its first
+    ``max_frames``, default ``--max-frames``): its records and wall time."""
     from fresh.demo import DEMO_TARGET
     from fresh.evaluation import load_run
     from fresh.pipeline import PipelineOptions
@@ -101,7 +105,7 @@ def _pass(
             methods=methods,
             options=PipelineOptions(preset=args.preset),
             progress=False,
-            max_frames=args.max_frames,
+            max_frames=args.max_frames if max_frames is None else max_frames,
             workers=args.workers,
         )
         wall = time.perf_counter() - t0
@@ -112,7 +116,7 @@ def _pass(
 def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[str, Any]:
     """One timing run: per-stage statistics and per-method cost.
 
-    Two passes over the frames: every method (MC on every frame: where a head twin is
+    After a warm-up pass over the first frames, two passes over the frames: every method (MC on every frame: where a head twin is
     the deterministic net with a mask input, each channel's keypoints and MC samples
     come from one run of the twin), and the methods without MC (a run of each
     deterministic net). ``landmarks`` is the second pass's, ``mc_sampling`` what MC
@@ -128,6 +132,9 @@ def _time_run(args: argparse.Namespace, seq: Path, threads: int | None) -> dict[
     )
     with_mc = list(DEFAULT_METHODS)
     without_mc = [m for m in with_mc if TRACKED.get(m, m) != "ransac-fusion"]
+    # warm-up: ONNX Runtime sizes its buffers on a model's first runs (the first two
+    # frames cost 2–3× the others), which the timed passes should not measure
+    _pass(args, seq, models, with_mc, max_frames=min(3, args.max_frames))
     rec_mc, wall = _pass(args, seq, models, with_mc)
     rec, _ = _pass(args, seq, models, without_mc)
     n = len({r["frame"] for r in rec_mc})
@@ -244,6 +251,11 @@ def run(args: argparse.Namespace) -> int:
     thread_list: list[int | None] = (
         list(args.threads) if args.threads else [model_threads(args.workers, None)]
     )
+    from fresh.models import provider_problem
+
+    problem = provider_problem()
+    if problem:
+        print(f"fresh bench: {problem}")
     runs = [_time_run(args, seq, t) for t in thread_list]
     print(
         f"fresh bench: {runs[0]['frames']} frames of {seq.name}, preset {args.preset}, "
@@ -325,6 +337,7 @@ def run(args: argparse.Namespace) -> int:
             "preset": args.preset,
             "mc_dropout": args.mc_dropout,
             "workers": args.workers,
+            "provider_problem": problem,
             "runs": [{k: v for k, v in r.items() if k not in ("boxes", "mean_s")} for r in runs],
             "anchor": anchors,
         }
