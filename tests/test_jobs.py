@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import shutil
 import socket
 import subprocess
@@ -213,13 +214,20 @@ def ray_cluster(tmp_path_factory: pytest.TempPathFactory) -> Any:
     ray_cli = Path(sys.executable).with_name("ray")
     port = _free_port()
     temp = tmp_path_factory.mktemp("ray")
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    # Ray >= 2.61 authenticates every cluster by default: the head node and its clients
+    # share a token (docs/jobs.md); older Ray ignores it
+    token = secrets.token_hex(32)
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_TOKEN=token)
     base = [str(ray_cli), "start", "--head", f"--port={port}", "--num-cpus=2"]
     base += ["--include-dashboard=false", f"--temp-dir={temp}", "--disable-usage-stats"]
     base += ["--object-store-memory=100000000"]
-    subprocess.run(base, check=True, env=env, timeout=180, capture_output=True)
+    started = subprocess.run(base, env=env, timeout=180, capture_output=True, text=True)
+    if started.returncode != 0:
+        pytest.fail(f"ray start failed ({started.returncode}):\n{started.stderr[-2000:]}")
     try:
-        yield f"127.0.0.1:{port}"
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setenv("RAY_AUTH_TOKEN", token)  # the client: this process
+            yield f"127.0.0.1:{port}"
     finally:
         subprocess.run([str(ray_cli), "stop", "--force"], env=env, timeout=120, capture_output=True)
 

@@ -401,6 +401,10 @@ class FrameRecord:
     keypoints_event: list[float] | None = None
     t_us: int | None = None
     times_s: dict[str, float] = field(default_factory=dict)
+    """Seconds per stage of the frame: ``detection``, ``landmarks`` (both nets; with
+    :attr:`Pipeline.one_pass`, the twins' runs that also draw the MC samples),
+    ``mc_sampling`` (the MC runs not done with the landmarks, and the uncertainties),
+    ``fusion`` (this method's RANSAC), ``tracking`` (a tracked method's filter step)."""
     track_event: str | None = None
     """A tracked method (``*-track``): what the tracker did (:data:`fresh.track.TrackEvent`)."""
     track_covariance: list[float] | None = None

@@ -58,6 +58,16 @@ pub(crate) fn reserve_geometric<T: Copy>(v: &mut Vec<T>, additional: usize) {
     *v = grown;
 }
 
+/// Gives back the spare capacity of `v` when it is large (at least [`HUGE_MIN_BYTES`]
+/// and a sixteenth of the buffer): what a generous first reservation left unused.
+pub(crate) fn shrink_spare<T>(v: &mut Vec<T>) {
+    let spare = (v.capacity() - v.len()).saturating_mul(std::mem::size_of::<T>());
+    let whole = v.capacity().saturating_mul(std::mem::size_of::<T>());
+    if spare >= HUGE_MIN_BYTES && spare >= whole / 16 {
+        v.shrink_to_fit();
+    }
+}
+
 /// Part of a buffer as an address range. It borrows nothing, so that the buffer's owner
 /// can go on filling the buffer while another thread prefaults the range.
 #[derive(Clone, Copy, Debug)]
@@ -210,6 +220,20 @@ mod tests {
         reserve_geometric(&mut v, 1);
         assert!(v.capacity() >= 2 * cap);
         assert!(v[..1000].iter().copied().eq(0..1000));
+    }
+
+    #[test]
+    fn shrink_gives_back_a_large_spare_and_keeps_contents() {
+        let mut v: Vec<u64> = Vec::with_capacity(4 << 20);
+        v.extend(0..(1 << 20));
+        shrink_spare(&mut v);
+        assert_eq!(v.capacity(), 1 << 20);
+        assert!(v.iter().copied().eq(0..(1 << 20)));
+        // a small spare stays
+        let mut w: Vec<u64> = Vec::with_capacity(1000);
+        w.push(1);
+        shrink_spare(&mut w);
+        assert_eq!(w.capacity(), 1000);
     }
 
     #[test]

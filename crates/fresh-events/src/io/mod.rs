@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{EventError, Result};
 use crate::event::{Event, SensorSize, Trigger};
-use crate::mem::{Pages, Progress, prefault_while, reserve_geometric};
+use crate::mem::{Pages, Progress, prefault_while, reserve_geometric, shrink_spare};
 
 pub use evt3::EVT3_MAX_T_US;
 pub use reader::ByteReader;
@@ -325,6 +325,9 @@ pub fn read(path: &Path, options: &ReadOptions) -> Result<(Option<SensorSize>, F
     prefault_while(spare, |progress| {
         decode_all(decoder.as_mut(), &mut chunk, progress)
     })?;
+    // An over-estimate was mapped up to the prefault thread's lead past the last event:
+    // hand it back (shrinking a large block unmaps its tail in place, without a copy).
+    shrink_spare(&mut chunk.events);
     Ok((decoder.sensor(), decoder.format(), chunk))
 }
 
