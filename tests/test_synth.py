@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -227,6 +228,50 @@ def test_randomised_training_set():
     drawn = np.asarray(spec.target_object.materials)
     assert drawn.shape == real.shape and not np.allclose(drawn, real)
     assert spec.exposure != 1.0 and spec.sun_irradiance != synth.TUMBLE_SUN_IRRADIANCE
+
+
+def test_randomised_training_sets_draw_an_event_sensor_per_segment(tmp_path):
+    """motion="random": each segment's event sensor is drawn (thresholds, noise, v2e's
+    bandwidth, leak and shot noise), seeded, part of the fingerprint, and used: the
+    segments' event rates differ where one sensor would give similar ones."""
+    seg = synth.TUMBLE_SEGMENT_FRAMES
+    spec = synth.plan_train("proc-satty", "close", frames=3 * seg, seed=5, motion="random")
+    again = synth.plan_train("proc-satty", "close", frames=3 * seg, seed=5, motion="random")
+    assert len(spec.segment_sensors) == len(spec.restart_steps) == 3
+    assert spec.segment_sensors == again.segment_sensors
+    assert synth.spec_fingerprint(spec) == synth.spec_fingerprint(again)
+    for s in spec.segment_sensors:
+        assert 0.1 < s["threshold_pos_log"] < 0.4 and 0.1 < s["threshold_neg_log"] < 0.4
+        assert 30 <= s["cutoff_hz"] <= 3000 and 0 <= s["leak_rate_hz"] <= 0.3
+        assert 0.01 <= s["shot_noise_rate_hz"] <= 1.0
+    assert len({s["threshold_pos_log"] for s in spec.segment_sensors}) == 3
+    # the plan's other draws are those of a plan without sensors (their own stream)
+    plain = dataclasses.replace(spec, segment_sensors=())
+    assert synth.spec_fingerprint(plain) != synth.spec_fingerprint(spec)
+    np.testing.assert_array_equal(plain.camera_from_model, spec.camera_from_model)
+    # the sensors reach the simulator: the same plan with every segment's sensor set to
+    # the defaults gives other events
+    short = synth.plan_train("proc-satty", "close", frames=seg, seed=5, motion="random")
+    with_sensor = synth.run_sequence(short, progress=False)
+    default = synth.run_sequence(dataclasses.replace(short, segment_sensors=()), progress=False)
+    assert len(with_sensor.events) != len(default.events)
+    bad = dataclasses.replace(short, segment_sensors=short.segment_sensors * 2)
+    with pytest.raises(FreshValueError, match="segment sensors"):
+        synth.run_sequence(bad, progress=False)
+
+
+def test_the_event_simulator_takes_the_v2e_options():
+    """Leak events on a static scene, from Python: the option reaches the core."""
+    img = np.full((20, 30), 0.3, np.float32)
+    counts = []
+    for leak in (0.0, 2.0):
+        sim = _fresh.EventSimulator(30, 20, leak_rate_hz=leak, background_rate_hz=0.0,
+                                    hot_pixel_fraction=0.0, seed=1)  # fmt: skip
+        n = sum(len(sim.step(img, k * 33_333)[0]) for k in range(31))
+        counts.append(n)
+    assert counts[0] == 0 and counts[1] > 0.5 * 2.0 * 600 * 1.0
+    with pytest.raises(ValueError, match="cutoff_hz"):
+        _fresh.EventSimulator(30, 20, cutoff_hz=-1.0)
 
 
 def test_test_trajectories_move_the_target_and_trajectory_2_overlaps():

@@ -368,6 +368,10 @@ class EventSimulator:
         background_rate_hz: float = 0.1,
         hot_pixel_fraction: float = 1e-4,
         hot_pixel_rate_hz: float = 50.0,
+        cutoff_hz: float = 0.0,
+        leak_rate_hz: float = 0.0,
+        shot_noise_rate_hz: float = 0.0,
+        threshold_noise_log: float = 0.0,
         seed: int = 0,
     ) -> EventSimulator: ...
     def step(

@@ -34,6 +34,7 @@ Everything is seeded: the same arguments give byte-identical files.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import zlib
@@ -155,6 +156,10 @@ class SequenceSpec:
     restart_steps: tuple[int, ...] = ()
     """Steps at which the event simulator restarts (training sweeps); the step is a
     warm-up render, so its frame still has events."""
+    segment_sensors: tuple[dict[str, Any], ...] = ()
+    """The event sensor of each segment (one per restart step, in order): options of
+    :class:`fresh._fresh.EventSimulator` over its defaults (``motion="random"`` draws
+    them, :func:`random_sensor`); empty: the defaults everywhere."""
     seed: int = 0
     target_object: Any = field(default=None, repr=False, compare=False)
     """The :class:`fresh._fresh.SynthTarget` to render (a user target); ``None``:
@@ -584,6 +589,34 @@ def random_materials(
     return _with_materials(tgt, out)
 
 
+def random_sensor(rng: np.random.Generator) -> dict[str, Any]:
+    """An event sensor drawn for one training segment, around fresh's default sensor and
+    beyond it, so that models do not learn one simulator's look: contrast thresholds
+    (mean 0.15–0.35 log units, ON/OFF ratio 0.8–1.25, per-pixel mismatch σ 0.01–0.06,
+    per-event noise σ 0–0.04), refractory period 0–1 ms, background activity 0.02–2 Hz
+    and hot pixels 0–5e-4 (log-uniform / uniform), the photoreceptor's bandwidth
+    30–3,000 Hz at full intensity (log-uniform), leak events 0–0.3 Hz and shot noise
+    0.01–1 Hz in the dark (v2e's effects, :class:`fresh._fresh.EventSimulator`)."""
+
+    def log_uniform(lo: float, hi: float) -> float:
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+    c = float(rng.uniform(0.15, 0.35))
+    ratio = log_uniform(0.8, 1.25)
+    return {
+        "threshold_pos_log": c * math.sqrt(ratio),
+        "threshold_neg_log": c / math.sqrt(ratio),
+        "threshold_sigma_log": float(rng.uniform(0.01, 0.06)),
+        "threshold_noise_log": float(rng.uniform(0.0, 0.04)),
+        "refractory_us": int(rng.uniform(0, 1000)),
+        "background_rate_hz": log_uniform(0.02, 2.0),
+        "hot_pixel_fraction": float(rng.uniform(0.0, 5e-4)),
+        "cutoff_hz": log_uniform(30.0, 3000.0),
+        "leak_rate_hz": float(rng.uniform(0.0, 0.3)),
+        "shot_noise_rate_hz": log_uniform(0.01, 1.0),
+    }
+
+
 def _random_rotation(rng: np.random.Generator) -> npt.NDArray[np.float64]:
     """A rotation drawn uniformly from SO(3) (a normalised 4-D Gaussian quaternion)."""
     w, x, y, z = (q := rng.normal(size=4)) / np.linalg.norm(q)
@@ -656,6 +689,7 @@ def plan_train(
     rots: list[npt.NDArray[np.float64]] = []
     suns: list[npt.NDArray[np.float64]] = []
     restarts: list[int] = []
+    sensors: tuple[dict[str, Any], ...] = ()
     if motion == "routine":
         # One render step per frame, plus a warm-up step (y = -1°) before each sweep.
         for n in range(total):
@@ -728,6 +762,11 @@ def plan_train(
         )
         exposure = float(np.exp(rng.uniform(np.log(0.6), np.log(1.6))))
         tgt = random_materials(tgt, rng)
+        # the event sensor per segment, from a stream of its own (the draws above stay)
+        sensor_rng = np.random.default_rng(
+            [seed, _target_index(name), ("close", "far").index(distance), 3]
+        )
+        sensors = tuple(random_sensor(sensor_rng) for _ in restarts)
         label = "train-random"
     mats = np.zeros((len(rots), 4, 4))
     mats[:, :3, :3] = rots
@@ -746,6 +785,7 @@ def plan_train(
         exposure=exposure,
         camera_effects=False,
         restart_steps=tuple(restarts),
+        segment_sensors=sensors,
         seed=seed,
         target_object=tgt if motion == "random" or not _procedural(target) else None,
     )
@@ -825,6 +865,8 @@ def spec_fingerprint(spec: SequenceSpec) -> str:
         f"{spec.substeps} {spec.period_us} {spec.sun_irradiance} {spec.ambient_irradiance} "
         f"{spec.exposure} {spec.camera_effects} {spec.restart_steps} {spec.seed}".encode()
     )
+    if spec.segment_sensors:
+        h.update(json.dumps(spec.segment_sensors, sort_keys=True).encode())
     h.update(np.ascontiguousarray(spec.camera_from_model, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(spec.sun_direction_cam, dtype=np.float64).tobytes())
     tgt = spec.target_object if spec.target_object is not None else get_target(spec.target)
@@ -907,6 +949,12 @@ def run_sequence(
 
         it = tqdm(it, desc=f"making {spec.name}", unit="step", leave=False)
     restart_set = set(spec.restart_steps)
+    if spec.segment_sensors and len(spec.segment_sensors) != len(spec.restart_steps):
+        raise FreshValueError(
+            f"{spec.name}: {len(spec.segment_sensors)} segment sensors for "
+            f"{len(spec.restart_steps)} restart steps"
+        )
+    segment_sensor = dict(zip(spec.restart_steps, spec.segment_sensors, strict=False))
     for j in it:
         pose = spec.camera_from_model[j]
         sun = [float(v) for v in spec.sun_direction_cam[j]]
@@ -923,7 +971,9 @@ def run_sequence(
             radiance @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), dtype=np.float32
         )
         if j in restart_set:
-            sim = _fresh.EventSimulator(WIDTH, HEIGHT, **{**opts, "seed": spec.seed + j})
+            # the segment's sensor (its options over the defaults), then the caller's
+            segment = segment_sensor.get(j, {})
+            sim = _fresh.EventSimulator(WIDTH, HEIGHT, **{**segment, **opts, "seed": spec.seed + j})
         cols.append(sim.step(lum * np.float32(spec.exposure), step_t[j]))
         frame_n = frame_of_step.get(j)
         if frame_n is None:

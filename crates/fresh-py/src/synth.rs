@@ -461,7 +461,7 @@ type Columns<'py> = (
 #[pymethods]
 impl PyEventSimulator {
     #[new]
-    #[pyo3(signature = (width, height, *, threshold_pos_log=0.2, threshold_neg_log=0.2, threshold_sigma_log=0.03, refractory_us=100, log_eps=0.01, background_rate_hz=0.1, hot_pixel_fraction=1e-4, hot_pixel_rate_hz=50.0, seed=0))]
+    #[pyo3(signature = (width, height, *, threshold_pos_log=0.2, threshold_neg_log=0.2, threshold_sigma_log=0.03, refractory_us=100, log_eps=0.01, background_rate_hz=0.1, hot_pixel_fraction=1e-4, hot_pixel_rate_hz=50.0, cutoff_hz=0.0, leak_rate_hz=0.0, shot_noise_rate_hz=0.0, threshold_noise_log=0.0, seed=0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         width: usize,
@@ -474,6 +474,10 @@ impl PyEventSimulator {
         background_rate_hz: f64,
         hot_pixel_fraction: f64,
         hot_pixel_rate_hz: f64,
+        cutoff_hz: f64,
+        leak_rate_hz: f64,
+        shot_noise_rate_hz: f64,
+        threshold_noise_log: f32,
         seed: u64,
     ) -> PyFreshResult<Self> {
         let config = SimConfig {
@@ -485,6 +489,10 @@ impl PyEventSimulator {
             background_rate_hz,
             hot_pixel_fraction,
             hot_pixel_rate_hz,
+            cutoff_hz,
+            leak_rate_hz,
+            shot_noise_rate_hz,
+            threshold_noise_log,
             seed,
             ..SimConfig::default()
         };

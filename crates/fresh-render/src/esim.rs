@@ -14,6 +14,22 @@
 //! polarity) are added; noise events do not change `ref`. Everything is seeded
 //! (ChaCha8), so the output is reproducible bit for bit.
 //!
+//! What v2e models beyond ESIM, each off by default (0) so that the defaults keep the
+//! simulator above:
+//! - `cutoff_hz`: the photoreceptor's bandwidth, a first-order low-pass on the log
+//!   intensity whose 3 dB cutoff scales with the intensity (`cutoff_hz` at intensity
+//!   1, the RGB camera's saturation level, and proportionally less below it, down to a
+//!   hundredth), so dark pixels respond late and fast edges are smeared;
+//! - `leak_rate_hz`: leak events, the reference level drifting down by
+//!   `leak_rate_hz · C+` per second (each pixel with a random phase), so that a
+//!   static scene still makes ON events at about that rate per pixel;
+//! - `shot_noise_rate_hz`: shot-noise events of random polarity, a Poisson process per
+//!   pixel of rate `shot_noise_rate_hz · √(log_eps / (I + log_eps))`: the full rate in
+//!   the dark, falling as photons grow (photon noise's relative size); they do not
+//!   change `ref`;
+//! - `threshold_noise_log`: per-event threshold noise, each crossing's threshold drawn
+//!   anew around the pixel's own (σ in log units, at least `threshold_min_log`).
+//!
 //! Kept free of other crate modules so that it can move into `fresh-events` as is.
 
 use rand::{Rng, SeedableRng};
@@ -61,6 +77,14 @@ pub struct SimConfig {
     pub hot_pixel_fraction: f64,
     /// Rate of each hot pixel, events per second (Poisson).
     pub hot_pixel_rate_hz: f64,
+    /// Photoreceptor 3 dB bandwidth at intensity 1, hertz (0 = unlimited).
+    pub cutoff_hz: f64,
+    /// Leak events per pixel and second (0 = none).
+    pub leak_rate_hz: f64,
+    /// Shot-noise events per pixel and second in the dark (0 = none).
+    pub shot_noise_rate_hz: f64,
+    /// Per-event threshold noise σ, log-intensity units (0 = none).
+    pub threshold_noise_log: f32,
     /// RNG seed.
     pub seed: u64,
 }
@@ -77,6 +101,10 @@ impl Default for SimConfig {
             background_rate_hz: 0.1,
             hot_pixel_fraction: 1e-4,
             hot_pixel_rate_hz: 50.0,
+            cutoff_hz: 0.0,
+            leak_rate_hz: 0.0,
+            shot_noise_rate_hz: 0.0,
+            threshold_noise_log: 0.0,
             seed: 0,
         }
     }
@@ -149,6 +177,19 @@ impl SimConfig {
             c.hot_pixel_rate_hz >= 0.0,
             "must be >= 0",
         )?;
+        for (name, v) in [
+            ("cutoff_hz", c.cutoff_hz),
+            ("leak_rate_hz", c.leak_rate_hz),
+            ("shot_noise_rate_hz", c.shot_noise_rate_hz),
+            ("threshold_noise_log", c.threshold_noise_log as f64),
+        ] {
+            check_param(
+                name,
+                v,
+                v.is_finite() && v >= 0.0,
+                "must be finite and >= 0",
+            )?;
+        }
         Ok(())
     }
 }
@@ -162,6 +203,10 @@ pub struct EventSimulator {
     threshold_pos_log: Vec<f32>,
     threshold_neg_log: Vec<f32>,
     ref_log: Vec<f32>,
+    /// With leak events: each pixel's starting phase, a fraction of C+ below its level.
+    leak_phase: Vec<f32>,
+    /// The log intensity the pixel's photoreceptor holds (low-pass filtered with
+    /// `cutoff_hz`, else the frame's).
     prev_log: Vec<f32>,
     prev_intensity: Vec<f32>,
     last_event_us: Vec<i64>,
@@ -217,6 +262,11 @@ impl EventSimulator {
             threshold_pos_log,
             threshold_neg_log,
             ref_log: vec![0.0; n],
+            leak_phase: if config.leak_rate_hz > 0.0 {
+                (0..n).map(|_| rng.random::<f32>()).collect()
+            } else {
+                Vec::new()
+            },
             prev_log: vec![0.0; n],
             prev_intensity: vec![0.0; n],
             last_event_us: vec![i64::MIN / 2; n],
@@ -264,7 +314,10 @@ impl EventSimulator {
             for (i, &v) in intensity.iter().enumerate() {
                 let l = log_of(v);
                 self.prev_log[i] = l;
-                self.ref_log[i] = l;
+                // with leak events, each pixel starts a random fraction of C+ below
+                // its level, so that the leak's ON events do not fire in step
+                let phase = self.leak_phase.get(i).copied().unwrap_or(0.0);
+                self.ref_log[i] = l - phase * self.threshold_pos_log[i];
                 self.prev_intensity[i] = v;
             }
             self.prev_t_us = Some(t_us);
@@ -277,26 +330,58 @@ impl EventSimulator {
             });
         }
         let dt = (t_us - t0_us) as f64;
+        let dt_s = dt * 1e-6;
         let refractory = self.config.refractory_us;
+        let cfg = self.config;
+        let lowpass = cfg.cutoff_hz > 0.0;
+        let leak = cfg.leak_rate_hz > 0.0;
+        let sigma_e = cfg.threshold_noise_log as f64;
+        // the band a level must leave to fire, widened by the per-event noise (3σ) so
+        // that a crossing with a low draw is not rejected before its threshold is drawn
+        let margin = LEVEL_TOLERANCE_LOG as f32 - 3.0 * cfg.threshold_noise_log;
+        let min_c = cfg.threshold_min_log as f64;
         let w = self.width;
         let events = &mut self.scratch;
+        let rng = &mut self.rng;
         events.clear();
         for (i, &v) in intensity.iter().enumerate() {
+            let unchanged = v.to_bits() == self.prev_intensity[i].to_bits();
             // Unchanged intensity: the level is inside its band (an invariant after
-            // every step), so no event and no log to take (most of a black sky).
-            if v.to_bits() == self.prev_intensity[i].to_bits() {
+            // every step), so no event and no log to take (most of a black sky) —
+            // unless the photoreceptor is still settling or the reference leaks.
+            if unchanged && !lowpass && !leak {
+                continue;
+            }
+            let target = log_of(v);
+            let l0 = self.prev_log[i];
+            if unchanged && !leak && (target - l0).abs() < 1e-6 {
                 continue;
             }
             self.prev_intensity[i] = v;
-            let l1 = log_of(v);
-            let l0 = self.prev_log[i];
+            let l1 = if lowpass {
+                // first-order low-pass toward the frame's level, its cutoff scaled
+                // with the intensity (held over the step)
+                let vi = if v.is_finite() { v as f64 } else { 0.0 };
+                let fc = cfg.cutoff_hz * vi.clamp(0.01, 1.0);
+                let alpha = 1.0 - (-std::f64::consts::TAU * fc * dt_s).exp();
+                (l0 as f64 + alpha * (target as f64 - l0 as f64)) as f32
+            } else {
+                target
+            };
             self.prev_log[i] = l1;
-            let r0 = self.ref_log[i];
             let (cp, cn) = (self.threshold_pos_log[i], self.threshold_neg_log[i]);
+            // the leak lowers the reference by `drift` over the step: as the signal
+            // rising by `drift` more against a fixed reference (both linear in time)
+            let drift = if leak {
+                (cfg.leak_rate_hz * cp as f64 * dt_s) as f32
+            } else {
+                0.0
+            };
+            let l1 = l1 + drift;
+            let r0 = self.ref_log[i];
             // Fast reject: still inside the band (r0 - C-, r0 + C+).
-            if l1 < r0 + cp - LEVEL_TOLERANCE_LOG as f32
-                && l1 > r0 - cn + LEVEL_TOLERANCE_LOG as f32
-            {
+            if l1 < r0 + cp - margin && l1 > r0 - cn + margin {
+                self.ref_log[i] = r0 - drift;
                 continue;
             }
             let (l0, l1d) = (l0 as f64, l1 as f64);
@@ -315,19 +400,29 @@ impl EventSimulator {
                     events.push(SimEvent { t_us: t_e, x, y, p });
                 }
             };
+            let mut draw = |c: f32| -> f64 {
+                if sigma_e > 0.0 {
+                    (c as f64 + sigma_e * gaussian(rng)).max(min_c)
+                } else {
+                    c as f64
+                }
+            };
             let last = &mut self.last_event_us[i];
-            if l1d >= r + cp as f64 - LEVEL_TOLERANCE_LOG {
-                while r + cp as f64 <= l1d + LEVEL_TOLERANCE_LOG {
-                    r += cp as f64;
+            let (mut up, mut down) = (draw(cp), draw(cn));
+            if l1d >= r + up - LEVEL_TOLERANCE_LOG {
+                while r + up <= l1d + LEVEL_TOLERANCE_LOG {
+                    r += up;
                     emit(r, 1, last);
+                    up = draw(cp);
                 }
             } else {
-                while r - cn as f64 >= l1d - LEVEL_TOLERANCE_LOG {
-                    r -= cn as f64;
+                while r - down >= l1d - LEVEL_TOLERANCE_LOG {
+                    r -= down;
                     emit(r, 0, last);
+                    down = draw(cn);
                 }
             }
-            self.ref_log[i] = r as f32;
+            self.ref_log[i] = (r - drift as f64) as f32;
         }
         // Background activity: one Poisson process over all pixels.
         let t0f = t0_us as f64;
@@ -368,6 +463,37 @@ impl EventSimulator {
                     y: (i / w) as u16,
                     p,
                 });
+            }
+        }
+        // Shot noise: a Poisson process at the dark rate over all pixels, each candidate
+        // kept with probability √(log_eps / (I + log_eps)) of its pixel (thinning).
+        let shot_rate_per_us = cfg.shot_noise_rate_hz * n as f64 * 1e-6;
+        if shot_rate_per_us > 0.0 {
+            let mut t = t0f;
+            loop {
+                t += exponential_us(&mut self.rng, shot_rate_per_us);
+                if t >= t_us as f64 {
+                    break;
+                }
+                let i = self.rng.random_range(0..n);
+                let v = intensity[i];
+                let v = if v.is_finite() && v > 0.0 {
+                    v as f64
+                } else {
+                    0.0
+                };
+                let keep = (eps as f64 / (v + eps as f64)).sqrt();
+                let accept = self.rng.random::<f64>() < keep;
+                let p = u8::from(self.rng.random::<bool>());
+                if accept {
+                    let t_e = (t.floor() as i64 + 1).min(t_us);
+                    events.push(SimEvent {
+                        t_us: t_e,
+                        x: (i % w) as u16,
+                        y: (i / w) as u16,
+                        p,
+                    });
+                }
             }
         }
         events.sort_by_key(|e| e.t_us);

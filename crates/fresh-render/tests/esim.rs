@@ -212,3 +212,163 @@ fn seeded_runs_are_identical_and_errors_are_reported() {
     };
     assert!(EventSimulator::new(2, 2, bad).is_err());
 }
+
+#[test]
+fn the_photoreceptor_low_pass_delays_dark_pixels_more_than_bright_ones() {
+    // a step of 4 C at t = 0 on a bright (intensity 1) and a dark (0.02) pixel, a
+    // 20 Hz bandwidth at intensity 1: the bright pixel's events come first and all
+    // four arrive; the dark one's bandwidth is 50× lower, so within the same 0.5 s it
+    // fires later and fewer
+    let cfg = SimConfig {
+        cutoff_hz: 20.0,
+        ..SimConfig::ideal(C)
+    };
+    let eps = cfg.log_eps;
+    let mut sim = EventSimulator::new(2, 1, cfg).expect("sim");
+    let mut out = Vec::new();
+    sim.step(&[1.0, 0.02], 0, &mut out).expect("f0");
+    let stepped = [shifted(1.0, 4.0 * C, eps), shifted(0.02, 4.0 * C, eps)];
+    for n in 1..=500 {
+        sim.step(&stepped, n * 1_000, &mut out).expect("step");
+    }
+    let bright: Vec<i64> = out.iter().filter(|e| e.x == 0).map(|e| e.t_us).collect();
+    let dark: Vec<i64> = out.iter().filter(|e| e.x == 1).map(|e| e.t_us).collect();
+    assert_eq!(bright.len(), 4, "{bright:?}");
+    // first-order response: the first C of 4 C is reached at τ·ln(4/3), τ = 1/(2π·20 Hz)
+    let tau_us = 1e6 / (std::f64::consts::TAU * 20.0);
+    let first = tau_us * (4.0f64 / 3.0).ln();
+    assert!(
+        (bright[0] as f64 - first).abs() < 1_500.0,
+        "{} vs {first}",
+        bright[0]
+    );
+    assert!(dark.len() < 4 && !dark.is_empty(), "{dark:?}");
+    assert!(dark[0] > 10 * bright[0], "{} vs {}", dark[0], bright[0]);
+    // without the low-pass both fire at once, in the first step
+    let mut sim = EventSimulator::new(2, 1, SimConfig::ideal(C)).expect("sim");
+    let mut out = Vec::new();
+    sim.step(&[1.0, 0.02], 0, &mut out).expect("f0");
+    sim.step(&stepped, 1_000, &mut out).expect("f1");
+    assert_eq!(out.len(), 8);
+}
+
+#[test]
+fn leak_events_fire_on_a_static_scene_at_their_rate() {
+    let cfg = SimConfig {
+        leak_rate_hz: 0.5,
+        seed: 3,
+        ..SimConfig::ideal(0.2)
+    };
+    let (w, h) = (100, 100);
+    let mut sim = EventSimulator::new(w, h, cfg).expect("sim");
+    let img = frame(w, h, 0.3);
+    let mut out = Vec::new();
+    for n in 0..=300 {
+        sim.step(&img, n * 33_333, &mut out).expect("step");
+    }
+    let duration_s = 300.0 * 0.033_333;
+    // every pixel drifts one threshold per 2 s, from a random phase: 0.5 events/s each
+    let rate = rate_of(&out, w * h, duration_s);
+    assert!((rate - 0.5).abs() < 0.05, "rate {rate}");
+    assert!(out.iter().all(|e| e.p == 1), "leak events are ON events");
+    // the random phases spread them over time (no burst of every pixel at once)
+    let per_frame_max = out
+        .chunk_by(|a, b| a.t_us == b.t_us)
+        .map(<[SimEvent]>::len)
+        .max()
+        .unwrap_or(0);
+    assert!(
+        per_frame_max < w * h / 10,
+        "{per_frame_max} events at one time"
+    );
+}
+
+#[test]
+fn shot_noise_is_densest_in_the_dark() {
+    let cfg = SimConfig {
+        shot_noise_rate_hz: 1.0,
+        seed: 5,
+        ..SimConfig::ideal(0.2)
+    };
+    let (w, h) = (200, 100);
+    let mut sim = EventSimulator::new(w, h, cfg).expect("sim");
+    // left half black, right half at 0.99: √(0.01 / 1.0) = a tenth of the dark rate
+    let img: Vec<f32> = (0..w * h)
+        .map(|i| if i % w < w / 2 { 0.0 } else { 0.99 })
+        .collect();
+    let mut out = Vec::new();
+    for n in 0..=60 {
+        sim.step(&img, n * 33_333, &mut out).expect("step");
+    }
+    let duration_s = 60.0 * 0.033_333;
+    let dark = out.iter().filter(|e| (e.x as usize) < w / 2).count() as f64;
+    let bright = out.len() as f64 - dark;
+    let expect_dark = 1.0 * (w * h / 2) as f64 * duration_s; // ≈ 20 000
+    assert!(
+        (dark - expect_dark).abs() < 5.0 * expect_dark.sqrt(),
+        "{dark} vs {expect_dark}"
+    );
+    let ratio = bright / dark;
+    assert!((ratio - 0.1).abs() < 0.02, "bright / dark = {ratio}");
+    let on = out.iter().filter(|e| e.p == 1).count() as f64;
+    let n = out.len() as f64;
+    assert!((on - n / 2.0).abs() < 5.0 * (n / 4.0).sqrt());
+}
+
+#[test]
+fn per_event_threshold_noise_spreads_the_count_of_a_fixed_step() {
+    // a ramp of 20 C on 2,000 identical pixels: without noise exactly 20 events each;
+    // with per-event noise the counts spread around 20, their mean unbiased
+    let (w, h) = (2_000, 1);
+    let ramp = |sim: &mut EventSimulator| -> Vec<usize> {
+        let mut out = Vec::new();
+        let eps = sim.config().log_eps;
+        for n in 0..=40 {
+            let v = shifted(0.5, n as f32 * 0.5 * C, eps);
+            sim.step(&frame(w, h, v), n * 10_000, &mut out)
+                .expect("step");
+        }
+        let mut count = vec![0usize; w];
+        for e in &out {
+            count[e.x as usize] += 1;
+        }
+        count
+    };
+    let mut plain = EventSimulator::new(w, h, SimConfig::ideal(C)).expect("sim");
+    assert!(ramp(&mut plain).iter().all(|&c| c == 20));
+    let cfg = SimConfig {
+        threshold_noise_log: 0.05,
+        seed: 9,
+        ..SimConfig::ideal(C)
+    };
+    let counts = ramp(&mut EventSimulator::new(w, h, cfg).expect("sim"));
+    let mean = counts.iter().sum::<usize>() as f64 / w as f64;
+    let spread = counts.iter().filter(|&&c| c != 20).count();
+    assert!((mean - 20.0).abs() < 0.3, "mean count {mean}");
+    assert!(spread > w / 4, "only {spread} pixels off 20");
+}
+
+#[test]
+fn the_v2e_options_are_checked() {
+    for cfg in [
+        SimConfig {
+            cutoff_hz: -1.0,
+            ..SimConfig::default()
+        },
+        SimConfig {
+            leak_rate_hz: f64::NAN,
+            ..SimConfig::default()
+        },
+        SimConfig {
+            shot_noise_rate_hz: f64::INFINITY,
+            ..SimConfig::default()
+        },
+        SimConfig {
+            threshold_noise_log: -0.1,
+            ..SimConfig::default()
+        },
+    ] {
+        let e = EventSimulator::new(4, 4, cfg).expect_err("refused");
+        assert!(e.to_string().contains("must be finite and >= 0"), "{e}");
+    }
+}
