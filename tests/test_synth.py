@@ -98,6 +98,41 @@ def test_glare_frame_saturates_while_events_outline_the_body(satty1):
     assert grown[edge].mean() > 0.5, grown[edge].mean()
 
 
+def test_the_glare_reaches_the_event_sensor(satty1):
+    """The event camera's lens scatters the glare around the target as the RGB
+    camera's does: in the harsh-lighting frames there are events off the target (the
+    moving veil) that a sensor seeing the bare radiance does not make."""
+    import cv2
+
+    bare = synth.run_sequence(dataclasses.replace(satty1.spec, camera_effects=False),
+                              progress=False)  # fmt: skip
+    harsh = satty1.periods.mask("harsh_lighting", FRAMES)
+    assert harsh.any()
+    off_target = []
+    for res in (satty1, bare):
+        n = 0
+        for i in np.flatnonzero(harsh):
+            near = cv2.dilate(satty1.masks[i].astype(np.uint8), np.ones((25, 25), np.uint8))
+            n += int(((res.event_frames[i] != 127) & (near == 0)).sum())
+        off_target.append(n)
+    assert off_target[0] > 2 * off_target[1] + 50, off_target
+    # what the simulator was fed: the lens's luminance, unclipped, with the veil
+    spec = satty1.spec
+    j = spec.frame_step(int(np.argmax(satty1.saturated_fraction)))
+    tgt = synth.get_target(spec.target)
+    radiance, _ = tgt.render(spec.camera_from_model[j], K=synth.K_FRESH, width=synth.WIDTH,
+                             height=synth.HEIGHT,
+                             sun_direction_cam=[float(v) for v in spec.sun_direction_cam[j]],
+                             sun_irradiance=spec.sun_irradiance,
+                             ambient_irradiance=spec.ambient_irradiance)  # fmt: skip
+    sun = [float(v) for v in spec.sun_direction_cam[j]]
+    lens = _fresh.synth_lens_luminance(radiance, K=synth.K_FRESH, sun_direction_cam=sun,
+                                       exposure=spec.exposure)  # fmt: skip
+    plain = radiance @ np.array([0.2126, 0.7152, 0.0722], np.float32) * spec.exposure
+    assert lens.shape == plain.shape and lens.max() > 1.0  # no full well
+    assert (lens >= plain - 1e-5).all() and (lens > plain + 1e-3).sum() > 1000
+
+
 def test_low_motion_frames_have_few_events(satty1):
     low = satty1.periods.mask("low_motion", FRAMES)
     assert low.any() and (~low).any()

@@ -45,6 +45,7 @@ __all__ = [
     "read_events",
     "save_frames",
     "synth_expose",
+    "synth_lens_luminance",
     "write_events",
 ]
 __version__: str
@@ -350,6 +351,22 @@ def synth_expose(
     gamma: float = 2.2,
 ) -> npt.NDArray[np.uint8]:
     """The RGB camera model: (H, W, 3) uint8."""
+
+def synth_lens_luminance(
+    radiance: npt.NDArray[np.float32],  # (H, W, 3), C-contiguous
+    *,
+    K: npt.NDArray[np.float64],
+    sun_direction_cam: list[float],
+    exposure: float = 1.0,
+    glare_strength: float = 0.08,
+    glare_threshold: float = 0.9,
+    glare_radius_px: int = 40,
+    flare_strength: float = 2.0,
+    flare_max_angle_deg: float = 35.0,
+    flare_streaks: int = 3,
+) -> npt.NDArray[np.float32]:
+    """What an event sensor behind the same lens receives: (H, W) luminance with the
+    glare veil and flare, no blooming or clipping."""
 
 @final
 class EventSimulator:

@@ -2,8 +2,10 @@
 
 The heavy lifting is native (``crates/fresh-render`` through ``fresh._fresh``): a CPU
 z-buffer rasteriser producing linear HDR radiance, an RGB camera model (exposure,
-saturation, blooming, glare veil, lens flare) and an ESIM/v2e-style event simulator.
-This module plans trajectories and lighting, runs them and writes the FRESH layout::
+saturation, blooming, glare veil, lens flare) and an ESIM/v2e-style event simulator,
+which sees what the RGB camera's lens does to the light (the glare veil and the flare:
+``synth_lens_luminance``) but not the frame sensor's blooming or clipping. This module
+plans trajectories and lighting, runs them and writes the FRESH layout::
 
     <out>/<target>-<trajectory>-<distance>/
         frames/NNNNN_rgb.png, NNNNN_event.png
@@ -849,7 +851,7 @@ class SynthResult:
     labels: Labels | None = None
 
 
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 """Bumped when the renderer, camera model or event simulator make other images from the
 same plan (cached sets made before are then made again)."""
 
@@ -967,14 +969,24 @@ def run_sequence(
             sun_irradiance=spec.sun_irradiance,
             ambient_irradiance=spec.ambient_irradiance,
         )
-        lum = np.ascontiguousarray(
-            radiance @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), dtype=np.float32
-        )
+        if spec.camera_effects:
+            # the event camera's lens scatters and flares as the RGB camera's does
+            lum = _fresh.synth_lens_luminance(
+                radiance,
+                K=K_FRESH,
+                sun_direction_cam=sun,
+                exposure=spec.exposure,
+                flare_max_angle_deg=flare_max_angle_deg,
+            )
+        else:
+            lum = np.ascontiguousarray(
+                radiance @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), dtype=np.float32
+            ) * np.float32(spec.exposure)
         if j in restart_set:
             # the segment's sensor (its options over the defaults), then the caller's
             segment = segment_sensor.get(j, {})
             sim = _fresh.EventSimulator(WIDTH, HEIGHT, **{**segment, **opts, "seed": spec.seed + j})
-        cols.append(sim.step(lum * np.float32(spec.exposure), step_t[j]))
+        cols.append(sim.step(lum, step_t[j]))
         frame_n = frame_of_step.get(j)
         if frame_n is None:
             continue

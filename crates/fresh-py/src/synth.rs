@@ -441,6 +441,52 @@ fn synth_expose<'py>(
         .into_pyarray(py))
 }
 
+/// What an event sensor behind the RGB camera's lens receives: (H, W) float32
+/// luminance of `radiance · exposure` with the lens's glare veil and flare, without
+/// blooming or clipping (`RgbCamera::lens_luminance`).
+#[pyfunction]
+#[pyo3(signature = (radiance, *, K, sun_direction_cam, exposure=1.0, glare_strength=0.08, glare_threshold=0.9, glare_radius_px=40, flare_strength=2.0, flare_max_angle_deg=35.0, flare_streaks=3))]
+#[allow(clippy::too_many_arguments, non_snake_case)]
+fn synth_lens_luminance<'py>(
+    py: Python<'py>,
+    radiance: PyReadonlyArray3<'py, f32>,
+    K: PyReadonlyArray2<'py, f64>,
+    sun_direction_cam: Vec<f64>,
+    exposure: f32,
+    glare_strength: f32,
+    glare_threshold: f32,
+    glare_radius_px: usize,
+    flare_strength: f32,
+    flare_max_angle_deg: f64,
+    flare_streaks: usize,
+) -> PyFreshResult<Bound<'py, PyArray2<f32>>> {
+    let shape = radiance.shape().to_vec();
+    if shape.len() != 3 || shape[2] != 3 {
+        return Err(value_error(format!(
+            "radiance: expected shape (H, W, 3), got {shape:?}"
+        )));
+    }
+    let (height, width) = (shape[0], shape[1]);
+    let k = intrinsics(&K, width, height)?;
+    let sun = vec3("sun_direction_cam", sun_direction_cam)?;
+    let flat = radiance.as_slice()?;
+    let pixels: Vec<[f32; 3]> = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let cam = RgbCamera {
+        exposure,
+        glare_strength,
+        glare_threshold,
+        glare_radius_px,
+        flare_strength,
+        flare_max_angle_deg,
+        flare_streaks,
+        ..RgbCamera::default()
+    };
+    let lum = detach(py, || cam.lens_luminance(&pixels, &k, sun))??;
+    Ok(Array2::from_shape_vec((height, width), lum)
+        .map_err(|e| value_error(e.to_string()))?
+        .into_pyarray(py))
+}
+
 /// The event simulator; `step(intensity, t_us)` returns the events of the interval
 /// since the previous frame as columns (t int64 µs, x uint16, y uint16, p uint8).
 #[derive(Debug)]
@@ -545,5 +591,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySynthTarget>()?;
     m.add_class::<PyEventSimulator>()?;
     m.add_function(wrap_pyfunction!(synth_expose, m)?)?;
+    m.add_function(wrap_pyfunction!(synth_lens_luminance, m)?)?;
     Ok(())
 }

@@ -7,6 +7,10 @@
 //! halo and ghosts mirrored through the image centre) when the sun is within
 //! `flare_max_angle_deg` of the optical axis; clipping at saturation; gamma encoding;
 //! rounding to uint8.
+//!
+//! [`RgbCamera::lens_luminance`] is what an event sensor behind the same optics
+//! receives: the glare veil and the flare are the lens's and reach it too; blooming and
+//! clipping are the frame sensor's and do not.
 
 use crate::camera::Intrinsics;
 use crate::error::{RenderError, Result, check_param, check_size};
@@ -168,6 +172,29 @@ impl RgbCamera {
         }
         self.add_flare(&mut planes, k, sun_direction_cam);
         Ok(planes)
+    }
+
+    /// The irradiance that an event sensor behind the same lens receives, as luminance
+    /// (`0.2126 R + 0.7152 G + 0.0722 B` of the signal, 1.0 = the RGB camera's full
+    /// well), `width * height` row-major: the signal with the lens's glare veil and
+    /// flare, without blooming (a frame sensor's charge overflow) or clipping (an event
+    /// pixel's log response has no full well).
+    pub fn lens_luminance(
+        &self,
+        radiance: &[[f32; 3]],
+        k: &Intrinsics,
+        sun_direction_cam: [f64; 3],
+    ) -> Result<Vec<f32>> {
+        let lens = RgbCamera {
+            bloom_strength: 0.0,
+            ..*self
+        };
+        let [r, g, b] = lens.signal(radiance, k, sun_direction_cam)?;
+        Ok(r.iter()
+            .zip(&g)
+            .zip(&b)
+            .map(|((r, g), b)| 0.2126 * r + 0.7152 * g + 0.0722 * b)
+            .collect())
     }
 
     /// The 8-bit RGB image, `height * width * 3` bytes, row-major, RGB interleaved.

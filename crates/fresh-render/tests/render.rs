@@ -207,3 +207,46 @@ fn sun_near_the_line_of_sight_adds_flare() {
     assert!(lit > 1000, "{lit} flare pixels");
     assert!(cam.expose(&black[1..], &k, [0.0, 0.0, 1.0]).is_err());
 }
+
+#[test]
+fn the_event_sensor_sees_the_lens_glare_and_flare_but_not_blooming() {
+    let k = Intrinsics::FRESH;
+    let n = k.width * k.height;
+    // a small over-exposed patch (20× full well) on black, sun behind the camera
+    let mut radiance = vec![[0.0f32; 3]; n];
+    for y in 350..370 {
+        for x in 390..410 {
+            radiance[y * k.width + x] = [20.0, 20.0, 20.0];
+        }
+    }
+    let cam = RgbCamera::default();
+    let lum = |r: &[f32; 3]| 0.2126 * r[0] + 0.7152 * r[1] + 0.0722 * r[2];
+    let behind = [0.0, 0.0, -1.0];
+    let lens = cam.lens_luminance(&radiance, &k, behind).expect("lens");
+    assert_eq!(lens.len(), n);
+    // unclipped inside the patch, and the glare veil around it (60 px away: beyond the
+    // blooming's reach, within the veil's)
+    let c = 360 * k.width + 400;
+    assert!(lens[c] >= lum(&radiance[c]), "{} inside", lens[c]);
+    assert!(lens[360 * k.width + 460] > 0.0);
+    // without glare and flare it is the exposed radiance, blooming left out
+    let plain = RgbCamera {
+        glare_strength: 0.0,
+        flare_strength: 0.0,
+        ..cam
+    };
+    let bare = plain.lens_luminance(&radiance, &k, behind).expect("bare");
+    for (i, r) in radiance.iter().enumerate() {
+        assert!(
+            (bare[i] - lum(r)).abs() <= 1e-5 * lum(r).max(1.0),
+            "pixel {i}"
+        );
+    }
+    // the flare of a sun near the axis reaches the event sensor over a black scene
+    let black = vec![[0.0f32; 3]; n];
+    let flare = cam
+        .lens_luminance(&black, &k, [0.1, 0.05, 1.0])
+        .expect("flare");
+    assert!(flare.iter().filter(|&&v| v > 0.05).count() > 1000);
+    assert!(cam.lens_luminance(&black[1..], &k, behind).is_err());
+}
