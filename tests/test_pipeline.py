@@ -448,8 +448,11 @@ def test_smooth_reports_the_smoothers_poses_and_keeps_the_last_frames(
     tiny_sequence: Path, models: PipelineModels, tmp_path: Path
 ) -> None:
     """``run_sequence(smooth=True)``: the tracked records carry the smoothed poses; the
-    Rauch-Tung-Striebel pass leaves the last frame's state as the filter had it."""
-    methods = ["event-only", "event-only-track"]
+    Rauch-Tung-Striebel pass leaves the last frame's state as the filter had it.
+    RANSAC-fusion's track: the one whose measurements the filter takes on this short
+    fixture (the event channel alone, degraded by the glare at the pause, gives poses
+    that the gate rejects after the first)."""
+    methods = ["ransac-fusion", "ransac-fusion-track"]
     runs = {
         smooth: load_run(
             run_sequence(
@@ -465,8 +468,8 @@ def test_smooth_reports_the_smoothers_poses_and_keeps_the_last_frames(
     }
     (m0, r0), (m1, r1) = runs[False], runs[True]
     assert m1["smooth"] is True and m0["smooth"] is False
-    causal = {r["frame"]: r for r in r0 if r["method"] == "event-only-track"}
-    smoothed = {r["frame"]: r for r in r1 if r["method"] == "event-only-track"}
+    causal = {r["frame"]: r for r in r0 if r["method"] == "ransac-fusion-track"}
+    smoothed = {r["frame"]: r for r in r1 if r["method"] == "ransac-fusion-track"}
     assert sorted(smoothed) == list(range(FRAMES))
     last = FRAMES - 1
     assert smoothed[last]["track_smoothed"] and causal[last]["track_smoothed"] is None
@@ -481,6 +484,6 @@ def test_smooth_reports_the_smoothers_poses_and_keeps_the_last_frames(
 
     # the per-frame method's records are the same either way (but for their timings)
     def plain(recs: list[dict[str, object]]) -> list[dict[str, object]]:
-        return [{**r, "times_s": None} for r in recs if r["method"] == "event-only"]
+        return [{**r, "times_s": None} for r in recs if r["method"] == "ransac-fusion"]
 
     assert plain(r0) == plain(r1)
