@@ -280,6 +280,9 @@ def test_randomised_training_sets_draw_an_event_sensor_per_segment(tmp_path):
         assert 30 <= s["cutoff_hz"] <= 3000 and 0 <= s["leak_rate_hz"] <= 0.3
         assert 0.01 <= s["shot_noise_rate_hz"] <= 1.0
     assert len({s["threshold_pos_log"] for s in spec.segment_sensors}) == 3
+    assert len(spec.segment_cameras) == 3
+    for c in spec.segment_cameras:
+        assert 2000 <= c["full_well_e"] <= 20000 and 1 <= c["read_noise_e"] <= 10
     # the plan's other draws are those of a plan without sensors (their own stream)
     plain = dataclasses.replace(spec, segment_sensors=())
     assert synth.spec_fingerprint(plain) != synth.spec_fingerprint(spec)
@@ -288,8 +291,14 @@ def test_randomised_training_sets_draw_an_event_sensor_per_segment(tmp_path):
     # the defaults gives other events
     short = synth.plan_train("proc-satty", "close", frames=seg, seed=5, motion="random")
     with_sensor = synth.run_sequence(short, progress=False)
-    default = synth.run_sequence(dataclasses.replace(short, segment_sensors=()), progress=False)
+    default = synth.run_sequence(
+        dataclasses.replace(short, segment_sensors=(), segment_cameras=()), progress=False
+    )
     assert len(with_sensor.events) != len(default.events)
+    # the RGB sensor's noise: the frames differ from the noiseless ones, by a few codes
+    pairs = zip(with_sensor.rgb, default.rgb, strict=True)
+    diff = [np.abs(a.astype(int) - b.astype(int)) for a, b in pairs]
+    assert 0 < np.mean([d.mean() for d in diff]) < 10
     bad = dataclasses.replace(short, segment_sensors=short.segment_sensors * 2)
     with pytest.raises(FreshValueError, match="segment sensors"):
         synth.run_sequence(bad, progress=False)

@@ -349,8 +349,12 @@ def synth_expose(
     flare_max_angle_deg: float = 35.0,
     flare_streaks: int = 3,
     gamma: float = 2.2,
+    full_well_e: float = 0.0,
+    read_noise_e: float = 0.0,
+    dark_current_e: float = 0.0,
+    noise_seed: int = 0,
 ) -> npt.NDArray[np.uint8]:
-    """The RGB camera model: (H, W, 3) uint8."""
+    """The RGB camera model: (H, W, 3) uint8 (sensor noise while ``full_well_e`` > 0)."""
 
 def synth_lens_luminance(
     radiance: npt.NDArray[np.float32],  # (H, W, 3), C-contiguous

@@ -162,6 +162,10 @@ class SequenceSpec:
     """The event sensor of each segment (one per restart step, in order): options of
     :class:`fresh._fresh.EventSimulator` over its defaults (``motion="random"`` draws
     them, :func:`random_sensor`); empty: the defaults everywhere."""
+    segment_cameras: tuple[dict[str, Any], ...] = ()
+    """The RGB sensor's noise in each segment (one per restart step): ``full_well_e``,
+    ``read_noise_e``, ``dark_current_e`` of :func:`fresh._fresh.synth_expose`
+    (``motion="random"`` draws them, :func:`random_camera_noise`); empty: no noise."""
     seed: int = 0
     target_object: Any = field(default=None, repr=False, compare=False)
     """The :class:`fresh._fresh.SynthTarget` to render (a user target); ``None``:
@@ -619,6 +623,17 @@ def random_sensor(rng: np.random.Generator) -> dict[str, Any]:
     }
 
 
+def random_camera_noise(rng: np.random.Generator) -> dict[str, Any]:
+    """The RGB sensor's noise drawn for one training segment: full well 2,000–20,000
+    electrons (log-uniform: the shot noise of a small and of a large pixel), read noise
+    1–10 electrons, dark current 0–50 electrons per exposure."""
+    return {
+        "full_well_e": float(np.exp(rng.uniform(np.log(2000.0), np.log(20000.0)))),
+        "read_noise_e": float(rng.uniform(1.0, 10.0)),
+        "dark_current_e": float(rng.uniform(0.0, 50.0)),
+    }
+
+
 def _random_rotation(rng: np.random.Generator) -> npt.NDArray[np.float64]:
     """A rotation drawn uniformly from SO(3) (a normalised 4-D Gaussian quaternion)."""
     w, x, y, z = (q := rng.normal(size=4)) / np.linalg.norm(q)
@@ -692,6 +707,7 @@ def plan_train(
     suns: list[npt.NDArray[np.float64]] = []
     restarts: list[int] = []
     sensors: tuple[dict[str, Any], ...] = ()
+    cameras: tuple[dict[str, Any], ...] = ()
     if motion == "routine":
         # One render step per frame, plus a warm-up step (y = -1°) before each sweep.
         for n in range(total):
@@ -769,6 +785,7 @@ def plan_train(
             [seed, _target_index(name), ("close", "far").index(distance), 3]
         )
         sensors = tuple(random_sensor(sensor_rng) for _ in restarts)
+        cameras = tuple(random_camera_noise(sensor_rng) for _ in restarts)
         label = "train-random"
     mats = np.zeros((len(rots), 4, 4))
     mats[:, :3, :3] = rots
@@ -788,6 +805,7 @@ def plan_train(
         camera_effects=False,
         restart_steps=tuple(restarts),
         segment_sensors=sensors,
+        segment_cameras=cameras,
         seed=seed,
         target_object=tgt if motion == "random" or not _procedural(target) else None,
     )
@@ -867,8 +885,8 @@ def spec_fingerprint(spec: SequenceSpec) -> str:
         f"{spec.substeps} {spec.period_us} {spec.sun_irradiance} {spec.ambient_irradiance} "
         f"{spec.exposure} {spec.camera_effects} {spec.restart_steps} {spec.seed}".encode()
     )
-    if spec.segment_sensors:
-        h.update(json.dumps(spec.segment_sensors, sort_keys=True).encode())
+    if spec.segment_sensors or spec.segment_cameras:
+        h.update(json.dumps([spec.segment_sensors, spec.segment_cameras], sort_keys=True).encode())
     h.update(np.ascontiguousarray(spec.camera_from_model, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(spec.sun_direction_cam, dtype=np.float64).tobytes())
     tgt = spec.target_object if spec.target_object is not None else get_target(spec.target)
@@ -951,12 +969,15 @@ def run_sequence(
 
         it = tqdm(it, desc=f"making {spec.name}", unit="step", leave=False)
     restart_set = set(spec.restart_steps)
-    if spec.segment_sensors and len(spec.segment_sensors) != len(spec.restart_steps):
-        raise FreshValueError(
-            f"{spec.name}: {len(spec.segment_sensors)} segment sensors for "
-            f"{len(spec.restart_steps)} restart steps"
-        )
+    for what, per_segment in (("sensors", spec.segment_sensors), ("cameras", spec.segment_cameras)):
+        if per_segment and len(per_segment) != len(spec.restart_steps):
+            raise FreshValueError(
+                f"{spec.name}: {len(per_segment)} segment {what} for "
+                f"{len(spec.restart_steps)} restart steps"
+            )
     segment_sensor = dict(zip(spec.restart_steps, spec.segment_sensors, strict=False))
+    segment_camera = dict(zip(spec.restart_steps, spec.segment_cameras, strict=False))
+    camera_noise: dict[str, Any] = {}
     for j in it:
         pose = spec.camera_from_model[j]
         sun = [float(v) for v in spec.sun_direction_cam[j]]
@@ -985,6 +1006,7 @@ def run_sequence(
         if j in restart_set:
             # the segment's sensor (its options over the defaults), then the caller's
             segment = segment_sensor.get(j, {})
+            camera_noise = segment_camera.get(j, {})
             sim = _fresh.EventSimulator(WIDTH, HEIGHT, **{**segment, **opts, "seed": spec.seed + j})
         cols.append(sim.step(lum, step_t[j]))
         frame_n = frame_of_step.get(j)
@@ -999,6 +1021,11 @@ def run_sequence(
                 flare_max_angle_deg=flare_max_angle_deg,
             )
         else:
+            noise = (
+                {**camera_noise, "noise_seed": spec.seed * 1_000_003 + frame_n}
+                if camera_noise
+                else {}
+            )
             rgb = _fresh.synth_expose(
                 radiance,
                 K=K_FRESH,
@@ -1007,6 +1034,7 @@ def run_sequence(
                 bloom_strength=0.0,
                 glare_strength=0.0,
                 flare_strength=0.0,
+                **noise,
             )
         mask = np.isfinite(depth)
         if sink is None:

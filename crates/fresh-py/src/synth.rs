@@ -394,7 +394,7 @@ fn points<'py>(py: Python<'py>, p: &[[f64; 3]]) -> PyFreshResult<Bound<'py, PyAr
 
 /// The RGB camera model: linear radiance (H, W, 3) float32 → uint8 RGB (H, W, 3).
 #[pyfunction]
-#[pyo3(signature = (radiance, *, K, sun_direction_cam, exposure=1.0, bloom_strength=0.5, bloom_radius_px=4, glare_strength=0.08, glare_threshold=0.9, glare_radius_px=40, flare_strength=2.0, flare_max_angle_deg=35.0, flare_streaks=3, gamma=2.2))]
+#[pyo3(signature = (radiance, *, K, sun_direction_cam, exposure=1.0, bloom_strength=0.5, bloom_radius_px=4, glare_strength=0.08, glare_threshold=0.9, glare_radius_px=40, flare_strength=2.0, flare_max_angle_deg=35.0, flare_streaks=3, gamma=2.2, full_well_e=0.0, read_noise_e=0.0, dark_current_e=0.0, noise_seed=0))]
 #[allow(clippy::too_many_arguments, non_snake_case)]
 fn synth_expose<'py>(
     py: Python<'py>,
@@ -411,6 +411,10 @@ fn synth_expose<'py>(
     flare_max_angle_deg: f64,
     flare_streaks: usize,
     gamma: f32,
+    full_well_e: f32,
+    read_noise_e: f32,
+    dark_current_e: f32,
+    noise_seed: u64,
 ) -> PyFreshResult<Bound<'py, PyArray3<u8>>> {
     let shape = radiance.shape().to_vec();
     if shape.len() != 3 || shape[2] != 3 {
@@ -434,6 +438,10 @@ fn synth_expose<'py>(
         flare_max_angle_deg,
         flare_streaks,
         gamma,
+        full_well_e,
+        read_noise_e,
+        dark_current_e,
+        noise_seed,
     };
     let rgb = detach(py, || cam.expose(&pixels, &k, sun))??;
     Ok(Array3::from_shape_vec((height, width, 3), rgb)

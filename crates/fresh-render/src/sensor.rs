@@ -5,12 +5,16 @@
 //! is added); glare veiling (a wide blur of the part above `glare_threshold` is added:
 //! scattering in the lens); a lens-flare pattern (streaks through the sun's image, a
 //! halo and ghosts mirrored through the image centre) when the sun is within
-//! `flare_max_angle_deg` of the optical axis; clipping at saturation; gamma encoding;
-//! rounding to uint8.
+//! `flare_max_angle_deg` of the optical axis; the sensor's noise (photon shot noise
+//! on the electrons of the signal and of the dark current, and read noise; off while
+//! `full_well_e` is 0); clipping at saturation; gamma encoding; rounding to uint8.
 //!
 //! [`RgbCamera::lens_luminance`] is what an event sensor behind the same optics
 //! receives: the glare veil and the flare are the lens's and reach it too; blooming and
 //! clipping are the frame sensor's and do not.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use crate::camera::Intrinsics;
 use crate::error::{RenderError, Result, check_param, check_size};
@@ -39,6 +43,14 @@ pub struct RgbCamera {
     pub flare_streaks: usize,
     /// Display gamma of the 8-bit encoding (2.2; 1.0 = linear).
     pub gamma: f32,
+    /// Electrons at full well, the scale of the noise (0 = no sensor noise).
+    pub full_well_e: f32,
+    /// Read noise σ, electrons.
+    pub read_noise_e: f32,
+    /// Mean dark-current electrons per exposure (an offset with its own shot noise).
+    pub dark_current_e: f32,
+    /// Seed of the noise (the same seed, the same noise).
+    pub noise_seed: u64,
 }
 
 impl Default for RgbCamera {
@@ -54,6 +66,10 @@ impl Default for RgbCamera {
             flare_max_angle_deg: 35.0,
             flare_streaks: 3,
             gamma: 2.2,
+            full_well_e: 0.0,
+            read_noise_e: 0.0,
+            dark_current_e: 0.0,
+            noise_seed: 0,
         }
     }
 }
@@ -116,6 +132,18 @@ impl RgbCamera {
             "must be >= 0",
         )?;
         check_param("gamma", self.gamma as f64, self.gamma > 0.0, "must be > 0")?;
+        for (name, v) in [
+            ("full_well_e", self.full_well_e),
+            ("read_noise_e", self.read_noise_e),
+            ("dark_current_e", self.dark_current_e),
+        ] {
+            check_param(
+                name,
+                v as f64,
+                v.is_finite() && v >= 0.0,
+                "must be finite and >= 0",
+            )?;
+        }
         Ok(())
     }
 
@@ -204,7 +232,8 @@ impl RgbCamera {
         k: &Intrinsics,
         sun_direction_cam: [f64; 3],
     ) -> Result<Vec<u8>> {
-        let planes = self.signal(radiance, k, sun_direction_cam)?;
+        let mut planes = self.signal(radiance, k, sun_direction_cam)?;
+        self.add_noise(&mut planes);
         // Code k is the rounding of 255 · s^(1/γ): s >= ((k − 0.5) / 255)^γ. The 255
         // thresholds are exact, so a binary search replaces a powf per pixel.
         let thresholds: Vec<f32> = (1..256)
@@ -233,6 +262,36 @@ impl RgbCamera {
             }
         }
         Ok(out)
+    }
+
+    /// The sensor's noise on the signal (1.0 = full well): each pixel's electrons,
+    /// `s · full_well_e + dark_current_e`, get Gaussian shot noise of their own variance
+    /// (Poisson's, at the counts of a few hundred electrons and up that matter here) and
+    /// read noise; the dark current's mean is subtracted again (a black-level
+    /// correction), so a dark pixel's noise is centred on 0. Seeded by `noise_seed`.
+    fn add_noise(&self, planes: &mut [Vec<f32>; 3]) {
+        if self.full_well_e <= 0.0 {
+            return;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(self.noise_seed);
+        let (fw, dark, read) = (
+            self.full_well_e as f64,
+            self.dark_current_e as f64,
+            self.read_noise_e as f64,
+        );
+        let mut gauss = || {
+            // Box-Muller; 1 - u in (0, 1] keeps the log finite
+            let u1: f64 = 1.0 - rng.random::<f64>();
+            let u2: f64 = rng.random::<f64>();
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        };
+        for plane in planes.iter_mut() {
+            for s in plane.iter_mut() {
+                let electrons = (*s as f64).max(0.0) * fw + dark;
+                let noisy = electrons + electrons.sqrt() * gauss() + read * gauss() - dark;
+                *s = (noisy / fw) as f32;
+            }
+        }
     }
 
     fn add_flare(&self, planes: &mut [Vec<f32>; 3], k: &Intrinsics, sun_direction_cam: [f64; 3]) {

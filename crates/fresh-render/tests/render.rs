@@ -250,3 +250,47 @@ fn the_event_sensor_sees_the_lens_glare_and_flare_but_not_blooming() {
     assert!(flare.iter().filter(|&&v| v > 0.05).count() > 1000);
     assert!(cam.lens_luminance(&black[1..], &k, behind).is_err());
 }
+
+#[test]
+fn sensor_noise_follows_the_electron_counts_and_is_seeded() {
+    let k = Intrinsics::FRESH;
+    let n = k.width * k.height;
+    // a flat grey at a quarter of full well, linear encoding to read the signal back
+    let grey = vec![[0.25f32; 3]; n];
+    let cam = RgbCamera {
+        gamma: 1.0,
+        full_well_e: 4000.0,
+        read_noise_e: 5.0,
+        noise_seed: 7,
+        ..RgbCamera::clean(1.0)
+    };
+    let img = cam.expose(&grey, &k, [0.0, 0.0, -1.0]).expect("expose");
+    let v: Vec<f64> = img.iter().map(|&c| c as f64 / 255.0).collect();
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64;
+    // 1,000 electrons: shot σ 31.6 e, read 5 e, 8-bit rounding (1/255)² / 12
+    let want = (1000.0 + 25.0) / 4000.0f64.powi(2) + (1.0 / 255.0f64).powi(2) / 12.0;
+    assert!((mean - 0.25).abs() < 0.002, "mean {mean}");
+    assert!((var / want - 1.0).abs() < 0.1, "variance {var} vs {want}");
+    assert_eq!(img, cam.expose(&grey, &k, [0.0, 0.0, -1.0]).expect("again"));
+    let other = RgbCamera {
+        noise_seed: 8,
+        ..cam
+    };
+    assert_ne!(
+        img,
+        other.expose(&grey, &k, [0.0, 0.0, -1.0]).expect("other")
+    );
+    // off by default: a noiseless camera gives one value everywhere
+    let clean = RgbCamera {
+        gamma: 1.0,
+        ..RgbCamera::clean(1.0)
+    };
+    let flat = clean.expose(&grey, &k, [0.0, 0.0, -1.0]).expect("clean");
+    assert!(flat.iter().all(|&c| c == flat[0]));
+    let bad = RgbCamera {
+        read_noise_e: -1.0,
+        ..cam
+    };
+    assert!(bad.expose(&grey, &k, [0.0, 0.0, -1.0]).is_err());
+}
