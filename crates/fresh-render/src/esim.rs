@@ -27,8 +27,9 @@
 //!   pixel of rate `shot_noise_rate_hz · √(log_eps / (I + log_eps))`: the full rate in
 //!   the dark, falling as photons grow (photon noise's relative size); they do not
 //!   change `ref`;
-//! - `threshold_noise_log`: per-event threshold noise, each crossing's threshold drawn
-//!   anew around the pixel's own (σ in log units, at least `threshold_min_log`).
+//! - `threshold_noise_log`: per-event threshold noise, the threshold of a pixel's next
+//!   event of each polarity drawn around the pixel's own after its last one and kept
+//!   until it fires (σ in log units, at least `threshold_min_log`).
 //!
 //! Kept free of other crate modules so that it can move into `fresh-events` as is.
 
@@ -205,6 +206,10 @@ pub struct EventSimulator {
     ref_log: Vec<f32>,
     /// With leak events: each pixel's starting phase, a fraction of C+ below its level.
     leak_phase: Vec<f32>,
+    /// With per-event threshold noise: the thresholds of each pixel's next ON and OFF
+    /// event, drawn after its last event of that polarity.
+    pending_pos_log: Vec<f32>,
+    pending_neg_log: Vec<f32>,
     /// The log intensity the pixel's photoreceptor holds (low-pass filtered with
     /// `cutoff_hz`, else the frame's).
     prev_log: Vec<f32>,
@@ -250,11 +255,31 @@ impl EventSimulator {
         };
         let threshold_pos_log = draw(config.threshold_pos_log);
         let threshold_neg_log = draw(config.threshold_neg_log);
+        // the first events' thresholds, with per-event noise (none drawn without it)
+        let pending = |base: &[f32], rng: &mut ChaCha8Rng| -> Vec<f32> {
+            if config.threshold_noise_log > 0.0 {
+                let sigma = config.threshold_noise_log as f64;
+                base.iter()
+                    .map(|&c| {
+                        ((c as f64 + sigma * gaussian(rng)) as f32).max(config.threshold_min_log)
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            }
+        };
         let n_hot = (config.hot_pixel_fraction * n as f64).round() as usize;
         let hot_pixels = rand::seq::index::sample(&mut rng, n, n_hot.min(n))
             .into_iter()
             .map(|i| (i as u32, u8::from(rng.random::<bool>())))
             .collect();
+        let leak_phase = if config.leak_rate_hz > 0.0 {
+            (0..n).map(|_| rng.random::<f32>()).collect()
+        } else {
+            Vec::new()
+        };
+        let pending_pos_log = pending(&threshold_pos_log, &mut rng);
+        let pending_neg_log = pending(&threshold_neg_log, &mut rng);
         Ok(EventSimulator {
             width,
             height,
@@ -262,11 +287,9 @@ impl EventSimulator {
             threshold_pos_log,
             threshold_neg_log,
             ref_log: vec![0.0; n],
-            leak_phase: if config.leak_rate_hz > 0.0 {
-                (0..n).map(|_| rng.random::<f32>()).collect()
-            } else {
-                Vec::new()
-            },
+            leak_phase,
+            pending_pos_log,
+            pending_neg_log,
             prev_log: vec![0.0; n],
             prev_intensity: vec![0.0; n],
             last_event_us: vec![i64::MIN / 2; n],
@@ -336,9 +359,7 @@ impl EventSimulator {
         let lowpass = cfg.cutoff_hz > 0.0;
         let leak = cfg.leak_rate_hz > 0.0;
         let sigma_e = cfg.threshold_noise_log as f64;
-        // the band a level must leave to fire, widened by the per-event noise (3σ) so
-        // that a crossing with a low draw is not rejected before its threshold is drawn
-        let margin = LEVEL_TOLERANCE_LOG as f32 - 3.0 * cfg.threshold_noise_log;
+        let noisy = sigma_e > 0.0;
         let min_c = cfg.threshold_min_log as f64;
         let w = self.width;
         let events = &mut self.scratch;
@@ -370,6 +391,13 @@ impl EventSimulator {
             };
             self.prev_log[i] = l1;
             let (cp, cn) = (self.threshold_pos_log[i], self.threshold_neg_log[i]);
+            // with per-event noise, the thresholds of the pixel's next ON and OFF events
+            // (drawn after its last event of that polarity, kept until one fires)
+            let (cp_next, cn_next) = if noisy {
+                (self.pending_pos_log[i], self.pending_neg_log[i])
+            } else {
+                (cp, cn)
+            };
             // the leak lowers the reference by `drift` over the step: as the signal
             // rising by `drift` more against a fixed reference (both linear in time)
             let drift = if leak {
@@ -380,7 +408,9 @@ impl EventSimulator {
             let l1 = l1 + drift;
             let r0 = self.ref_log[i];
             // Fast reject: still inside the band (r0 - C-, r0 + C+).
-            if l1 < r0 + cp - margin && l1 > r0 - cn + margin {
+            if l1 < r0 + cp_next - LEVEL_TOLERANCE_LOG as f32
+                && l1 > r0 - cn_next + LEVEL_TOLERANCE_LOG as f32
+            {
                 self.ref_log[i] = r0 - drift;
                 continue;
             }
@@ -408,7 +438,7 @@ impl EventSimulator {
                 }
             };
             let last = &mut self.last_event_us[i];
-            let (mut up, mut down) = (draw(cp), draw(cn));
+            let (mut up, mut down) = (cp_next as f64, cn_next as f64);
             if l1d >= r + up - LEVEL_TOLERANCE_LOG {
                 while r + up <= l1d + LEVEL_TOLERANCE_LOG {
                     r += up;
@@ -421,6 +451,10 @@ impl EventSimulator {
                     emit(r, 0, last);
                     down = draw(cn);
                 }
+            }
+            if noisy {
+                self.pending_pos_log[i] = up as f32;
+                self.pending_neg_log[i] = down as f32;
             }
             self.ref_log[i] = (r - drift as f64) as f32;
         }

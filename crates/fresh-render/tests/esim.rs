@@ -318,7 +318,9 @@ fn shot_noise_is_densest_in_the_dark() {
 #[test]
 fn per_event_threshold_noise_spreads_the_count_of_a_fixed_step() {
     // a ramp of 20 C on 2,000 identical pixels: without noise exactly 20 events each;
-    // with per-event noise the counts spread around 20, their mean unbiased
+    // with per-event noise each event's threshold is drawn after the one before, a
+    // renewal process whose count over a length L has the mean L/μ + (σ² − μ²)/(2μ²)
+    // (19.52 here: the last threshold is on average only half used)
     let (w, h) = (2_000, 1);
     let ramp = |sim: &mut EventSimulator| -> Vec<usize> {
         let mut out = Vec::new();
@@ -344,8 +346,31 @@ fn per_event_threshold_noise_spreads_the_count_of_a_fixed_step() {
     let counts = ramp(&mut EventSimulator::new(w, h, cfg).expect("sim"));
     let mean = counts.iter().sum::<usize>() as f64 / w as f64;
     let spread = counts.iter().filter(|&&c| c != 20).count();
-    assert!((mean - 20.0).abs() < 0.3, "mean count {mean}");
+    let (mu, sigma) = (C as f64, 0.05f64);
+    let renewal = 20.0 + (sigma * sigma - mu * mu) / (2.0 * mu * mu);
+    assert!(
+        (mean - renewal).abs() < 0.1,
+        "mean count {mean} vs {renewal}"
+    );
     assert!(spread > w / 4, "only {spread} pixels off 20");
+    // a single change of 0.95 C: without noise no pixel fires; with σ = 0.1 C a
+    // pixel fires when its draw falls below 0.95 C, P = Φ(−0.5) ≈ 0.31
+    let step = |sigma: f32| -> f64 {
+        let cfg = SimConfig {
+            threshold_noise_log: sigma,
+            seed: 4,
+            ..SimConfig::ideal(C)
+        };
+        let mut sim = EventSimulator::new(w, h, cfg).expect("sim");
+        let mut out = Vec::new();
+        sim.step(&frame(w, h, 0.5), 0, &mut out).expect("f0");
+        let v = shifted(0.5, 0.95 * C, cfg.log_eps);
+        sim.step(&frame(w, h, v), 10_000, &mut out).expect("f1");
+        out.len() as f64 / w as f64
+    };
+    assert_eq!(step(0.0), 0.0);
+    let fired = step(0.1 * C);
+    assert!((fired - 0.31).abs() < 0.05, "{fired} of the pixels fired");
 }
 
 #[test]
