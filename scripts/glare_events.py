@@ -4,11 +4,11 @@
     python scripts/glare_events.py [--target satty] [--trajectory 2] [--distance close]
         [--frames 60] [--seed 3]
 
-Runs the plan twice: as ``fresh synth`` does (the event camera behind the lens: glare
-veil and flare) and with the bare radiance (``camera_effects=False``: no lens effects
-for either camera), and counts, in the harsh-lighting frames and in the others, the
-event-frame pixels with events away from the target (more than 12 px from its
-silhouette) and near it.
+Runs the plan twice: with ``events_see_lens`` (``fresh synth --events-see-lens``: the
+event camera behind the lens, its glare veil and flare) and as ``fresh synth`` does by
+default (the event camera sees the bare radiance), and counts, in the harsh-lighting
+frames and in the others, the event-frame pixels with events away from the target (more
+than 12 px from its silhouette) and near it.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ def main() -> None:
 
     spec = synth.plan_test(args.target, args.trajectory, args.distance, frames=args.frames,
                            seed=args.seed)  # fmt: skip
-    lens = synth.run_sequence(spec, progress=False)
-    bare = synth.run_sequence(dataclasses.replace(spec, camera_effects=False), progress=False)
+    lens = synth.run_sequence(dataclasses.replace(spec, events_see_lens=True), progress=False)
+    bare = synth.run_sequence(spec, progress=False)
     harsh = lens.periods.mask("harsh_lighting", spec.frames)
     print(f"{spec.name}: {harsh.sum()} harsh-lighting frames of {spec.frames}; events "
           f"{len(lens.events):,} with the lens, {len(bare.events):,} without")  # fmt: skip

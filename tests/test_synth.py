@@ -98,18 +98,22 @@ def test_glare_frame_saturates_while_events_outline_the_body(satty1):
     assert grown[edge].mean() > 0.5, grown[edge].mean()
 
 
-def test_the_glare_reaches_the_event_sensor(satty1):
-    """The event camera's lens scatters the glare around the target as the RGB
-    camera's does: in the harsh-lighting frames there are events off the target (the
-    moving veil) that a sensor seeing the bare radiance does not make."""
+def test_with_events_see_lens_the_glare_reaches_the_event_sensor(satty1):
+    """``events_see_lens``: the event camera's lens scatters the glare around the target
+    as the RGB camera's does: in the harsh-lighting frames there are events off the
+    target (the moving veil) that a sensor seeing the bare radiance (the default) does
+    not make; the RGB frames and the labels are the same either way."""
     import cv2
 
-    bare = synth.run_sequence(dataclasses.replace(satty1.spec, camera_effects=False),
+    assert not satty1.spec.events_see_lens
+    lens = synth.run_sequence(dataclasses.replace(satty1.spec, events_see_lens=True),
                               progress=False)  # fmt: skip
+    assert synth.spec_fingerprint(lens.spec) != synth.spec_fingerprint(satty1.spec)
+    assert all(np.array_equal(a, b) for a, b in zip(lens.rgb, satty1.rgb, strict=True))
     harsh = satty1.periods.mask("harsh_lighting", FRAMES)
     assert harsh.any()
     off_target = []
-    for res in (satty1, bare):
+    for res in (lens, satty1):
         n = 0
         for i in np.flatnonzero(harsh):
             near = cv2.dilate(satty1.masks[i].astype(np.uint8), np.ones((25, 25), np.uint8))

@@ -3,9 +3,10 @@
 The heavy lifting is native (``crates/fresh-render`` through ``fresh._fresh``): a CPU
 z-buffer rasteriser producing linear HDR radiance, an RGB camera model (exposure,
 saturation, blooming, glare veil, lens flare) and an ESIM/v2e-style event simulator,
-which sees what the RGB camera's lens does to the light (the glare veil and the flare:
-``synth_lens_luminance``) but not the frame sensor's blooming or clipping. This module
-plans trajectories and lighting, runs them and writes the FRESH layout::
+which sees the bare radiance or, with ``events_see_lens``, what the RGB camera's lens
+does to the light (the glare veil and the flare: ``synth_lens_luminance``; not the
+frame sensor's blooming or clipping). This module plans trajectories and lighting, runs
+them and writes the FRESH layout::
 
     <out>/<target>-<trajectory>-<distance>/
         frames/NNNNN_rgb.png, NNNNN_event.png
@@ -155,6 +156,11 @@ class SequenceSpec:
     ambient_irradiance: float = 0.0
     exposure: float = 1.0
     camera_effects: bool = True
+    events_see_lens: bool = False
+    """With camera effects: the event camera receives the lens's glare veil and flare
+    (:func:`fresh._fresh.synth_lens_luminance`) instead of the bare radiance. Off by
+    default: the shipped models were trained and measured on sets without it, and their
+    event detector boxes the veil's events with a confident score (docs/synth.md)."""
     restart_steps: tuple[int, ...] = ()
     """Steps at which the event simulator restarts (training sweeps); the step is a
     warm-up render, so its frame still has events."""
@@ -438,8 +444,11 @@ def plan_test(
     substeps: int = 2,
     seed: int = 0,
     lighting: str = "sun",
+    events_see_lens: bool = False,
 ) -> SequenceSpec:
     """Plans test trajectory 1–4 of ``target`` at ``distance`` ("close"/"far").
+    ``events_see_lens``: the event camera sees the lens's glare and flare too
+    (:attr:`SequenceSpec.events_see_lens`).
 
     ``lighting="sun"`` (the test sequences): the sun alone, with its glare, flare and
     bloom. ``"routine"``: the same motion under the training routine's diffuse light and
@@ -540,6 +549,7 @@ def plan_test(
         substeps=substeps,
         seed=seed,
         target_object=None if _procedural(target) else tgt,
+        events_see_lens=events_see_lens,
         **light,
     )
 
@@ -869,7 +879,7 @@ class SynthResult:
     labels: Labels | None = None
 
 
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 2
 """Bumped when the renderer, camera model or event simulator make other images from the
 same plan (cached sets made before are then made again)."""
 
@@ -885,6 +895,8 @@ def spec_fingerprint(spec: SequenceSpec) -> str:
         f"{spec.substeps} {spec.period_us} {spec.sun_irradiance} {spec.ambient_irradiance} "
         f"{spec.exposure} {spec.camera_effects} {spec.restart_steps} {spec.seed}".encode()
     )
+    if spec.events_see_lens and spec.camera_effects:
+        h.update(b" events see the lens")
     if spec.segment_sensors or spec.segment_cameras:
         h.update(json.dumps([spec.segment_sensors, spec.segment_cameras], sort_keys=True).encode())
     h.update(np.ascontiguousarray(spec.camera_from_model, dtype=np.float64).tobytes())
@@ -990,7 +1002,7 @@ def run_sequence(
             sun_irradiance=spec.sun_irradiance,
             ambient_irradiance=spec.ambient_irradiance,
         )
-        if spec.camera_effects:
+        if spec.camera_effects and spec.events_see_lens:
             # the event camera's lens scatters and flares as the RGB camera's does
             lum = _fresh.synth_lens_luminance(
                 radiance,

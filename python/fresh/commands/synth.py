@@ -2,6 +2,7 @@
 
 ``fresh synth --out DIR [--target satty|cassini|soho|all|TARGET_DIR] [--kind test|train]
 [--trajectory 1|2|3|4|all] [--distance close|far|all] [--lighting sun|routine]
+[--events-see-lens]
 [--motion routine|tumble|random] [--frames N] [--substeps S] [--seed S] [--no-progress]``
 writes one folder per sequence (see :mod:`fresh.synth`).
 ``--mesh FILE --landmarks FILE [--labels LABELS.json] [--name NAME] [--scale-to-mm S]
@@ -67,6 +68,12 @@ def register(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="test: sun (default; glare, flare, bloom) or routine (the training routine's "
         "diffuse light, no camera effects: no harsh lighting)",
+    )
+    parser.add_argument(
+        "--events-see-lens",
+        action="store_true",
+        help="test: the event camera sees the lens's glare veil and flare too (off by "
+        "default: the shipped models were trained and measured without it)",
     )
     parser.add_argument(
         "--motion",
@@ -160,6 +167,8 @@ def _run(args: argparse.Namespace) -> int:
     trajectories = [1, 2, 3, 4] if args.trajectory == "all" else [int(args.trajectory)]
     if args.kind == "train" and args.lighting is not None:
         raise FreshValueError("--lighting is for --kind test (the training routine has its own)")
+    if args.kind == "train" and args.events_see_lens:
+        raise FreshValueError("--events-see-lens is for --kind test (training sets have no glare)")
     if args.kind == "test" and args.motion is not None:
         raise FreshValueError("--motion is for --kind train (test trajectories have their own)")
     todo: list[jobs.SynthJob] = []
@@ -183,6 +192,8 @@ def _run(args: argparse.Namespace) -> int:
                     "seed": args.seed,
                     "lighting": args.lighting or "sun",
                 }
+                if args.events_see_lens:
+                    plan["events_see_lens"] = True
                 todo.append(jobs.SynthJob(args.out, target, "test", plan, mesh))
     tasks, kept = jobs.plan_synth(todo, force=args.force)
     for name in kept:
