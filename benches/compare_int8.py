@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from compare_events import cpu_model
+from compare_mc_dropout import heldout_sequences
 
 VARIANTS = ("qdq", "qop-rr")
 
@@ -86,14 +87,7 @@ def main() -> None:
     from fresh.dataset import Sequence
 
     target = "proc-satty"
-    seqs = []
-    for t in (1, 2, 3, 4):
-        for d in ("close", "far"):
-            spec = synth.plan_test(target, t, d, frames=args.frames, seed=4000)
-            if not synth.is_made(args.data, spec):
-                synth.make_sequence(args.data, spec, progress=False)
-                synth.mark_made(args.data, spec)
-            seqs.append(args.data / spec.name)
+    seqs = heldout_sequences(args.data, target, args.frames, 4000)
     # a training set labels every fifth frame
     train_spec = synth.plan_train(target, "close", frames=6 * args.calibration, seed=11)
     train_root = args.data / "train"

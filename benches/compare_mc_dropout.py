@@ -40,6 +40,23 @@ from compare_events import cpu_model
 Q = 32
 
 
+def heldout_sequences(data: Path, target: str, frames: int, seed: int) -> list[Path]:
+    """The held-out test sequences of ``target`` (trajectories 1–4, close and far,
+    ``frames`` each, ``seed``), made under ``data`` once (kept when made from the same
+    plan)."""
+    from fresh import synth
+
+    seqs = []
+    for t in (1, 2, 3, 4):
+        for d in ("close", "far"):
+            spec = synth.plan_test(target, t, d, frames=frames, seed=seed)
+            if not synth.is_made(data, spec):
+                synth.make_sequence(data, spec, progress=False)
+                synth.mark_made(data, spec)
+            seqs.append(data / spec.name)
+    return seqs
+
+
 def spearman(a: Any, b: Any) -> float:
     ra = np.argsort(np.argsort(np.asarray(a)))
     rb = np.argsort(np.argsort(np.asarray(b)))
@@ -54,19 +71,12 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
-    from fresh import geometry, synth
+    from fresh import geometry
     from fresh import models as fm
     from fresh.dataset import Sequence
 
     target = "proc-satty"
-    seqs = []
-    for t in (1, 2, 3, 4):
-        for d in ("close", "far"):
-            spec = synth.plan_test(target, t, d, frames=args.frames, seed=args.seed)
-            if not synth.is_made(args.data, spec):
-                synth.make_sequence(args.data, spec, progress=False)
-                synth.mark_made(args.data, spec)
-            seqs.append(args.data / spec.name)
+    seqs = heldout_sequences(args.data, target, args.frames, args.seed)
     det = fm.load_default(target, "event", "detector", threads=1)
     assert isinstance(det, fm.Detector)
     nets, twins = {}, {}

@@ -1002,15 +1002,13 @@ def run_sequence(
             sun_irradiance=spec.sun_irradiance,
             ambient_irradiance=spec.ambient_irradiance,
         )
+        # the optics of both cameras (the lens's flare cone with camera effects)
+        optics: dict[str, Any] = {"K": K_FRESH, "sun_direction_cam": sun, "exposure": spec.exposure}
+        if spec.camera_effects:
+            optics["flare_max_angle_deg"] = flare_max_angle_deg
         if spec.camera_effects and spec.events_see_lens:
             # the event camera's lens scatters and flares as the RGB camera's does
-            lum = _fresh.synth_lens_luminance(
-                radiance,
-                K=K_FRESH,
-                sun_direction_cam=sun,
-                exposure=spec.exposure,
-                flare_max_angle_deg=flare_max_angle_deg,
-            )
+            lum = _fresh.synth_lens_luminance(radiance, **optics)
         else:
             lum = np.ascontiguousarray(
                 radiance @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), dtype=np.float32
@@ -1025,13 +1023,7 @@ def run_sequence(
         if frame_n is None:
             continue
         if spec.camera_effects:
-            rgb = _fresh.synth_expose(
-                radiance,
-                K=K_FRESH,
-                sun_direction_cam=sun,
-                exposure=spec.exposure,
-                flare_max_angle_deg=flare_max_angle_deg,
-            )
+            rgb = _fresh.synth_expose(radiance, **optics)
         else:
             noise = (
                 {**camera_noise, "noise_seed": spec.seed * 1_000_003 + frame_n}
@@ -1039,15 +1031,9 @@ def run_sequence(
                 else {}
             )
             rgb = _fresh.synth_expose(
-                radiance,
-                K=K_FRESH,
-                sun_direction_cam=sun,
-                exposure=spec.exposure,
-                bloom_strength=0.0,
-                glare_strength=0.0,
-                flare_strength=0.0,
+                radiance, **optics, bloom_strength=0.0, glare_strength=0.0, flare_strength=0.0,
                 **noise,
-            )
+            )  # fmt: skip
         mask = np.isfinite(depth)
         if sink is None:
             res.rgb.append(rgb)

@@ -645,8 +645,11 @@ fn geometry_dropout_masks<'py>(
         .into());
     };
     let data = detach(py, || {
-        let mut v = vec![1f32; n];
-        fill_dropout_masks(&mut v[ones * values..], rate, seed).map(|()| v)
+        // zeroed pages come from the allocator untouched: each value is written once
+        let mut v = vec![0f32; n];
+        let (first, masks) = v.split_at_mut(ones * values);
+        first.fill(1.0);
+        fill_dropout_masks(masks, rate, seed).map(|()| v)
     })??;
     let arr = Array2::from_shape_vec((rows, values), data)
         .map_err(|e| bad("values", values.to_string(), &e.to_string()))?;

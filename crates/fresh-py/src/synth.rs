@@ -392,6 +392,30 @@ fn points<'py>(py: Python<'py>, p: &[[f64; 3]]) -> PyFreshResult<Bound<'py, PyAr
         .into_pyarray(py))
 }
 
+/// The checked inputs of the camera functions: (height, width, the intrinsics, the sun
+/// direction, the (H, W, 3) radiance as pixels).
+type RadianceInput = (usize, usize, Intrinsics, [f64; 3], Vec<[f32; 3]>);
+
+#[allow(non_snake_case)]
+fn radiance_input(
+    radiance: &PyReadonlyArray3<'_, f32>,
+    K: &PyReadonlyArray2<'_, f64>,
+    sun_direction_cam: Vec<f64>,
+) -> PyFreshResult<RadianceInput> {
+    let shape = radiance.shape().to_vec();
+    if shape.len() != 3 || shape[2] != 3 {
+        return Err(value_error(format!(
+            "radiance: expected shape (H, W, 3), got {shape:?}"
+        )));
+    }
+    let (height, width) = (shape[0], shape[1]);
+    let k = intrinsics(K, width, height)?;
+    let sun = vec3("sun_direction_cam", sun_direction_cam)?;
+    let flat = radiance.as_slice()?;
+    let pixels = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    Ok((height, width, k, sun, pixels))
+}
+
 /// The RGB camera model: linear radiance (H, W, 3) float32 → uint8 RGB (H, W, 3).
 #[pyfunction]
 #[pyo3(signature = (radiance, *, K, sun_direction_cam, exposure=1.0, bloom_strength=0.5, bloom_radius_px=4, glare_strength=0.08, glare_threshold=0.9, glare_radius_px=40, flare_strength=2.0, flare_max_angle_deg=35.0, flare_streaks=3, gamma=2.2, full_well_e=0.0, read_noise_e=0.0, dark_current_e=0.0, noise_seed=0))]
@@ -416,17 +440,7 @@ fn synth_expose<'py>(
     dark_current_e: f32,
     noise_seed: u64,
 ) -> PyFreshResult<Bound<'py, PyArray3<u8>>> {
-    let shape = radiance.shape().to_vec();
-    if shape.len() != 3 || shape[2] != 3 {
-        return Err(value_error(format!(
-            "radiance: expected shape (H, W, 3), got {shape:?}"
-        )));
-    }
-    let (height, width) = (shape[0], shape[1]);
-    let k = intrinsics(&K, width, height)?;
-    let sun = vec3("sun_direction_cam", sun_direction_cam)?;
-    let flat = radiance.as_slice()?;
-    let pixels: Vec<[f32; 3]> = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let (height, width, k, sun, pixels) = radiance_input(&radiance, &K, sun_direction_cam)?;
     let cam = RgbCamera {
         exposure,
         bloom_strength,
@@ -468,17 +482,7 @@ fn synth_lens_luminance<'py>(
     flare_max_angle_deg: f64,
     flare_streaks: usize,
 ) -> PyFreshResult<Bound<'py, PyArray2<f32>>> {
-    let shape = radiance.shape().to_vec();
-    if shape.len() != 3 || shape[2] != 3 {
-        return Err(value_error(format!(
-            "radiance: expected shape (H, W, 3), got {shape:?}"
-        )));
-    }
-    let (height, width) = (shape[0], shape[1]);
-    let k = intrinsics(&K, width, height)?;
-    let sun = vec3("sun_direction_cam", sun_direction_cam)?;
-    let flat = radiance.as_slice()?;
-    let pixels: Vec<[f32; 3]> = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let (height, width, k, sun, pixels) = radiance_input(&radiance, &K, sun_direction_cam)?;
     let cam = RgbCamera {
         exposure,
         glare_strength,

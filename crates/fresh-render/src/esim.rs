@@ -228,6 +228,29 @@ fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
+/// Calls `f(rng, t_e)` at each time of a Poisson process of `rate_per_us` in
+/// `(t0_us, t1_us)`, `t_e` the time shifted into `(t0_us, t1_us]` like the signal
+/// events; nothing (and no draw) for a rate of 0.
+fn poisson_times(
+    rng: &mut ChaCha8Rng,
+    t0_us: i64,
+    t1_us: i64,
+    rate_per_us: f64,
+    mut f: impl FnMut(&mut ChaCha8Rng, i64),
+) {
+    if rate_per_us <= 0.0 {
+        return;
+    }
+    let mut t = t0_us as f64;
+    loop {
+        t += exponential_us(rng, rate_per_us);
+        if t >= t1_us as f64 {
+            return;
+        }
+        f(rng, (t.floor() as i64 + 1).min(t1_us));
+    }
+}
+
 fn exponential_us(rng: &mut ChaCha8Rng, rate_per_us: f64) -> f64 {
     let u: f64 = 1.0 - rng.random::<f64>();
     -u.ln() / rate_per_us
@@ -458,78 +481,43 @@ impl EventSimulator {
             }
             self.ref_log[i] = (r - drift as f64) as f32;
         }
+        let at = |i: usize, t_e: i64, p: u8| SimEvent {
+            t_us: t_e,
+            x: (i % w) as u16,
+            y: (i / w) as u16,
+            p,
+        };
         // Background activity: one Poisson process over all pixels.
-        let t0f = t0_us as f64;
         let bg_rate_per_us = self.config.background_rate_hz * n as f64 * 1e-6;
-        if bg_rate_per_us > 0.0 {
-            let mut t = t0f;
-            loop {
-                t += exponential_us(&mut self.rng, bg_rate_per_us);
-                if t >= t_us as f64 {
-                    break;
-                }
-                let i = self.rng.random_range(0..n);
-                let p = u8::from(self.rng.random::<bool>());
-                // Shift into (t0, t1] like the signal events.
-                let t_e = (t.floor() as i64 + 1).min(t_us);
-                events.push(SimEvent {
-                    t_us: t_e,
-                    x: (i % w) as u16,
-                    y: (i / w) as u16,
-                    p,
-                });
-            }
-        }
-        let hot_rate_per_us = self.config.hot_pixel_rate_hz * self.hot_pixels.len() as f64 * 1e-6;
-        if hot_rate_per_us > 0.0 {
-            let mut t = t0f;
-            loop {
-                t += exponential_us(&mut self.rng, hot_rate_per_us);
-                if t >= t_us as f64 {
-                    break;
-                }
-                let (i, p) = self.hot_pixels[self.rng.random_range(0..self.hot_pixels.len())];
-                let i = i as usize;
-                let t_e = (t.floor() as i64 + 1).min(t_us);
-                events.push(SimEvent {
-                    t_us: t_e,
-                    x: (i % w) as u16,
-                    y: (i / w) as u16,
-                    p,
-                });
-            }
-        }
+        poisson_times(&mut self.rng, t0_us, t_us, bg_rate_per_us, |rng, t_e| {
+            let i = rng.random_range(0..n);
+            let p = u8::from(rng.random::<bool>());
+            events.push(at(i, t_e, p));
+        });
+        let hot = &self.hot_pixels;
+        let hot_rate_per_us = self.config.hot_pixel_rate_hz * hot.len() as f64 * 1e-6;
+        poisson_times(&mut self.rng, t0_us, t_us, hot_rate_per_us, |rng, t_e| {
+            let (i, p) = hot[rng.random_range(0..hot.len())];
+            events.push(at(i as usize, t_e, p));
+        });
         // Shot noise: a Poisson process at the dark rate over all pixels, each candidate
         // kept with probability √(log_eps / (I + log_eps)) of its pixel (thinning).
         let shot_rate_per_us = cfg.shot_noise_rate_hz * n as f64 * 1e-6;
-        if shot_rate_per_us > 0.0 {
-            let mut t = t0f;
-            loop {
-                t += exponential_us(&mut self.rng, shot_rate_per_us);
-                if t >= t_us as f64 {
-                    break;
-                }
-                let i = self.rng.random_range(0..n);
-                let v = intensity[i];
-                let v = if v.is_finite() && v > 0.0 {
-                    v as f64
-                } else {
-                    0.0
-                };
-                let keep = (eps as f64 / (v + eps as f64)).sqrt();
-                let accept = self.rng.random::<f64>() < keep;
-                let p = u8::from(self.rng.random::<bool>());
-                if accept {
-                    let t_e = (t.floor() as i64 + 1).min(t_us);
-                    events.push(SimEvent {
-                        t_us: t_e,
-                        x: (i % w) as u16,
-                        y: (i / w) as u16,
-                        p,
-                    });
-                }
+        poisson_times(&mut self.rng, t0_us, t_us, shot_rate_per_us, |rng, t_e| {
+            let i = rng.random_range(0..n);
+            let v = intensity[i];
+            let v = if v.is_finite() && v > 0.0 {
+                v as f64
+            } else {
+                0.0
+            };
+            let keep = (eps as f64 / (v + eps as f64)).sqrt();
+            let accept = rng.random::<f64>() < keep;
+            let p = u8::from(rng.random::<bool>());
+            if accept {
+                events.push(at(i, t_e, p));
             }
-        }
+        });
         events.sort_by_key(|e| e.t_us);
         out.extend_from_slice(events);
         self.prev_t_us = Some(t_us);
