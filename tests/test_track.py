@@ -105,6 +105,39 @@ def test_outliers_are_rejected_and_time_must_not_run_backwards() -> None:
         tr.step(31 * DT_US, [track.Measurement(rs[31], ts[31], np.eye(3))])
 
 
+def test_a_wrong_first_pose_is_tentative_and_gives_way_to_the_right_ones() -> None:
+    """A track is confirmed after ``confirm_after`` gated measurements: before, its first
+    rejection restarts it from the new measurement (one wrong first pose cost five
+    frames before), and a confirmed track holds against a single outlier."""
+    rng = np.random.default_rng(5)
+    rs, ts = trajectory(12)
+    wrong = noisy(rng, rs[0], ts[0] + np.array([0.0, 200.0, 0.0]))
+    tr = track.PoseTracker()
+    first = tr.step(0, [wrong])
+    assert (first.event, first.confirmed, tr.confirmed) == ("initialised", False, False)
+    got = [tr.step(k * DT_US, [noisy(rng, rs[k], ts[k])]) for k in range(1, 8)]
+    assert [(s.event, s.confirmed) for s in got[:3]] == [
+        ("reinitialised", False),
+        ("updated", False),
+        ("updated", True),
+    ]
+    assert all(s.event == "updated" for s in got[3:]) and tr.confirmed
+    last = got[-1].state
+    assert last is not None and np.linalg.norm(last.translation - ts[7]) < 10.0
+    out = tr.step(8 * DT_US, [noisy(rng, rs[8], ts[8] + np.array([0.0, 200.0, 0.0]))])
+    assert (out.event, out.confirmed) == ("rejected", True)
+    # the smoother runs the same filter: its stretch starts at the re-initialisation
+    frames = [(0, [wrong])] + [(k * DT_US, [noisy(rng, rs[k], ts[k])]) for k in range(1, 8)]
+    sm = track.smooth(frames)
+    assert [s.event for s in sm[:2]] == ["initialised", "reinitialised"]
+    sm1 = sm[1].state
+    assert sm1 is not None and np.linalg.norm(sm1.translation - ts[1]) < 10.0
+    # confirm_after=0: confirmed at once, as before the option
+    now = track.PoseTracker(track.TrackerOptions(confirm_after=0))
+    assert now.step(0, [wrong]).confirmed
+    assert now.step(DT_US, [noisy(rng, rs[1], ts[1])]).event == "rejected"
+
+
 def test_the_pose_covariance_matches_opencvs_spread_over_noisy_keypoints() -> None:
     """Oracle: cv2.solvePnP (iterative LM) on keypoints with known pixel noise, many
     draws; the spread of its poses against the predicted σ²(JᵀJ)⁻¹."""

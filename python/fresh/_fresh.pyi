@@ -239,6 +239,7 @@ class PoseTracker:
         gate_chi2: float,
         max_coast_s: float,
         reinit_after_rejections: int,
+        confirm_after: int,
     ) -> PoseTracker: ...
     def step(
         self, t_us: int, rotations: _F64, translations: _F64, covariances: _F64
@@ -247,9 +248,12 @@ class PoseTracker:
         _TrackState | None,
         float | None,
         int | None,
+        bool,
     ]: ...
     def predict(self, t_us: int) -> _TrackState | None: ...
     def reset(self) -> None: ...
+    @property
+    def confirmed(self) -> bool: ...
 
 def geometry_track_smooth(
     angular_noise_rad2_s3: float,
@@ -259,6 +263,7 @@ def geometry_track_smooth(
     gate_chi2: float,
     max_coast_s: float,
     reinit_after_rejections: int,
+    confirm_after: int,
     frames: list[tuple[int, _F64, _F64, _F64]],
 ) -> list[
     tuple[
@@ -266,6 +271,7 @@ def geometry_track_smooth(
         _TrackState | None,
         float | None,
         int | None,
+        bool,
     ]
 ]: ...
 def geometry_pose_covariance(

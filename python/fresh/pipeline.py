@@ -417,6 +417,10 @@ class FrameRecord:
     """A tracked method (``*-track``): whether the frame's prior-filtered RANSAC gave a pose."""
     track_relabelling: int | None = None
     """A tracked method (``*-track``): the symmetric relabelling used (0 the identity)."""
+    track_confirmed: bool | None = None
+    """A tracked method (``*-track``): whether the track is confirmed after the frame
+    (:attr:`fresh.track.TrackerOptions.confirm_after`); a tentative track's prediction
+    is not the next frame's prior."""
     track_smoothed: bool | None = None
     """A tracked method (``*-track``): the pose is the offline smoother's (``fresh run
     --smooth``), not the causal filter's."""
@@ -898,7 +902,9 @@ class Pipeline:
         o = self.options
         t0 = time.perf_counter()
         t_us = fr.t_us if fr.t_us is not None else fr.frame * o.frame_interval_us
-        prior = tracker.predict(t_us)
+        # a tentative track's prediction rests on one pose, maybe a wrong one: it gates
+        # the measurement (in the tracker) but is no prior for this frame's RANSAC yet
+        prior = tracker.predict(t_us) if tracker.confirmed else None
         cands: list[ftrack.Measurement] = []
         r = None
         relabelling = None
@@ -982,6 +988,7 @@ class Pipeline:
             track_mahalanobis2=step.mahalanobis2,
             track_measured=bool(cands),
             track_relabelling=relabelling,
+            track_confirmed=step.confirmed,
         )
 
     def smoothed(self, method: str) -> list[ftrack.TrackStep]:

@@ -75,6 +75,11 @@ class TrackerOptions:
     """Time without an accepted measurement after which the track is lost, s."""
     reinit_after_rejections: int = 5
     """Consecutive rejections after which the filter restarts from the latest (0: never)."""
+    confirm_after: int = 2
+    """Measurements that must pass the gate after a (re)start before the track is
+    confirmed (0: at once). A tentative track restarts from the first measurement it
+    rejects (one wrong first pose does not hold the right ones off), and its prediction
+    is not fed back (:attr:`PoseTracker.confirmed`)."""
 
 
 @dataclass(frozen=True)
@@ -127,6 +132,8 @@ class TrackStep:
     """Squared Mahalanobis distance of the measurement used (or the closest rejected)."""
     candidate: int | None
     """Index of the candidate used (or the closest rejected)."""
+    confirmed: bool = False
+    """Whether the track is confirmed after the step (:attr:`TrackerOptions.confirm_after`)."""
 
 
 def _state(raw: Any) -> TrackState | None:
@@ -149,11 +156,13 @@ def _stack(candidates: Sequence[Measurement]) -> tuple[F64, F64, F64]:
 
 
 def _step(raw: Any) -> TrackStep:
-    event, state, d2, cand = raw
-    return TrackStep(event, _state(state), d2, cand)
+    event, state, d2, cand, confirmed = raw
+    return TrackStep(event, _state(state), d2, cand, bool(confirmed))
 
 
-def _option_values(o: TrackerOptions) -> tuple[float, float, float, float, float, float, int]:
+def _option_values(
+    o: TrackerOptions,
+) -> tuple[float, float, float, float, float, float, int, int]:
     return (
         float(o.angular_noise_rad2_s3),
         float(o.linear_noise_mm2_s3),
@@ -162,6 +171,7 @@ def _option_values(o: TrackerOptions) -> tuple[float, float, float, float, float
         float(o.gate_chi2),
         float(o.max_coast_s),
         int(o.reinit_after_rejections),
+        int(o.confirm_after),
     )
 
 
@@ -184,6 +194,13 @@ class PoseTracker:
     def reset(self) -> None:
         """Forgets the track (a new sequence)."""
         self._core.reset()
+
+    @property
+    def confirmed(self) -> bool:
+        """Whether the track is confirmed: ``confirm_after`` measurements passed its gate
+        since it (re)started. Before that its prediction rests on one pose, which may be
+        wrong, and the pipeline does not use it as the next frame's prior."""
+        return bool(self._core.confirmed)
 
 
 def smooth(

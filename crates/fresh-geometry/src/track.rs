@@ -27,6 +27,11 @@
 //! lost and the next measurement starts it anew; after
 //! [`TrackerOptions::reinit_after_rejections`] consecutive rejected measurements the
 //! filter, not the measurements, is taken to be wrong and restarts from the latest.
+//! Confirmation: a track started from one measurement is tentative until
+//! [`TrackerOptions::confirm_after`] measurements have passed its gate; a tentative
+//! track restarts from the first measurement it rejects, so one wrong first pose does
+//! not hold the right ones off for several frames, and [`PoseTracker::confirmed`] tells
+//! the caller whether the prediction is yet worth feeding back (the RANSAC prior).
 
 use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector2, Vector3, Vector6};
 
@@ -62,6 +67,10 @@ pub struct TrackerOptions {
     /// Consecutive rejected measurements after which the filter restarts from the
     /// latest one (0: never).
     pub reinit_after_rejections: usize,
+    /// Measurements that must pass the gate after a (re)start before the track is
+    /// confirmed (0: confirmed at once); a tentative track restarts from the first
+    /// measurement it rejects.
+    pub confirm_after: usize,
 }
 
 impl Default for TrackerOptions {
@@ -74,6 +83,7 @@ impl Default for TrackerOptions {
             gate_chi2: 22.46,
             max_coast_s: 2.0,
             reinit_after_rejections: 5,
+            confirm_after: 2,
         }
     }
 }
@@ -126,8 +136,9 @@ pub enum TrackEvent {
     Rejected,
     /// No measurement: the state is the prediction.
     Coasted,
-    /// The filter restarted from this measurement (after losing the track, or after
-    /// [`TrackerOptions::reinit_after_rejections`] rejections in a row).
+    /// The filter restarted from this measurement (after losing the track, after
+    /// [`TrackerOptions::reinit_after_rejections`] rejections in a row, or at a
+    /// tentative track's first rejection).
     Reinitialised,
 }
 
@@ -305,6 +316,8 @@ pub struct TrackStep {
     pub mahalanobis2: Option<f64>,
     /// Index of the candidate measurement used (or of the closest, when rejected).
     pub candidate: Option<usize>,
+    /// Whether the track is confirmed after the step ([`TrackerOptions::confirm_after`]).
+    pub confirmed: bool,
 }
 
 /// The tracker: call [`PoseTracker::step`] once per frame, in time order.
@@ -314,6 +327,8 @@ pub struct PoseTracker {
     state: Option<TrackState>,
     last_accepted_us: i64,
     rejections: usize,
+    /// Measurements accepted since the track's last (re)start.
+    accepted: usize,
     /// A track was started since the last reset (a new start is a re-initialisation).
     started: bool,
 }
@@ -327,6 +342,7 @@ impl PoseTracker {
             state: None,
             last_accepted_us: 0,
             rejections: 0,
+            accepted: 0,
             started: false,
         })
     }
@@ -345,7 +361,15 @@ impl PoseTracker {
     pub fn reset(&mut self) {
         self.state = None;
         self.rejections = 0;
+        self.accepted = 0;
         self.started = false;
+    }
+
+    /// Whether there is a track and [`TrackerOptions::confirm_after`] measurements have
+    /// passed its gate since it (re)started: a tentative track's prediction rests on one
+    /// pose, which may be wrong, and is no prior to feed back yet.
+    pub fn confirmed(&self) -> bool {
+        self.state.is_some() && self.accepted >= self.options.confirm_after
     }
 
     /// The state predicted at `t_us` from the last step, without changing the tracker:
@@ -383,6 +407,7 @@ impl PoseTracker {
         }
         self.last_accepted_us = t_us;
         self.rejections = 0;
+        self.accepted = 0;
         self.started = true;
         TrackState {
             t_us,
@@ -436,6 +461,7 @@ impl PoseTracker {
                     state: None,
                     mahalanobis2: None,
                     candidate: None,
+                    confirmed: false,
                 });
             };
             let event = if self.started {
@@ -450,6 +476,7 @@ impl PoseTracker {
                 state: Some(s),
                 mahalanobis2: None,
                 candidate: Some(0),
+                confirmed: self.confirmed(),
             });
         };
         let best = candidates
@@ -464,6 +491,7 @@ impl PoseTracker {
                 state: Some(prior),
                 mahalanobis2: None,
                 candidate: None,
+                confirmed: self.confirmed(),
             });
         };
         if d2 <= self.options.gate_chi2 {
@@ -471,16 +499,20 @@ impl PoseTracker {
             self.state = Some(post);
             self.last_accepted_us = t_us;
             self.rejections = 0;
+            self.accepted += 1;
             return Ok(TrackStep {
                 event: TrackEvent::Updated,
                 state: Some(post),
                 mahalanobis2: Some(d2),
                 candidate: Some(i),
+                confirmed: self.confirmed(),
             });
         }
         self.rejections += 1;
         let n = self.options.reinit_after_rejections;
-        if n > 0 && self.rejections >= n {
+        // a tentative track rests on one pose: the disagreeing measurement is as
+        // likely the right one, and the newer
+        if !self.confirmed() || (n > 0 && self.rejections >= n) {
             let s = self.start(t_us, &candidates[i]);
             self.state = Some(s);
             return Ok(TrackStep {
@@ -488,6 +520,7 @@ impl PoseTracker {
                 state: Some(s),
                 mahalanobis2: Some(d2),
                 candidate: Some(i),
+                confirmed: self.confirmed(),
             });
         }
         self.state = Some(prior);
@@ -496,6 +529,7 @@ impl PoseTracker {
             state: Some(prior),
             mahalanobis2: Some(d2),
             candidate: Some(i),
+            confirmed: self.confirmed(),
         })
     }
 }
@@ -982,6 +1016,62 @@ mod tests {
         let mut want = vec![TrackEvent::Rejected; o.reinit_after_rejections - 1];
         want.push(TrackEvent::Reinitialised);
         assert_eq!(events, want);
+    }
+
+    #[test]
+    fn a_wrong_first_pose_gives_way_to_the_right_ones_at_once() {
+        let o = TrackerOptions::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let truth = start_truth();
+        let mut wrong = truth.pose;
+        wrong.translation += Vector3::new(0.0, 300.0, 0.0);
+        let mut tr = PoseTracker::new(o).expect("options");
+        let first = tr
+            .step(0, &[measurement(&wrong, &meas_cov(), &mut rng)])
+            .expect("step");
+        assert_eq!(
+            (first.event, first.confirmed),
+            (TrackEvent::Initialised, false)
+        );
+        assert!(!tr.confirmed());
+        let mut events = vec![];
+        for k in 1..6i64 {
+            let m = measurement(&truth.pose, &meas_cov(), &mut rng);
+            let s = tr.step(k * 33_333, &[m]).expect("step");
+            events.push((s.event, s.confirmed));
+        }
+        use TrackEvent::{Reinitialised, Updated};
+        assert_eq!(
+            events,
+            [
+                (Reinitialised, false),
+                (Updated, false),
+                (Updated, true),
+                (Updated, true),
+                (Updated, true)
+            ]
+        );
+        let err = (tr.state().expect("state").pose.translation - truth.pose.translation).norm();
+        assert!(err < 20.0, "{err} mm from the truth");
+        // a confirmed track holds against a single outlier
+        let s = tr
+            .step(6 * 33_333, &[measurement(&wrong, &meas_cov(), &mut rng)])
+            .expect("step");
+        assert_eq!((s.event, s.confirmed), (TrackEvent::Rejected, true));
+        // confirm_after 0: confirmed at the start, the first rejection is a rejection
+        let mut at_once = PoseTracker::new(TrackerOptions {
+            confirm_after: 0,
+            ..o
+        })
+        .expect("options");
+        at_once
+            .step(0, &[measurement(&wrong, &meas_cov(), &mut rng)])
+            .expect("step");
+        assert!(at_once.confirmed());
+        let s = at_once
+            .step(33_333, &[measurement(&truth.pose, &meas_cov(), &mut rng)])
+            .expect("step");
+        assert_eq!(s.event, TrackEvent::Rejected);
     }
 
     #[test]

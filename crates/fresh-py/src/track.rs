@@ -85,9 +85,11 @@ struct PyPoseTracker {
 #[pymethods]
 impl PyPoseTracker {
     #[new]
+    #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (
         angular_noise_rad2_s3, linear_noise_mm2_s3, initial_angular_speed_sigma_rad_s,
-        initial_linear_speed_sigma_mm_s, gate_chi2, max_coast_s, reinit_after_rejections
+        initial_linear_speed_sigma_mm_s, gate_chi2, max_coast_s, reinit_after_rejections,
+        confirm_after
     ))]
     fn new(
         angular_noise_rad2_s3: f64,
@@ -97,6 +99,7 @@ impl PyPoseTracker {
         gate_chi2: f64,
         max_coast_s: f64,
         reinit_after_rejections: usize,
+        confirm_after: usize,
     ) -> PyFreshResult<Self> {
         let o = TrackerOptions {
             angular_noise_rad2_s3,
@@ -106,6 +109,7 @@ impl PyPoseTracker {
             gate_chi2,
             max_coast_s,
             reinit_after_rejections,
+            confirm_after,
         };
         Ok(Self {
             inner: CoreTracker::new(o)?,
@@ -114,7 +118,7 @@ impl PyPoseTracker {
 
     /// One frame: candidates as `rotations` (C×3×3), `translations` (C×3, mm) and
     /// `covariances` (C×6×6); returns `(event, state or None, mahalanobis2 or None,
-    /// candidate or None)`.
+    /// candidate or None, confirmed)`.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -146,6 +150,13 @@ impl PyPoseTracker {
     /// Forgets the track.
     fn reset(&mut self) {
         self.inner.reset();
+    }
+
+    /// Whether the track is confirmed (`confirm_after` measurements passed its gate
+    /// since it started): only then is its prediction fed back.
+    #[getter]
+    fn confirmed(&self) -> bool {
+        self.inner.confirmed()
     }
 }
 
@@ -184,7 +195,8 @@ fn candidates(
         .collect())
 }
 
-/// A step as `(event, state or None, mahalanobis2 or None, candidate or None)`.
+/// A step as `(event, state or None, mahalanobis2 or None, candidate or None,
+/// confirmed)`.
 fn step_to_py<'py>(py: Python<'py>, step: &TrackStep) -> PyResult<Bound<'py, PyTuple>> {
     let state = match &step.state {
         Some(s) => state_to_py(py, s)?.into_any(),
@@ -197,6 +209,7 @@ fn step_to_py<'py>(py: Python<'py>, step: &TrackStep) -> PyResult<Bound<'py, PyT
             state,
             step.mahalanobis2.into_pyobject(py)?.into_any(),
             step.candidate.into_pyobject(py)?.into_any(),
+            step.confirmed.into_pyobject(py)?.to_owned().into_any(),
         ],
     )
 }
@@ -222,6 +235,7 @@ fn geometry_track_smooth<'py>(
     gate_chi2: f64,
     max_coast_s: f64,
     reinit_after_rejections: usize,
+    confirm_after: usize,
     frames: Vec<FrameCandidates<'py>>,
 ) -> PyFreshResult<Vec<Bound<'py, PyTuple>>> {
     let o = TrackerOptions {
@@ -232,6 +246,7 @@ fn geometry_track_smooth<'py>(
         gate_chi2,
         max_coast_s,
         reinit_after_rejections,
+        confirm_after,
     };
     let frames = frames
         .iter()
