@@ -336,3 +336,93 @@ def test_test_trajectories_move_the_target_and_trajectory_2_overlaps():
     # the path stops with the rotation: no translation inside the pause
     steps = [spec.frame_step(n) for n in np.flatnonzero(low)]
     assert np.ptp(u[steps]) < 0.5
+
+
+def test_pose_between_follows_the_geodesic():
+    """pose_between against OpenCV's Rodrigues (an independent oracle): the ends, the
+    midpoint's half angle about the same axis, and a near half turn."""
+    import cv2
+
+    a = np.eye(4)
+    a[:3, :3] = cv2.Rodrigues(np.array([0.3, -0.2, 0.5]))[0]
+    a[:3, 3] = [10.0, -5.0, 600.0]
+    rel = np.array([0.1, 0.7, -0.2])
+    b = np.eye(4)
+    b[:3, :3] = cv2.Rodrigues(rel)[0] @ a[:3, :3]
+    b[:3, 3] = [30.0, 15.0, 640.0]
+    np.testing.assert_allclose(synth.pose_between(a, b, 0.0), a, atol=1e-12)
+    np.testing.assert_allclose(synth.pose_between(a, b, 1.0), b, atol=1e-9)
+    mid = synth.pose_between(a, b, 0.25)
+    want = cv2.Rodrigues(0.25 * rel)[0] @ a[:3, :3]
+    np.testing.assert_allclose(mid[:3, :3], want, atol=1e-9)
+    np.testing.assert_allclose(mid[:3, 3], [15.0, 0.0, 610.0])
+    turn = np.array([0.0, np.pi - 1e-8, 0.0])
+    c = np.eye(4)
+    c[:3, :3] = cv2.Rodrigues(turn)[0]
+    half = synth.pose_between(np.eye(4), c, 0.5)
+    ang = np.degrees(np.linalg.norm(cv2.Rodrigues(half[:3, :3])[0]))
+    assert abs(ang - 90.0) < 1e-4
+
+
+def test_motion_blur_averages_the_exposure_and_is_none_without_motion():
+    """exposure_time_us: a moving target's frames lose edge contrast (renders averaged
+    over the exposure), the labels stay the frame's pose; a still target's frames are
+    the instant's, byte for byte; training segments take their own exposure time."""
+    spec = synth.plan_test("proc-satty", 1, "close", frames=4, substeps=1, seed=1)
+    sharp = synth.run_sequence(spec, progress=False)
+    blurred = synth.run_sequence(
+        dataclasses.replace(spec, exposure_time_us=synth.FRAME_PERIOD_US), progress=False
+    )
+
+    def edges(img: np.ndarray) -> float:
+        g = img.astype(np.float64).mean(axis=2)
+        return float(np.abs(np.diff(g, axis=0)).sum() + np.abs(np.diff(g, axis=1)).sum())
+
+    ratios = [edges(b) / edges(a) for a, b in zip(sharp.rgb, blurred.rgb, strict=True)]
+    assert max(ratios) < 0.99, ratios
+    np.testing.assert_array_equal(blurred.labels.keypoints, sharp.labels.keypoints)
+    assert synth.spec_fingerprint(spec) != synth.spec_fingerprint(
+        dataclasses.replace(spec, exposure_time_us=1000)
+    )
+    still = dataclasses.replace(
+        spec,
+        camera_from_model=np.repeat(spec.camera_from_model[:1], len(spec.camera_from_model), 0),
+    )
+    a = synth.run_sequence(still, progress=False)
+    b = synth.run_sequence(dataclasses.replace(still, exposure_time_us=20_000), progress=False)
+    for x, y in zip(a.rgb, b.rgb, strict=True):
+        np.testing.assert_array_equal(x, y)
+    # --motion random draws an exposure time per segment, up to a frame period
+    seg = synth.TUMBLE_SEGMENT_FRAMES
+    train = synth.plan_train("proc-satty", "close", frames=2 * seg, seed=5, motion="random")
+    times = [c["exposure_time_us"] for c in train.segment_cameras]
+    assert len(set(times)) == 2 and all(0 <= t <= synth.FRAME_PERIOD_US for t in times)
+    with pytest.raises(FreshValueError, match="exposure_time_us"):
+        synth.plan_test("proc-satty", 1, "close", frames=4, exposure_time_us=-1)
+    with pytest.raises(FreshValueError, match="event_step_px"):
+        synth.plan_train("proc-satty", "close", frames=seg, event_step_px=float("nan"))
+
+
+def test_adaptive_event_renders_approach_dense_sampling():
+    """event_step_px: renders inserted where the target moves fast bring the events of
+    a coarsely planned sequence closer to those of a densely planned one (a noiseless
+    sensor, so the difference is the sampling's)."""
+    quiet = {
+        "background_rate_hz": 0.0,
+        "hot_pixel_fraction": 0.0,
+        "threshold_sigma_log": 0.0,
+        "refractory_us": 0,
+    }
+
+    def frames(substeps: int, step_px: float) -> np.ndarray:
+        spec = synth.plan_test("proc-satty", 4, "close", frames=4, substeps=substeps, seed=2)
+        spec = dataclasses.replace(spec, event_step_px=step_px)
+        res = synth.run_sequence(spec, progress=False, sim_options=quiet)
+        return np.stack(res.event_frames).astype(np.float64)
+
+    dense = frames(16, 0.0)
+    coarse = frames(1, 0.0)
+    adaptive = frames(1, 1.0)
+    err_coarse = np.abs(coarse - dense).mean()
+    err_adaptive = np.abs(adaptive - dense).mean()
+    assert err_adaptive < 0.8 * err_coarse, (err_adaptive, err_coarse)

@@ -161,6 +161,18 @@ class SequenceSpec:
     (:func:`fresh._fresh.synth_lens_luminance`) instead of the bare radiance. Off by
     default: the shipped models were trained and measured on sets without it, and their
     event detector boxes the veil's events with a confident score (docs/synth.md)."""
+    exposure_time_us: int = 0
+    """The RGB camera's exposure time, µs: a frame averages renders over the
+    ``exposure_time_us`` centred on its time (motion blur; as many renders as keep the
+    target's points within :data:`BLUR_STEP_PX` of each other, at most
+    :data:`MAX_BLUR_RENDERS`). 0 (default): an instant, one render. A training segment's
+    ``segment_cameras`` entry may set its own (``--motion random`` draws one)."""
+    event_step_px: float = 0.0
+    """Adaptive renders for the event simulator, as ESIM samples: between two planned
+    steps whose projected target points move more than this many pixels, renders at
+    interpolated poses are inserted (at most :data:`MAX_EVENT_RENDERS` - 1), so fast
+    edges do not jump across pixels between the simulator's samples. 0 (default): the
+    planned steps only."""
     restart_steps: tuple[int, ...] = ()
     """Steps at which the event simulator restarts (training sweeps); the step is a
     warm-up render, so its frame still has events."""
@@ -169,9 +181,10 @@ class SequenceSpec:
     :class:`fresh._fresh.EventSimulator` over its defaults (``motion="random"`` draws
     them, :func:`random_sensor`); empty: the defaults everywhere."""
     segment_cameras: tuple[dict[str, Any], ...] = ()
-    """The RGB sensor's noise in each segment (one per restart step): ``full_well_e``,
-    ``read_noise_e``, ``dark_current_e`` of :func:`fresh._fresh.synth_expose`
-    (``motion="random"`` draws them, :func:`random_camera_noise`); empty: no noise."""
+    """The RGB sensor in each segment (one per restart step): its noise, ``full_well_e``,
+    ``read_noise_e``, ``dark_current_e`` of :func:`fresh._fresh.synth_expose`, and its
+    ``exposure_time_us`` (motion blur, as :attr:`exposure_time_us`); ``motion="random"``
+    draws them (:func:`random_camera_noise`); empty: no noise, no blur."""
     seed: int = 0
     target_object: Any = field(default=None, repr=False, compare=False)
     """The :class:`fresh._fresh.SynthTarget` to render (a user target); ``None``:
@@ -445,10 +458,14 @@ def plan_test(
     seed: int = 0,
     lighting: str = "sun",
     events_see_lens: bool = False,
+    exposure_time_us: int = 0,
+    event_step_px: float = 0.0,
 ) -> SequenceSpec:
     """Plans test trajectory 1–4 of ``target`` at ``distance`` ("close"/"far").
     ``events_see_lens``: the event camera sees the lens's glare and flare too
-    (:attr:`SequenceSpec.events_see_lens`).
+    (:attr:`SequenceSpec.events_see_lens`); ``exposure_time_us``: motion blur
+    (:attr:`SequenceSpec.exposure_time_us`); ``event_step_px``: adaptive event renders
+    (:attr:`SequenceSpec.event_step_px`).
 
     ``lighting="sun"`` (the test sequences): the sun alone, with its glare, flare and
     bloom. ``"routine"``: the same motion under the training routine's diffuse light and
@@ -550,8 +567,16 @@ def plan_test(
         seed=seed,
         target_object=None if _procedural(target) else tgt,
         events_see_lens=events_see_lens,
+        exposure_time_us=_non_negative("exposure_time_us", exposure_time_us, int),
+        event_step_px=_non_negative("event_step_px", event_step_px, float),
         **light,
     )
+
+
+def _non_negative(name: str, v: Any, kind: type) -> Any:
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise FreshValueError(f"{name}: expected a number >= 0, got {v!r}")
+    return kind(v)
 
 
 MOTIONS = ("routine", "tumble", "random")
@@ -634,13 +659,15 @@ def random_sensor(rng: np.random.Generator) -> dict[str, Any]:
 
 
 def random_camera_noise(rng: np.random.Generator) -> dict[str, Any]:
-    """The RGB sensor's noise drawn for one training segment: full well 2,000–20,000
-    electrons (log-uniform: the shot noise of a small and of a large pixel), read noise
-    1–10 electrons, dark current 0–50 electrons per exposure."""
+    """The RGB sensor drawn for one training segment: full well 2,000–20,000 electrons
+    (log-uniform: the shot noise of a small and of a large pixel), read noise 1–10
+    electrons, dark current 0–50 electrons per exposure, and an exposure time of 0 to
+    one frame period (uniform: motion blur from none to a frame's motion)."""
     return {
         "full_well_e": float(np.exp(rng.uniform(np.log(2000.0), np.log(20000.0)))),
         "read_noise_e": float(rng.uniform(1.0, 10.0)),
         "dark_current_e": float(rng.uniform(0.0, 50.0)),
+        "exposure_time_us": int(rng.uniform(0.0, FRAME_PERIOD_US)),
     }
 
 
@@ -680,6 +707,7 @@ def plan_train(
     frames: int | None = None,
     seed: int = 0,
     motion: str = "routine",
+    event_step_px: float = 0.0,
 ) -> SequenceSpec:
     """A training set of ``target`` at ``distance`` ("close"/"far"), without camera
     effects (no glare, flare or bloom: the recipe keeps harsh lighting out of training).
@@ -816,6 +844,7 @@ def plan_train(
         restart_steps=tuple(restarts),
         segment_sensors=sensors,
         segment_cameras=cameras,
+        event_step_px=_non_negative("event_step_px", event_step_px, float),
         seed=seed,
         target_object=tgt if motion == "random" or not _procedural(target) else None,
     )
@@ -897,6 +926,10 @@ def spec_fingerprint(spec: SequenceSpec) -> str:
     )
     if spec.events_see_lens and spec.camera_effects:
         h.update(b" events see the lens")
+    if spec.exposure_time_us or spec.event_step_px:
+        h.update(
+            f" exposure {spec.exposure_time_us} us, event step {spec.event_step_px} px".encode()
+        )
     if spec.segment_sensors or spec.segment_cameras:
         h.update(json.dumps([spec.segment_sensors, spec.segment_cameras], sort_keys=True).encode())
     h.update(np.ascontiguousarray(spec.camera_from_model, dtype=np.float64).tobytes())
@@ -938,6 +971,87 @@ def _angular_speed_deg_s(spec: SequenceSpec) -> npt.NDArray[np.float64]:
         c = np.clip((np.trace(rel) - 1.0) / 2.0, -1.0, 1.0)
         out[n] = math.degrees(math.acos(c)) / ((b - a) * dt_s) if b > a else 0.0
     return out
+
+
+BLUR_STEP_PX = 1.0
+"""Motion blur: the most a target point may move between two of a frame's renders, px."""
+MAX_BLUR_RENDERS = 32
+"""Motion blur: the most renders averaged into one frame."""
+MAX_EVENT_RENDERS = 16
+"""Adaptive event renders: the most renders per planned step (the step's own included)."""
+
+
+def _so3_log(r: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The rotation vector (rad) of ``r``."""
+    c = float(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))
+    a = math.acos(c)
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    if a < 1e-9:
+        return 0.5 * w
+    if math.pi - a < 1e-6:  # a half turn: the axis from the symmetric part
+        b = (r + np.eye(3)) / 2.0
+        k = int(np.argmax(np.diag(b)))
+        axis = b[:, k] / math.sqrt(max(b[k, k], 1e-12))
+        return a * axis / np.linalg.norm(axis)
+    return a * w / (2.0 * math.sin(a))
+
+
+def pose_between(
+    a: npt.NDArray[np.float64], b: npt.NDArray[np.float64], f: float
+) -> npt.NDArray[np.float64]:
+    """The pose a fraction ``f`` of the way from ``a`` to ``b`` (4×4 ``camera_from_model``):
+    the rotation along the geodesic, the translation on the straight line."""
+    out = np.eye(4)
+    rel = _so3_log(b[:3, :3] @ a[:3, :3].T)
+    out[:3, :3] = (
+        rotation_matrix(rel, float(np.linalg.norm(rel)) * f) @ a[:3, :3]
+        if np.any(rel)
+        else a[:3, :3]
+    )
+    out[:3, 3] = (1.0 - f) * a[:3, 3] + f * b[:3, 3]
+    return out
+
+
+def _segment_of(spec: SequenceSpec, j: int) -> tuple[int, int]:
+    """The first and last step of the stretch of continuous motion holding step ``j``
+    (a training segment, from its warm-up step; a test sequence is one stretch)."""
+    n = len(spec.camera_from_model)
+    lo, hi = 0, n - 1
+    for r in spec.restart_steps:
+        if r <= j:
+            lo = max(lo, r)
+        else:
+            hi = min(hi, r - 1)
+    return lo, hi
+
+
+def _pose_at(spec: SequenceSpec, x: float, lo: int, hi: int) -> npt.NDArray[np.float64]:
+    """The pose at fractional step ``x``, clamped to the steps ``lo``..``hi``."""
+    x = min(max(x, float(lo)), float(hi))
+    i = min(math.floor(x), hi)
+    f = x - i
+    if f <= 0.0 or i >= hi:
+        return np.asarray(spec.camera_from_model[i], dtype=np.float64)
+    return pose_between(spec.camera_from_model[i], spec.camera_from_model[i + 1], f)
+
+
+def _motion_px(points_mm: npt.NDArray[np.float64], a: Any, b: Any) -> float:
+    """The largest image motion of ``points_mm`` between poses ``a`` and ``b``, px (0 for
+    points behind the camera in either)."""
+    pa = project(points_mm, np.asarray(a)[None], K_FRESH)[0]
+    pb = project(points_mm, np.asarray(b)[None], K_FRESH)[0]
+    d = np.linalg.norm(pa - pb, axis=1)
+    d = d[np.isfinite(d)]
+    return float(d.max()) if len(d) else 0.0
+
+
+def _probe_points(tgt: Any) -> npt.NDArray[np.float64]:
+    """Up to 256 of the target's vertices and its landmarks: the points whose image
+    motion decides how many renders a blur or an event step needs."""
+    v = np.asarray(tgt.vertices_mm, dtype=np.float64)
+    if len(v) > 256:
+        v = v[np.linspace(0, len(v) - 1, 256).astype(np.int64)]
+    return np.concatenate([v, np.asarray(tgt.landmarks_mm, dtype=np.float64)])
 
 
 def run_sequence(
@@ -990,10 +1104,19 @@ def run_sequence(
     segment_sensor = dict(zip(spec.restart_steps, spec.segment_sensors, strict=False))
     segment_camera = dict(zip(spec.restart_steps, spec.segment_cameras, strict=False))
     camera_noise: dict[str, Any] = {}
-    for j in it:
-        pose = spec.camera_from_model[j]
-        sun = [float(v) for v in spec.sun_direction_cam[j]]
-        radiance, depth = tgt.render(
+    exposure_time_us = spec.exposure_time_us
+    probe = (
+        _probe_points(tgt)
+        if spec.exposure_time_us
+        or spec.event_step_px
+        or any(c.get("exposure_time_us") for c in spec.segment_cameras)
+        else None
+    )
+    # µs per planned step (test: substeps per frame; training: one step per frame)
+    step_us = spec.period_us / spec.substeps if spec.split == "test" else float(spec.period_us)
+
+    def render(pose: Any, sun: list[float]) -> tuple[Any, Any]:
+        return tgt.render(  # type: ignore[no-any-return]
             pose,
             K=K_FRESH,
             width=WIDTH,
@@ -1002,26 +1125,58 @@ def run_sequence(
             sun_irradiance=spec.sun_irradiance,
             ambient_irradiance=spec.ambient_irradiance,
         )
+
+    def luminance(radiance: Any, optics: dict[str, Any]) -> Any:
+        if spec.camera_effects and spec.events_see_lens:
+            # the event camera's lens scatters and flares as the RGB camera's does
+            return _fresh.synth_lens_luminance(radiance, **optics)
+        return np.ascontiguousarray(
+            radiance @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), dtype=np.float32
+        ) * np.float32(spec.exposure)
+
+    for j in it:
+        pose = spec.camera_from_model[j]
+        sun = [float(v) for v in spec.sun_direction_cam[j]]
+        radiance, depth = render(pose, sun)
         # the optics of both cameras (the lens's flare cone with camera effects)
         optics: dict[str, Any] = {"K": K_FRESH, "sun_direction_cam": sun, "exposure": spec.exposure}
         if spec.camera_effects:
             optics["flare_max_angle_deg"] = flare_max_angle_deg
-        if spec.camera_effects and spec.events_see_lens:
-            # the event camera's lens scatters and flares as the RGB camera's does
-            lum = _fresh.synth_lens_luminance(radiance, **optics)
-        else:
-            lum = np.ascontiguousarray(
-                radiance @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32), dtype=np.float32
-            ) * np.float32(spec.exposure)
+        lum = luminance(radiance, optics)
         if j in restart_set:
             # the segment's sensor (its options over the defaults), then the caller's
             segment = segment_sensor.get(j, {})
-            camera_noise = segment_camera.get(j, {})
+            camera_noise = dict(segment_camera.get(j, {}))
+            exposure_time_us = int(camera_noise.pop("exposure_time_us", spec.exposure_time_us))
             sim = _fresh.EventSimulator(WIDTH, HEIGHT, **{**segment, **opts, "seed": spec.seed + j})
+        elif spec.event_step_px > 0 and j > 0 and probe is not None:
+            # adaptive renders between the last step and this one (ESIM's sampling)
+            prev = spec.camera_from_model[j - 1]
+            moved = _motion_px(probe, prev, pose)
+            n_sub = min(MAX_EVENT_RENDERS, max(1, math.ceil(moved / spec.event_step_px)))
+            for k in range(1, n_sub):
+                f = k / n_sub
+                mid, _ = render(pose_between(prev, pose, f), sun)
+                t_mid = step_t[j - 1] + round(f * (step_t[j] - step_t[j - 1]))
+                cols.append(sim.step(luminance(mid, optics), int(t_mid)))
         cols.append(sim.step(lum, step_t[j]))
         frame_n = frame_of_step.get(j)
         if frame_n is None:
             continue
+        if exposure_time_us > 0 and probe is not None:
+            # motion blur: the mean radiance over the exposure, centred on the frame
+            lo, hi = _segment_of(spec, j)
+            half = 0.5 * exposure_time_us / step_us
+            start, end = _pose_at(spec, j - half, lo, hi), _pose_at(spec, j + half, lo, hi)
+            n_blur = min(
+                MAX_BLUR_RENDERS, max(1, math.ceil(_motion_px(probe, start, end) / BLUR_STEP_PX))
+            )
+            if n_blur > 1:
+                acc = np.zeros_like(radiance)
+                for k in range(n_blur):
+                    x = j - half + (k + 0.5) / n_blur * 2.0 * half
+                    acc += render(_pose_at(spec, x, lo, hi), sun)[0]
+                radiance = np.ascontiguousarray(acc / np.float32(n_blur), dtype=np.float32)
         if spec.camera_effects:
             rgb = _fresh.synth_expose(radiance, **optics)
         else:

@@ -2,7 +2,7 @@
 
 ``fresh synth --out DIR [--target satty|cassini|soho|all|TARGET_DIR] [--kind test|train]
 [--trajectory 1|2|3|4|all] [--distance close|far|all] [--lighting sun|routine]
-[--events-see-lens]
+[--events-see-lens] [--exposure-time-us US] [--event-step-px PX]
 [--motion routine|tumble|random] [--frames N] [--substeps S] [--seed S] [--no-progress]``
 writes one folder per sequence (see :mod:`fresh.synth`).
 ``--mesh FILE --landmarks FILE [--labels LABELS.json] [--name NAME] [--scale-to-mm S]
@@ -74,6 +74,23 @@ def register(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="test: the event camera sees the lens's glare veil and flare too (off by "
         "default: the shipped models were trained and measured without it)",
+    )
+    parser.add_argument(
+        "--exposure-time-us",
+        type=int,
+        default=0,
+        metavar="US",
+        help="test: the RGB camera's exposure time, µs: frames average renders over it, "
+        "centred on the frame (motion blur; default 0: an instant). --motion random draws "
+        "one per training segment",
+    )
+    parser.add_argument(
+        "--event-step-px",
+        type=float,
+        default=0.0,
+        metavar="PX",
+        help="adaptive renders for the event simulator: extra renders wherever the target "
+        "moves more than PX pixels between planned steps (as ESIM samples; default 0: off)",
     )
     parser.add_argument(
         "--motion",
@@ -181,6 +198,13 @@ def _run(args: argparse.Namespace) -> int:
                     "seed": args.seed,
                     "motion": args.motion or "routine",
                 }
+                if args.exposure_time_us:
+                    raise FreshValueError(
+                        "--exposure-time-us is for --kind test (--motion random draws one "
+                        "per training segment)"
+                    )
+                if args.event_step_px:
+                    plan["event_step_px"] = args.event_step_px
                 todo.append(jobs.SynthJob(args.out, target, "train", plan, mesh))
                 continue
             for traj in trajectories:
@@ -194,6 +218,10 @@ def _run(args: argparse.Namespace) -> int:
                 }
                 if args.events_see_lens:
                     plan["events_see_lens"] = True
+                if args.exposure_time_us:
+                    plan["exposure_time_us"] = args.exposure_time_us
+                if args.event_step_px:
+                    plan["event_step_px"] = args.event_step_px
                 todo.append(jobs.SynthJob(args.out, target, "test", plan, mesh))
     tasks, kept = jobs.plan_synth(todo, force=args.force)
     for name in kept:
