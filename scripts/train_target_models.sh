@@ -64,19 +64,12 @@ detectors() {
   wait
 }
 
-# curriculum per channel: size:sigma:steps:peak_lr,... (LM_STAGES_EVENT, LM_STAGES_RGB)
+# curriculum per channel: size:sigma:steps:peak_lr,... (LM_STAGES_EVENT, LM_STAGES_RGB):
+# 128² crops with wide Gaussians first (a step costs a quarter of a 256² one), then 256².
 declare -A LM_STAGES=(
-  [event]=${LM_STAGES_EVENT:-256:1.0:3000:0.0006}
-  [rgb]=${LM_STAGES_RGB:-256:1.0:1500:0.0004}
+  [event]=${LM_STAGES_EVENT:-128:2:6000:0.002,256:1.0:3000:0.0006}
+  [rgb]=${LM_STAGES_RGB:-128:2:6000:0.002,256:1.0:3000:0.0006}
 )
-
-# The RGB regressor starts from the event regressor's best checkpoint at step 2,250 of
-# its run (RGB_INIT_STEP): the event net had learnt which landmark is which on the real
-# Satty, which the RGB net, started from the procedural Satty's RGB weights, had not
-# after 2,500 steps (validation medians 225 px against the event net's 40 px).
-# RGB_FROM_EVENT=0 trains the channels (CHANNELS) side by side from the start, each from
-# its own model in INIT (for targets whose RGB net needs no such start).
-RGB_INIT_STEP=${RGB_INIT_STEP:-2250}
 
 lm_run() {  # channel, then extra arguments
   local ch=$1
@@ -85,27 +78,24 @@ lm_run() {  # channel, then extra arguments
   "$PY" -m fresh.cli train landmarks --data "${TRAIN_LM[@]}" --val "${VAL[@]}" \
     --target "$TARGET" --channel "$ch" --out "$RUNS/$TARGET-$ch-landmarks" \
     --stages "${LM_STAGES[$ch]}" --batch 16 --seed 51 --antialias --precision fp32 \
-    --dropout-where stem --ema 0.999 --widths 16,32,48,64,96 \
+    --dropout-where stem --ema 0.999 --widths 16,32,48,64,96 --val-every 500 \
     --cache-gb "${CACHE_GB:-8}" --resume "$@" >> "$RUNS/$TARGET-$ch-landmarks.log" 2>&1
 }
 
+# The landmark nets start from scratch (LM_INIT=1: from the models in INIT instead): the
+# real Satty's landmarks are nearly alike under a quarter turn (docs/models.md), and
+# nets started from the procedural Satty's regressors, at 256² crops, did not learn
+# which is which in RGB; from scratch at 128² the RGB net did, on the same data.
 landmarks() {
-  if [ "${RGB_FROM_EVENT:-1}" = 0 ]; then
-    # the channels (CHANNELS) side by side, each from its own model in INIT
-    for ch in ${CHANNELS:-event rgb}; do
+  for ch in ${CHANNELS:-event rgb}; do
+    if [ "${LM_INIT:-0}" = 1 ]; then
       # shellcheck disable=SC2046
       lm_run "$ch" $(init_of "$ch" landmarks) &
-    done
-    wait
-    return
-  fi
-  local rgb_init=$RUNS/init-rgb-from-event.onnx
-  # the event run to RGB_INIT_STEP, exported as the RGB run's start
-  lm_run event $(init_of event landmarks) --stop-after "$RGB_INIT_STEP"
-  [ -f "$rgb_init" ] || "$PY" -m fresh.cli train export "$RUNS/$TARGET-event-landmarks/last.pt" "$rgb_init"
-  # then both to their ends, side by side
-  lm_run event $(init_of event landmarks) &
-  lm_run rgb --init "$rgb_init" &
+    else
+      lm_run "$ch" &
+    fi
+    [ -n "${SEQUENTIAL:-}" ] && wait
+  done
   wait
 }
 
