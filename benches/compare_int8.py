@@ -91,10 +91,7 @@ def main() -> None:
     # a training set labels every fifth frame
     train_spec = synth.plan_train(target, "close", frames=6 * args.calibration, seed=11)
     train_root = args.data / "train"
-    if not synth.is_made(train_root, train_spec):
-        synth.make_sequence(train_root, train_spec, progress=False)
-        synth.mark_made(train_root, train_spec)
-    train = Sequence(train_root / train_spec.name)
+    train = Sequence(synth.ensure_made(train_root, train_spec))
 
     det = fm.load_default(target, "event", "detector", threads=1)
     assert isinstance(det, fm.Detector)

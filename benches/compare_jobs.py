@@ -48,11 +48,7 @@ def make_data(root: Path, n: int, frames: int, target: str) -> list[Path]:
     out = []
     for k in range(n):
         spec = synth.plan_test(target, 1 + k % 4, ("close", "far")[(k // 4) % 2], frames=frames)
-        spec_dir = root / spec.name
-        if not synth.is_made(root, spec):
-            synth.make_sequence(root, spec, progress=False)
-            synth.mark_made(root, spec)
-        out.append(spec_dir)
+        out.append(synth.ensure_made(root, spec))
     return out
 
 

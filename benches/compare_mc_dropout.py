@@ -50,10 +50,7 @@ def heldout_sequences(data: Path, target: str, frames: int, seed: int) -> list[P
     for t in (1, 2, 3, 4):
         for d in ("close", "far"):
             spec = synth.plan_test(target, t, d, frames=frames, seed=seed)
-            if not synth.is_made(data, spec):
-                synth.make_sequence(data, spec, progress=False)
-                synth.mark_made(data, spec)
-            seqs.append(data / spec.name)
+            seqs.append(synth.ensure_made(data, spec))
     return seqs
 
 

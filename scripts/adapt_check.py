@@ -100,17 +100,11 @@ def make_sets(root: Path, target: str, frames: int, shift: str) -> dict[str, lis
         for traj in (1, 2, 4):
             for dist in ("close", "far"):
                 spec = synth.plan_test(tgt, traj, dist, frames=frames, seed=seed)
-                if not synth.is_made(root / kind, spec):
-                    synth.make_sequence(
-                        root / kind, spec, progress=False, sim_options=SHIFTS[shift]["sensor"]
-                    )
-                    synth.mark_made(root / kind, spec)
-                sets[kind].append(root / kind / spec.name)
+                sets[kind].append(
+                    synth.ensure_made(root / kind, spec, sim_options=SHIFTS[shift]["sensor"])
+                )
     spec = synth.plan_train(target, "close", frames=720, seed=11)
-    if not synth.is_made(root / "source", spec):
-        synth.make_sequence(root / "source", spec, progress=False)
-        synth.mark_made(root / "source", spec)
-    sets["source"].append(root / "source" / spec.name)
+    sets["source"].append(synth.ensure_made(root / "source", spec))
     return sets
 
 

@@ -426,3 +426,20 @@ def test_adaptive_event_renders_approach_dense_sampling():
     err_coarse = np.abs(coarse - dense).mean()
     err_adaptive = np.abs(adaptive - dense).mean()
     assert err_adaptive < 0.8 * err_coarse, (err_adaptive, err_coarse)
+
+
+def test_ensure_made_keeps_a_made_sequence_and_remakes_it_for_other_options(tmp_path):
+    """ensure_made: made once and stamped; kept when asked again with the same plan and
+    options; made again when the sensor options differ (they change the images but are
+    not in the plan's fingerprint)."""
+    spec = synth.plan_test("proc-satty", 1, "far", frames=4, substeps=1, seed=8)
+    seq = synth.ensure_made(tmp_path, spec)
+    assert seq == tmp_path / spec.name and synth.is_made(tmp_path, spec)
+    stamp = seq / ".complete"
+    first = stamp.stat().st_mtime_ns
+    assert synth.ensure_made(tmp_path, spec) == seq and stamp.stat().st_mtime_ns == first
+    quiet = {"background_rate_hz": 0.0}
+    assert not synth.is_made(tmp_path, spec, sim_options=quiet)
+    synth.ensure_made(tmp_path, spec, sim_options=quiet)
+    assert synth.is_made(tmp_path, spec, sim_options=quiet)
+    assert not synth.is_made(tmp_path, spec)

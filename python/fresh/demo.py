@@ -45,11 +45,8 @@ def make_demo_data(
     out = []
     for trajectory, distance in DEMO_SEQUENCES:
         spec = synth.plan_test(DEMO_TARGET, trajectory, distance, frames=frames, seed=seed)
-        if not synth.is_made(root, spec):
-            # made anew when the plan, the target or the generator changed
-            synth.make_sequence(root, spec, progress=progress)
-            synth.mark_made(root, spec)
-        out.append(root / spec.name)
+        # made anew when the plan, the target or the generator changed
+        out.append(synth.ensure_made(root, spec, progress=progress))
     return out
 
 

@@ -52,7 +52,15 @@ import numpy.typing as npt
 from fresh import _fresh
 from fresh import events as fresh_events
 from fresh import targets as targets_data
-from fresh.dataset import Labels, Periods, bbox_from_keypoints, project, write_labels, write_periods
+from fresh.dataset import (
+    Labels,
+    Periods,
+    bbox_from_keypoints,
+    project,
+    rotation_to_quaternion,
+    write_labels,
+    write_periods,
+)
 from fresh.exceptions import FreshValueError
 
 __all__ = [
@@ -981,33 +989,17 @@ MAX_EVENT_RENDERS = 16
 """Adaptive event renders: the most renders per planned step (the step's own included)."""
 
 
-def _so3_log(r: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    """The rotation vector (rad) of ``r``."""
-    c = float(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))
-    a = math.acos(c)
-    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    if a < 1e-9:
-        return 0.5 * w
-    if math.pi - a < 1e-6:  # a half turn: the axis from the symmetric part
-        b = (r + np.eye(3)) / 2.0
-        k = int(np.argmax(np.diag(b)))
-        axis = b[:, k] / math.sqrt(max(b[k, k], 1e-12))
-        return a * axis / np.linalg.norm(axis)
-    return a * w / (2.0 * math.sin(a))
-
-
 def pose_between(
     a: npt.NDArray[np.float64], b: npt.NDArray[np.float64], f: float
 ) -> npt.NDArray[np.float64]:
     """The pose a fraction ``f`` of the way from ``a`` to ``b`` (4×4 ``camera_from_model``):
-    the rotation along the geodesic, the translation on the straight line."""
+    the rotation along the geodesic (the relative rotation's quaternion, scalar part
+    ≥ 0, so the shorter way), the translation on the straight line."""
     out = np.eye(4)
-    rel = _so3_log(b[:3, :3] @ a[:3, :3].T)
-    out[:3, :3] = (
-        rotation_matrix(rel, float(np.linalg.norm(rel)) * f) @ a[:3, :3]
-        if np.any(rel)
-        else a[:3, :3]
-    )
+    w, *v = rotation_to_quaternion(b[:3, :3] @ a[:3, :3].T)
+    sin_half = float(np.linalg.norm(v))
+    angle = 2.0 * math.atan2(sin_half, float(w))
+    out[:3, :3] = rotation_matrix(v, f * angle) @ a[:3, :3] if sin_half > 0 else a[:3, :3]
     out[:3, 3] = (1.0 - f) * a[:3, 3] + f * b[:3, 3]
     return out
 
@@ -1337,20 +1329,41 @@ def _made_stamp(out: os.PathLike[str] | str, spec: SequenceSpec) -> Path:
     return Path(out) / spec.name / ".complete"
 
 
-def is_made(out: os.PathLike[str] | str, spec: SequenceSpec) -> bool:
+def _stamp_text(spec: SequenceSpec, options: dict[str, Any]) -> str:
+    """What :func:`mark_made` writes: the spec's fingerprint and the options of
+    :func:`run_sequence` that change the images (a sensor's ``sim_options``, ...)."""
+    text = f"spec={spec_fingerprint(spec)}\n"
+    if options:
+        text += f"options={json.dumps(options, sort_keys=True)}\n"
+    return text
+
+
+def is_made(out: os.PathLike[str] | str, spec: SequenceSpec, **options: Any) -> bool:
     """Whether ``out / spec.name`` holds this very sequence, complete: it was stamped by
-    :func:`mark_made` with the same :func:`spec_fingerprint` (another plan, target or
-    generator version, or a sequence cut off while it was written, is not made)."""
+    :func:`mark_made` with the same :func:`spec_fingerprint` and the same ``options`` of
+    :func:`run_sequence` (another plan, target, generator version or sensor, or a
+    sequence cut off while it was written, is not made)."""
     stamp = _made_stamp(out, spec)
-    return stamp.is_file() and stamp.read_text() == f"spec={spec_fingerprint(spec)}\n"
+    return stamp.is_file() and stamp.read_text() == _stamp_text(spec, options)
 
 
-def mark_made(out: os.PathLike[str] | str, spec: SequenceSpec) -> None:
-    """Stamps ``out / spec.name`` as a complete rendering of ``spec`` (after
-    :func:`make_sequence`)."""
-    _made_stamp(out, spec).write_text(f"spec={spec_fingerprint(spec)}\n")
+def mark_made(out: os.PathLike[str] | str, spec: SequenceSpec, **options: Any) -> None:
+    """Stamps ``out / spec.name`` as a complete rendering of ``spec`` with ``options``
+    (after :func:`make_sequence`)."""
+    _made_stamp(out, spec).write_text(_stamp_text(spec, options))
 
 
 def unmark_made(out: os.PathLike[str] | str, spec: SequenceSpec) -> None:
     """Removes the stamp of :func:`mark_made` (the sequence is made again)."""
     _made_stamp(out, spec).unlink(missing_ok=True)
+
+
+def ensure_made(
+    out: os.PathLike[str] | str, spec: SequenceSpec, *, progress: bool = False, **options: Any
+) -> Path:
+    """``out / spec.name``, made (:func:`make_sequence` with ``options``) and stamped
+    unless it holds this very sequence already (:func:`is_made`)."""
+    if not is_made(out, spec, **options):
+        make_sequence(out, spec, progress=progress, **options)
+        mark_made(out, spec, **options)
+    return Path(out) / spec.name
