@@ -221,7 +221,9 @@ pub struct EventSimulator {
     scratch: Vec<SimEvent>,
 }
 
-fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
+/// A standard normal draw (Box-Muller) from two uniforms of `rng`: the renderer's one
+/// Gaussian, for the simulator's thresholds and the RGB sensor's noise.
+pub(crate) fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
     // Box-Muller; 1 - u in (0, 1] keeps the log finite.
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random::<f64>();

@@ -13,11 +13,12 @@
 //! receives: the glare veil and the flare are the lens's and reach it too; blooming and
 //! clipping are the frame sensor's and do not.
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::camera::Intrinsics;
 use crate::error::{RenderError, Result, check_param, check_size};
+use crate::esim::gaussian;
 use crate::raster::{dot, normalize};
 
 /// Parameters of the RGB camera model.
@@ -279,12 +280,7 @@ impl RgbCamera {
             self.dark_current_e as f64,
             self.read_noise_e as f64,
         );
-        let mut gauss = || {
-            // Box-Muller; 1 - u in (0, 1] keeps the log finite
-            let u1: f64 = 1.0 - rng.random::<f64>();
-            let u2: f64 = rng.random::<f64>();
-            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-        };
+        let mut gauss = || gaussian(&mut rng);
         for plane in planes.iter_mut() {
             for s in plane.iter_mut() {
                 let electrons = (*s as f64).max(0.0) * fw + dark;
