@@ -64,10 +64,12 @@ detectors() {
   wait
 }
 
-# curriculum per channel: size:sigma:steps:peak_lr,... (LM_STAGES_EVENT, LM_STAGES_RGB):
-# 128² crops with wide Gaussians first (a step costs a quarter of a 256² one), then 256².
+# curriculum per channel: size:sigma:steps:peak_lr,... (LM_STAGES_EVENT, LM_STAGES_RGB).
+# The event net fine-tunes the procedural Satty's event regressor at 256²; the RGB net
+# starts from scratch with 128² crops and wide Gaussians (a step costs a quarter of a
+# 256² one), then 256².
 declare -A LM_STAGES=(
-  [event]=${LM_STAGES_EVENT:-128:2:6000:0.002,256:1.0:3000:0.0006}
+  [event]=${LM_STAGES_EVENT:-256:1.0:3000:0.0006}
   [rgb]=${LM_STAGES_RGB:-128:2:6000:0.002,256:1.0:3000:0.0006}
 )
 
@@ -82,13 +84,14 @@ lm_run() {  # channel, then extra arguments
     --cache-gb "${CACHE_GB:-8}" --resume "$@" >> "$RUNS/$TARGET-$ch-landmarks.log" 2>&1
 }
 
-# The landmark nets start from scratch (LM_INIT=1: from the models in INIT instead): the
-# real Satty's landmarks are nearly alike under a quarter turn (docs/models.md), and
-# nets started from the procedural Satty's regressors, at 256² crops, did not learn
-# which is which in RGB; from scratch at 128² the RGB net did, on the same data.
+# LM_INIT_CHANNELS (default "event") start from their model in INIT, the others from
+# scratch (docs/models.md): from the procedural Satty's weights the event net learnt the
+# real Satty's landmarks and the RGB net did not (the landmarks are nearly alike under a
+# quarter turn); from scratch the RGB net did, and the event net, at three times the
+# steps, came out worse than from the fixture's weights.
 landmarks() {
   for ch in ${CHANNELS:-event rgb}; do
-    if [ "${LM_INIT:-0}" = 1 ]; then
+    if [[ " ${LM_INIT_CHANNELS-event} " == *" $ch "* ]]; then
       # shellcheck disable=SC2046
       lm_run "$ch" $(init_of "$ch" landmarks) &
     else
